@@ -1,0 +1,369 @@
+//! `modalrt frd …`
+
+use super::ConfigArg;
+use clap::{Args, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use modalrt::frf::estimate::{self, Signal, WelchOptions, Window};
+use modalrt::frf::excite::LogSweep;
+use modalrt::frf::identify::{self, SweepPlan};
+use modalrt::frf::peaks::{self, Peak, PeakOptions};
+use modalrt::frf::{self as frf, Channel, Frd, frd::grid, timedata};
+use modalrt::model::{ModalModel, Simulator};
+use std::path::PathBuf;
+
+#[derive(Debug, Subcommand)]
+pub enum FrdCmd {
+    /// The model's exact FRD (outputs: sensors then accelerometer; inputs: actuators then stack).
+    Model {
+        #[command(flatten)]
+        config: ConfigArg,
+        /// Output file (.csv, .uff or .unv).
+        #[arg(long, short)]
+        out: PathBuf,
+        /// Lowest frequency [Hz].
+        #[arg(long, default_value_t = 1.0)]
+        f_min: f64,
+        /// Highest frequency [Hz].
+        #[arg(long, default_value_t = 1000.0)]
+        f_max: f64,
+        /// Frequency step [Hz].
+        #[arg(long, default_value_t = 0.05)]
+        df: f64,
+        /// The simulator's exact discrete-time FRD (zero-order hold, I/O delay) instead of G(jω).
+        #[arg(long)]
+        discrete: bool,
+    },
+    /// The thesis identification on the simulator: swept sine on each input in turn, H1.
+    Simulate {
+        #[command(flatten)]
+        config: ConfigArg,
+        /// Output file (.csv, .uff or .unv).
+        #[arg(long, short)]
+        out: PathBuf,
+        /// Sweep start and lowest FRD frequency [Hz].
+        #[arg(long, default_value_t = 1.0)]
+        f_min: f64,
+        /// Sweep stop and highest FRD frequency [Hz].
+        #[arg(long, default_value_t = 1000.0)]
+        f_max: f64,
+        /// Sweep duration [s].
+        #[arg(long, default_value_t = 20.0)]
+        duration: f64,
+        /// Quiet ring-down after each sweep [s]; the FRD resolution is 1/(duration + tail).
+        #[arg(long, default_value_t = 2.0)]
+        tail: f64,
+        /// Sweep amplitude [V at the DAC].
+        #[arg(long, default_value_t = 1.0)]
+        amplitude: f64,
+        /// Sweeps per input, averaged by H1.
+        #[arg(long, default_value_t = 2)]
+        repeats: usize,
+        /// Noise seed (default: the rig file's sim.seed).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Inputs to excite, by name (default: all actuators and the stack).
+        #[arg(long, value_delimiter = ',')]
+        inputs: Vec<String>,
+        /// Print the peaks as JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// H1 estimate (Welch) from a time-data CSV whose header names the columns.
+    Estimate {
+        /// Time-data CSV.
+        #[arg(long)]
+        data: PathBuf,
+        /// Sample rate [Hz].
+        #[arg(long, default_value_t = 10_000.0)]
+        fs: f64,
+        /// Input columns (several: MIMO H1 with simultaneous excitation).
+        #[arg(long, value_delimiter = ',', required = true)]
+        inputs: Vec<String>,
+        /// Output columns.
+        #[arg(long, value_delimiter = ',', required = true)]
+        outputs: Vec<String>,
+        /// Welch segment length [samples].
+        #[arg(long, default_value_t = 16384)]
+        nperseg: usize,
+        /// Segment overlap fraction.
+        #[arg(long, default_value_t = 0.5)]
+        overlap: f64,
+        /// Segment window.
+        #[arg(long, value_enum, default_value_t = WindowArg::Hann)]
+        window: WindowArg,
+        #[command(flatten)]
+        band: Band,
+        /// Output file (.csv with coherence columns, or .uff).
+        #[arg(long, short)]
+        out: PathBuf,
+    },
+    /// Resonance peaks of an FRD file, with half-power damping.
+    Peaks {
+        /// FRD file (.csv, .uff or .unv).
+        file: PathBuf,
+        #[command(flatten)]
+        band: Band,
+        /// Minimum peak prominence [dB].
+        #[arg(long, default_value_t = 6.0)]
+        min_prominence: f64,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct Band {
+    /// Lowest frequency kept [Hz].
+    #[arg(long, default_value_t = 0.0)]
+    f_min: f64,
+    /// Highest frequency kept [Hz].
+    #[arg(long, default_value_t = f64::INFINITY)]
+    f_max: f64,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum WindowArg {
+    /// Periodic Hann.
+    Hann,
+    /// Rectangular (periodic excitation, one period per segment).
+    Rect,
+}
+
+fn print_peaks(peaks: &[Peak], json: bool) -> Result<(), Box<dyn std::error::Error>> {
+    if json {
+        let v = serde_json::json!({ "peaks": peaks });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    println!(
+        "{:>4} {:>10} {:>9} {:>10}",
+        "peak", "f [Hz]", "zeta", "prom [dB]"
+    );
+    for (i, p) in peaks.iter().enumerate() {
+        let z = p.zeta.map_or("-".to_string(), |z| format!("{z:.4}"));
+        println!(
+            "{:>4} {:>10.3} {:>9} {:>10.1}",
+            i + 1,
+            p.freq_hz,
+            z,
+            p.prominence_db
+        );
+    }
+    Ok(())
+}
+
+pub fn run(cmd: FrdCmd) -> Result<(), Box<dyn std::error::Error>> {
+    match cmd {
+        FrdCmd::Model {
+            config,
+            out,
+            f_min,
+            f_max,
+            df,
+            discrete,
+        } => {
+            let cfg = config.load()?;
+            let model = ModalModel::from_config(&cfg)?;
+            let freqs = grid(f_min, f_max, df);
+            if freqs.is_empty() {
+                return Err("empty frequency grid: need f_min ≤ f_max and df > 0".into());
+            }
+            let frd = if discrete {
+                let sim = Simulator::new(&model, &cfg.sim)?;
+                Frd::from_simulator(&sim, &model, freqs)?
+            } else {
+                Frd::from_model(&model, freqs)?
+            };
+            frf::write(&frd, &out)?;
+            eprintln!(
+                "wrote {} ({} frequencies, {} outputs × {} inputs)",
+                out.display(),
+                frd.len(),
+                frd.ny(),
+                frd.nu()
+            );
+            Ok(())
+        }
+        FrdCmd::Simulate {
+            config,
+            out,
+            f_min,
+            f_max,
+            duration,
+            tail,
+            amplitude,
+            repeats,
+            seed,
+            inputs,
+            json,
+        } => {
+            let mut cfg = config.load()?;
+            if let Some(s) = seed {
+                cfg.sim.seed = s;
+            }
+            let model = ModalModel::from_config(&cfg)?;
+            let mut sim = Simulator::new(&model, &cfg.sim)?;
+            let cols: Vec<usize> = if inputs.is_empty() {
+                (0..model.n_inputs()).collect()
+            } else {
+                inputs
+                    .iter()
+                    .map(|n| {
+                        model
+                            .inputs
+                            .iter()
+                            .position(|c| &c.name == n)
+                            .ok_or_else(|| {
+                                format!(
+                                    "unknown input '{n}' (have {})",
+                                    model
+                                        .inputs
+                                        .iter()
+                                        .map(|c| c.name.as_str())
+                                        .collect::<Vec<_>>()
+                                        .join(", ")
+                                )
+                            })
+                    })
+                    .collect::<Result<_, _>>()?
+            };
+            let plan = SweepPlan {
+                sweep: LogSweep {
+                    f_start: f_min,
+                    f_stop: f_max,
+                    duration_s: duration,
+                    amplitude,
+                    fade_s: (0.025 * duration).min(0.5),
+                },
+                tail_s: tail,
+                repeats,
+                band: (f_min, f_max),
+            };
+            let total = plan.total_samples(sim.rate_hz(), cols.len());
+            let bar = ProgressBar::new(total);
+            bar.set_style(
+                ProgressStyle::with_template(
+                    "{msg} [{bar:40}] {percent:>3}% {pos}/{len} samples ({eta} left)",
+                )?
+                .progress_chars("=> "),
+            );
+            bar.set_message(format!("sweeping {} inputs", cols.len()));
+            let id =
+                identify::identify(&mut sim, &model, &cols, &plan, &mut |n| bar.set_position(n))?;
+            bar.finish_and_clear();
+            if id.clipped_samples > 0 {
+                eprintln!(
+                    "warning: {} output samples clipped at the ADC range (±{} V): lower --amplitude",
+                    id.clipped_samples, cfg.sim.adc_range
+                );
+            }
+            let frd = id.frd;
+            frf::write(&frd, &out)?;
+            eprintln!(
+                "wrote {} ({} frequencies, df = {:.4} Hz, {} outputs × {} inputs, {} sweeps each)",
+                out.display(),
+                frd.len(),
+                frd.freqs_hz()
+                    .get(1)
+                    .zip(frd.freqs_hz().first())
+                    .map_or(0.0, |(a, b)| a - b),
+                frd.ny(),
+                frd.nu(),
+                repeats
+            );
+            let p = peaks::find_peaks(
+                &frd,
+                &PeakOptions {
+                    f_min,
+                    f_max,
+                    ..Default::default()
+                },
+            );
+            print_peaks(&p, json)
+        }
+        FrdCmd::Estimate {
+            data,
+            fs,
+            inputs,
+            outputs,
+            nperseg,
+            overlap,
+            window,
+            band,
+            out,
+        } => {
+            let td = timedata::read(&data)?;
+            let get = |n: &String| {
+                td.column(n).ok_or_else(|| {
+                    format!(
+                        "{}: no column '{n}' (have {})",
+                        data.display(),
+                        td.names.join(", ")
+                    )
+                })
+            };
+            let in_ch: Vec<Channel> = inputs.iter().map(|n| Channel::new(n.clone(), "")).collect();
+            let out_ch: Vec<Channel> = outputs
+                .iter()
+                .map(|n| Channel::new(n.clone(), ""))
+                .collect();
+            let ins = inputs
+                .iter()
+                .zip(&in_ch)
+                .map(|(n, c)| {
+                    get(n).map(|d| Signal {
+                        channel: c,
+                        data: d,
+                    })
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            let outs = outputs
+                .iter()
+                .zip(&out_ch)
+                .map(|(n, c)| {
+                    get(n).map(|d| Signal {
+                        channel: c,
+                        data: d,
+                    })
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            let opts = WelchOptions {
+                nperseg,
+                overlap,
+                window: match window {
+                    WindowArg::Hann => Window::Hann,
+                    WindowArg::Rect => Window::Rectangular,
+                },
+                detrend: true,
+            };
+            let frd = estimate::h1(fs, &ins, &outs, &opts, (band.f_min, band.f_max))?;
+            frf::write(&frd, &out)?;
+            eprintln!(
+                "wrote {} ({} frequencies, {} outputs × {} inputs, with coherence)",
+                out.display(),
+                frd.len(),
+                frd.ny(),
+                frd.nu()
+            );
+            Ok(())
+        }
+        FrdCmd::Peaks {
+            file,
+            band,
+            min_prominence,
+            json,
+        } => {
+            let frd = frf::read(&file)?;
+            let p = peaks::find_peaks(
+                &frd,
+                &PeakOptions {
+                    min_prominence_db: min_prominence,
+                    f_min: band.f_min,
+                    f_max: band.f_max,
+                },
+            );
+            print_peaks(&p, json)
+        }
+    }
+}

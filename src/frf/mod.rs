@@ -1,0 +1,107 @@
+//! FRD toolkit: the [`Frd`] type, its file formats ([`csv_io`], [`uff58`]), excitation signals
+//! ([`excite`]), H1 estimation with Welch averaging ([`estimate`]) and resonance detection
+//! ([`peaks`]).
+
+pub mod csv_io;
+pub mod estimate;
+pub mod excite;
+pub mod frd;
+pub mod identify;
+pub mod peaks;
+pub mod timedata;
+pub mod uff58;
+
+pub use crate::model::modal::Channel;
+pub use frd::{Frd, FrdError};
+
+use std::path::Path;
+
+/// Why an FRD file could not be read. Every variant names the file; parse errors name the line.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    /// The file could not be opened or read.
+    #[error("cannot read {path}: {source}")]
+    Io {
+        /// File path.
+        path: String,
+        /// Underlying error.
+        source: std::io::Error,
+    },
+    /// The contents are malformed.
+    #[error("{path}:{line}: {message}")]
+    Parse {
+        /// File path.
+        path: String,
+        /// 1-based line number (0 when the problem concerns the whole file).
+        line: usize,
+        /// What is wrong.
+        message: String,
+    },
+    /// The extension is neither `.csv` nor `.uff`/`.unv`.
+    #[error("{path}: unknown FRD format (use .csv, .uff or .unv)")]
+    UnknownFormat {
+        /// File path.
+        path: String,
+    },
+}
+
+/// Why an FRD file could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum WriteError {
+    /// The file could not be written.
+    #[error("cannot write {path}: {source}")]
+    Io {
+        /// File path.
+        path: String,
+        /// Underlying error.
+        source: std::io::Error,
+    },
+    /// The extension is neither `.csv` nor `.uff`/`.unv`.
+    #[error("{path}: unknown FRD format (use .csv, .uff or .unv)")]
+    UnknownFormat {
+        /// File path.
+        path: String,
+    },
+}
+
+enum Format {
+    Csv,
+    Uff,
+}
+
+fn format_of(path: &Path) -> Option<Format> {
+    match path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(|e| e.to_ascii_lowercase())
+        .as_deref()
+    {
+        Some("csv") => Some(Format::Csv),
+        Some("uff") | Some("unv") => Some(Format::Uff),
+        _ => None,
+    }
+}
+
+/// Reads an FRD, choosing the format from the extension (`.csv`, `.uff`, `.unv`).
+pub fn read(path: &Path) -> Result<Frd, ReadError> {
+    let name = path.display().to_string();
+    let fmt = format_of(path).ok_or(ReadError::UnknownFormat { path: name.clone() })?;
+    let text = std::fs::read_to_string(path).map_err(|source| ReadError::Io {
+        path: name.clone(),
+        source,
+    })?;
+    match fmt {
+        Format::Csv => csv_io::parse(&text, &name),
+        Format::Uff => uff58::parse(&text, &name),
+    }
+}
+
+/// Writes an FRD, choosing the format from the extension.
+pub fn write(frd: &Frd, path: &Path) -> Result<(), WriteError> {
+    let name = path.display().to_string();
+    let text = match format_of(path).ok_or(WriteError::UnknownFormat { path: name.clone() })? {
+        Format::Csv => csv_io::to_string(frd),
+        Format::Uff => uff58::to_string(frd),
+    };
+    std::fs::write(path, text).map_err(|source| WriteError::Io { path: name, source })
+}

@@ -1,0 +1,20 @@
+//! # modalrt
+//!
+//! Data-based modal space control of flexible structures: a Rust runtime and toolkit that
+//! measures the MIMO frequency response of a structure with collocated piezo patches, designs
+//! blend vectors and a positive-position-feedback filter from that data alone, and runs the
+//! resulting modal controller at 10 kHz.
+//!
+//! Module layering, lowest first (a module only imports those above it in this list):
+//!
+//! - [`model`]: Euler–Bernoulli FEM of the clamped beam, piezo actuators and sensors, the
+//!   modal state-space model, its exact transfer matrix and a discrete-time simulator.
+//! - [`frf`]: the FRD type, CSV and UFF-58 formats, excitation signals, H1 estimation and
+//!   resonance detection.
+//!
+//! Numerics never import IPC; the real-time kernel never imports design code.
+
+#![warn(missing_docs)]
+
+pub mod frf;
+pub mod model;

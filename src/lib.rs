@@ -11,10 +11,14 @@
 //!   modal state-space model, its exact transfer matrix and a discrete-time simulator.
 //! - [`frf`]: the FRD type, CSV and UFF-58 formats, excitation signals, H1 estimation and
 //!   resonance detection.
+//! - [`control`]: the parameter-set contract and the real-time building blocks (biquad).
+//! - [`design`] (above them): blend vectors, PPF, closed-loop prediction, plots.
 //!
 //! Numerics never import IPC; the real-time kernel never imports design code.
 
 #![warn(missing_docs)]
 
+pub mod control;
+pub mod design;
 pub mod frf;
 pub mod model;

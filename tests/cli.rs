@@ -159,9 +159,119 @@ fn every_command_has_help() {
         vec!["frd", "simulate", "--help"],
         vec!["frd", "estimate", "--help"],
         vec!["frd", "peaks", "--help"],
+        vec!["design", "--help"],
+        vec!["ppf", "--help"],
     ] {
         let s = ok(&args);
         assert!(s.contains("Usage:"), "{args:?}");
     }
     assert!(Path::new(env!("CARGO_BIN_EXE_modalrt")).exists());
+}
+
+#[test]
+fn design_writes_a_valid_parameter_set_json_and_plot() {
+    let dir = tempfile::tempdir().unwrap();
+    let frd = dir.path().join("m.csv");
+    ok(&["frd", "model", "--discrete", "--out", frd.to_str().unwrap()]);
+    let params = dir.path().join("p.toml");
+    let plot = dir.path().join("bode.svg");
+    let out = ok(&[
+        "design",
+        "--frd",
+        frd.to_str().unwrap(),
+        "--modes-hz",
+        "8.755,54.18,150.07,291.41",
+        "--target",
+        "3",
+        "--out",
+        params.to_str().unwrap(),
+        "--plot",
+        plot.to_str().unwrap(),
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let d = &v["designs"][0];
+    assert_eq!(d["target"], 3);
+    assert_eq!(d["tu"].as_array().unwrap().len(), 4);
+    for k in ["1", "2", "4"] {
+        assert!(d["isolation_db"][k].as_f64().unwrap() >= 60.0);
+    }
+    assert!(
+        d["ppf"]["b"][0].as_f64().unwrap() < 0.0,
+        "C(z) of eq. 4.1 has negative gain"
+    );
+    let p = modalrt::control::ParamSet::load(&params).unwrap();
+    p.validate(4, 4, 10_000.0, &Default::default(), None)
+        .unwrap();
+    assert!(std::fs::read_to_string(&plot).unwrap().contains("<svg"));
+    let change = v["predicted_peak_change_db"][2]["change_db"]
+        .as_f64()
+        .unwrap();
+    assert!(change < -15.0, "{change}");
+    // manual PPF as in the thesis (g = 0.25, ζ_f = 0.2, ω_f on the mode) and several targets
+    ok(&[
+        "design",
+        "--frd",
+        frd.to_str().unwrap(),
+        "--target",
+        "2",
+        "--target",
+        "3",
+        "--ppf",
+        "kappa=0.25,zeta=0.2,wf=auto",
+        "--out",
+        params.to_str().unwrap(),
+    ]);
+    assert_eq!(
+        modalrt::control::ParamSet::load(&params)
+            .unwrap()
+            .channels
+            .len(),
+        2
+    );
+    // errors
+    let e = modalrt(&[
+        "design",
+        "--frd",
+        frd.to_str().unwrap(),
+        "--target",
+        "9",
+        "--out",
+        params.to_str().unwrap(),
+    ]);
+    assert_eq!(e.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&e.stderr).contains("mode 9 does not exist"));
+    let e = modalrt(&[
+        "design",
+        "--frd",
+        frd.to_str().unwrap(),
+        "--target",
+        "3",
+        "--ppf",
+        "g=1",
+        "--out",
+        params.to_str().unwrap(),
+    ]);
+    assert!(String::from_utf8_lossy(&e.stderr).contains("zeta"));
+}
+
+#[test]
+fn ppf_command_prints_the_thesis_reference() {
+    let v: serde_json::Value = serde_json::from_str(&ok(&[
+        "ppf",
+        "--g",
+        "0.12562814070351758",
+        "--zeta",
+        "0.1",
+        "--wf-hz",
+        "149",
+        "--json",
+    ]))
+    .unwrap();
+    let b0 = v["b"][0].as_f64().unwrap();
+    assert!((b0 + 2.7213e-4).abs() < 1e-8, "{b0}");
+    assert!((v["a"][1].as_f64().unwrap() + 1.97282545).abs() < 1e-8);
+    assert_eq!(v["labview_den"][2], 1.0);
+    let e = modalrt(&["ppf", "--g", "1", "--zeta", "0.1", "--wf-hz", "7000"]);
+    assert_eq!(e.status.code(), Some(1));
 }

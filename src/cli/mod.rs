@@ -1,6 +1,7 @@
 //! Command-line interface: argument types and dispatch.
 
 mod beam;
+mod design;
 mod frd;
 
 use clap::{Parser, Subcommand};
@@ -22,6 +23,10 @@ enum Command {
     /// Frequency response data: model, simulated identification, estimation, peaks.
     #[command(subcommand)]
     Frd(frd::FrdCmd),
+    /// Blend vectors and PPF from an FRD alone; writes the loop's parameter set.
+    Design(design::DesignArgs),
+    /// PPF coefficients of C(s) = −g ω_f²/(s² + 2ζ_f ω_f s + ω_f²) by Tustin.
+    Ppf(design::PpfArgs),
 }
 
 /// Where to read the rig from (the built-in thesis rig when absent).
@@ -43,5 +48,7 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     match cli.command {
         Command::Beam(c) => beam::run(c),
         Command::Frd(c) => frd::run(c),
+        Command::Design(a) => design::run_design(a),
+        Command::Ppf(a) => design::run_ppf(a),
     }
 }

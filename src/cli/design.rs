@@ -1,0 +1,393 @@
+//! `modalrt design …` and `modalrt ppf …`
+
+use clap::{Args, ValueEnum};
+use modalrt::design::plot::{Curve, bode_svg};
+use modalrt::design::ppf::{Ppf, labview_order};
+use modalrt::design::predict::blended_channel;
+use modalrt::design::shapes::ShapeMethod;
+use modalrt::design::{DEFAULT_KAPPA, DesignOptions, DesignOutput, Gain, PpfSpec, design};
+use modalrt::frf;
+use nalgebra::DVector;
+use plotters::style::RGBColor;
+use serde_json::json;
+use std::f64::consts::PI;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum MethodArg {
+    /// Closed form: top eigenvector of Re(GᴴG) (default).
+    Svd,
+    /// The thesis's sphere-coordinate 1-norm search (seeded multi-start Nelder–Mead).
+    Thesis,
+}
+
+/// Blend vectors and PPF from an FRD alone; writes the loop's parameter set.
+#[derive(Debug, Args)]
+pub struct DesignArgs {
+    /// FRD file (.csv, .uff or .unv).
+    #[arg(long)]
+    frd: PathBuf,
+    /// Actuator inputs, 1-based (default: every input but the disturbance).
+    #[arg(long, value_delimiter = ',')]
+    actuators: Vec<usize>,
+    /// Sensor outputs, 1-based (default: every output but the performance channel).
+    #[arg(long, value_delimiter = ',')]
+    sensors: Vec<usize>,
+    /// Resonances [Hz] (default: the first min(n_sensors, n_actuators) peaks of the FRD).
+    #[arg(long, value_delimiter = ',')]
+    modes_hz: Vec<f64>,
+    /// Target mode, 1-based into the mode list; repeat for parallel modal controllers.
+    #[arg(long, required = true)]
+    target: Vec<usize>,
+    /// Modes to isolate, 1-based (default: every other listed mode).
+    #[arg(long, value_delimiter = ',')]
+    isolate: Vec<usize>,
+    /// Mode-shape method.
+    #[arg(long, value_enum, default_value_t = MethodArg::Svd)]
+    method: MethodArg,
+    /// Seed of the thesis method's search.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// No null space: θ* + SVD only (the thesis's IsModeDecoupled = false).
+    #[arg(long)]
+    no_decouple: bool,
+    /// `auto` (κ = 0.5: ζ_f = √κ, ω_f = ω_i/√(1−κ), g = κ/G_m(0)), `auto:kappa=K`, or
+    /// `g=G,zeta=Z,wf=auto|HZ` (`kappa=K` instead of `g=` gives g = K/G_m(0)).
+    #[arg(long, default_value = "auto")]
+    ppf: String,
+    /// Loop rate [Hz].
+    #[arg(long, default_value_t = 10_000.0)]
+    fs: f64,
+    /// Prewarp Tustin at ω_f.
+    #[arg(long)]
+    prewarp: bool,
+    /// Disturbance input of the performance channel, by name.
+    #[arg(long, default_value = "stack")]
+    perf_input: String,
+    /// Performance output, by name.
+    #[arg(long, default_value = "acc")]
+    perf_output: String,
+    /// Per-actuator saturation written into the parameter set [V].
+    #[arg(long, default_value_t = 10.0)]
+    actuator_limit: f64,
+    /// Parameter-set version (must increase from one published set to the next).
+    #[arg(long, default_value_t = 1)]
+    version: u64,
+    /// Parameter-set file to write.
+    #[arg(long, short, default_value = "params.toml")]
+    out: PathBuf,
+    /// Bode plot (SVG): blended channel vs performance channel, predicted open vs closed loop.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// Print one JSON object instead of the report.
+    #[arg(long)]
+    json: bool,
+}
+
+fn parse_ppf(s: &str) -> Result<PpfSpec, String> {
+    let s = s.trim();
+    if s == "auto" {
+        return Ok(PpfSpec::Auto {
+            kappa: DEFAULT_KAPPA,
+        });
+    }
+    if let Some(rest) = s.strip_prefix("auto:") {
+        let k = rest
+            .strip_prefix("kappa=")
+            .and_then(|v| v.parse::<f64>().ok())
+            .ok_or_else(|| format!("--ppf '{s}': expected auto:kappa=K"))?;
+        return Ok(PpfSpec::Auto { kappa: k });
+    }
+    let (mut gain, mut zeta, mut wf) = (None, None, None);
+    for kv in s.split(',') {
+        let (k, v) = kv
+            .split_once('=')
+            .ok_or_else(|| format!("--ppf: '{kv}' is not key=value"))?;
+        let num = || {
+            v.trim()
+                .parse::<f64>()
+                .map_err(|_| format!("--ppf: '{v}' is not a number"))
+        };
+        match k.trim() {
+            "g" => gain = Some(Gain::Absolute(num()?)),
+            "kappa" => gain = Some(Gain::Kappa(num()?)),
+            "zeta" => zeta = Some(num()?),
+            "wf" if v.trim() == "auto" => wf = Some(None),
+            "wf" => wf = Some(Some(num()?)),
+            other => return Err(format!("--ppf: unknown key '{other}' (g, kappa, zeta, wf)")),
+        }
+    }
+    Ok(PpfSpec::Manual {
+        gain: gain.ok_or("--ppf needs g= or kappa=")?,
+        zeta: zeta.ok_or("--ppf needs zeta=")?,
+        wf_hz: wf.unwrap_or(None),
+    })
+}
+
+fn one_based(v: &[usize], what: &str) -> Result<Vec<usize>, String> {
+    v.iter()
+        .map(|&i| {
+            i.checked_sub(1)
+                .ok_or_else(|| format!("{what} indices are 1-based; got 0"))
+        })
+        .collect()
+}
+
+fn find(names: &[frf::Channel], n: &str) -> Option<usize> {
+    names.iter().position(|c| c.name == n)
+}
+
+pub fn run_design(a: DesignArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let frd = frf::read(&a.frd)?;
+    let w = find(frd.inputs(), &a.perf_input);
+    let z = find(frd.outputs(), &a.perf_output);
+    let perf = w.zip(z);
+    let actuators = if a.actuators.is_empty() {
+        (0..frd.nu()).filter(|&j| Some(j) != w).collect()
+    } else {
+        one_based(&a.actuators, "actuator")?
+    };
+    let sensors = if a.sensors.is_empty() {
+        (0..frd.ny()).filter(|&i| Some(i) != z).collect()
+    } else {
+        one_based(&a.sensors, "sensor")?
+    };
+    let opts = DesignOptions {
+        actuators,
+        sensors,
+        modes_hz: (!a.modes_hz.is_empty()).then(|| a.modes_hz.clone()),
+        targets: one_based(&a.target, "target")?,
+        isolate: (!a.isolate.is_empty())
+            .then(|| one_based(&a.isolate, "isolate"))
+            .transpose()?,
+        method: match a.method {
+            MethodArg::Svd => ShapeMethod::Svd,
+            MethodArg::Thesis => ShapeMethod::Thesis { seed: a.seed },
+        },
+        decouple: !a.no_decouple,
+        ppf: parse_ppf(&a.ppf)?,
+        fs: a.fs,
+        prewarp: a.prewarp,
+        perf,
+        actuator_limit_v: a.actuator_limit,
+        version: a.version,
+        ..Default::default()
+    };
+    let d = design(&frd, &opts)?;
+    std::fs::write(&a.out, d.params.to_toml())
+        .map_err(|e| format!("cannot write {}: {e}", a.out.display()))?;
+    if let Some(p) = &a.plot {
+        plot(&d, p)?;
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report_json(&d))?);
+    } else {
+        print_report(&d);
+        eprintln!("wrote {}", a.out.display());
+        if let Some(p) = &a.plot {
+            eprintln!("wrote {}", p.display());
+        }
+    }
+    Ok(())
+}
+
+fn report_json(d: &DesignOutput) -> serde_json::Value {
+    let designs: Vec<_> = d
+        .targets
+        .iter()
+        .map(|t| {
+            let iso: serde_json::Map<String, serde_json::Value> =
+                t.isolation_db.iter().map(|(k, v)| (k.to_string(), json!(v))).collect();
+            let ratio: serde_json::Map<String, serde_json::Value> =
+                t.peak_ratio_db.iter().map(|(k, v)| (k.to_string(), json!(v))).collect();
+            json!({
+                "target": t.target,
+                "target_hz": t.target_hz,
+                "isolated": t.isolated,
+                "tu": t.tu,
+                "ty": t.ty,
+                "efficiency": t.efficiency,
+                "theta_rad": t.theta_rad,
+                "isolation_db": iso,
+                "peak_ratio_db": ratio,
+                "blended_dc_gain": t.blended_dc_gain,
+                "ppf": {
+                    "g": t.ppf.g, "zeta": t.ppf.zeta, "wf_hz": t.ppf.wf / (2.0 * PI), "kappa": t.kappa,
+                    "b": t.c_b, "a": t.c_a,
+                    "feedback_b": t.k_b,
+                    "labview_num": t.labview_num, "labview_den": t.labview_den,
+                },
+            })
+        })
+        .collect();
+    json!({
+        "modes_hz": d.modes_hz,
+        "static_loop_gain": d.static_loop_gain,
+        "designs": designs,
+        "predicted_peak_change_db": d.peak_changes,
+    })
+}
+
+fn print_report(d: &DesignOutput) {
+    let modes: Vec<String> = d.modes_hz.iter().map(|m| format!("{m:.2}")).collect();
+    println!("modes [Hz]: {}", modes.join(", "));
+    for t in &d.targets {
+        println!(
+            "\ntarget mode {} ({:.2} Hz), isolating {:?}",
+            t.target, t.target_hz, t.isolated
+        );
+        println!("  T_u = {:>8.4?}", t.tu);
+        println!("  T_y = {:>8.4?}", t.ty);
+        println!(
+            "  efficiency η = {:.4}   θ* = {:.4} rad   blended G_m(0) = {:.4e}",
+            t.efficiency, t.theta_rad, t.blended_dc_gain
+        );
+        for ((k, iso), (_, r)) in t.isolation_db.iter().zip(&t.peak_ratio_db) {
+            println!("  mode {k}: isolation {iso:>7.1} dB   (peak ratio {r:>5.1} dB)");
+        }
+        println!(
+            "  PPF: g = {:.4}, ζ_f = {:.4}, f_f = {:.2} Hz (κ = {:.3})",
+            t.ppf.g,
+            t.ppf.zeta,
+            t.ppf.wf / (2.0 * PI),
+            t.kappa
+        );
+        let e3 = |v: &[f64; 3]| format!("[{:.6e}, {:.6e}, {:.6e}]", v[0], v[1], v[2]);
+        let f3 = |v: &[f64; 3]| format!("[{:.8}, {:.8}, {:.8}]", v[0], v[1], v[2]);
+        println!("  C(z): b = {}  a = {}", e3(&t.c_b), f3(&t.c_a));
+        println!(
+            "  LabVIEW: num = {}  den = {}",
+            e3(&t.labview_num),
+            f3(&t.labview_den)
+        );
+    }
+    println!(
+        "\nstatic loop gain λ_max(G(0)K(0)) = {:.3} (< 1: stable at DC)",
+        d.static_loop_gain
+    );
+    if !d.peak_changes.is_empty() {
+        println!("predicted performance channel (disturbance → performance), peak per mode:");
+        for p in &d.peak_changes {
+            println!(
+                "  mode {} ({:>7.2} Hz): open {:>7.2} dB  closed {:>7.2} dB  change {:>+7.2} dB",
+                p.mode, p.freq_hz, p.open_db, p.closed_db, p.change_db
+            );
+        }
+    }
+}
+
+fn plot(d: &DesignOutput, path: &Path) -> Result<(), Box<dyn std::error::Error>> {
+    let colors = [
+        RGBColor(200, 30, 30),
+        RGBColor(30, 120, 30),
+        RGBColor(150, 60, 200),
+        RGBColor(230, 140, 0),
+    ];
+    let blended: Vec<_> = d
+        .targets
+        .iter()
+        .map(|t| {
+            blended_channel(
+                &d.g_yu,
+                &DVector::from_column_slice(&t.tu),
+                &DVector::from_column_slice(&t.ty),
+            )
+        })
+        .collect();
+    let mut first: Vec<Curve<'_>> = d
+        .targets
+        .iter()
+        .zip(&blended)
+        .zip(colors.iter().cycle())
+        .map(|((t, v), c)| Curve {
+            label: format!("blended channel, mode {}", t.target),
+            values: v,
+            color: *c,
+        })
+        .collect();
+    let mut panels = Vec::new();
+    if let Some(pred) = &d.prediction {
+        first.push(Curve {
+            label: "performance channel (open loop)".into(),
+            values: &pred.open,
+            color: RGBColor(30, 30, 200),
+        });
+        panels.push(("Blended channel vs performance channel".to_string(), first));
+        panels.push((
+            "Predicted performance channel".to_string(),
+            vec![
+                Curve {
+                    label: "open loop".into(),
+                    values: &pred.open,
+                    color: RGBColor(30, 30, 200),
+                },
+                Curve {
+                    label: "closed loop (predicted)".into(),
+                    values: &pred.closed,
+                    color: RGBColor(200, 30, 30),
+                },
+            ],
+        ));
+    } else {
+        panels.push(("Blended channel".to_string(), first));
+    }
+    bode_svg(path, d.g_yu.freqs_hz(), &panels)?;
+    Ok(())
+}
+
+/// PPF coefficients: C(s) = −g ω_f²/(s² + 2ζ_f ω_f s + ω_f²) by Tustin.
+#[derive(Debug, Args)]
+pub struct PpfArgs {
+    /// Gain g.
+    #[arg(long)]
+    g: f64,
+    /// Damping ratio ζ_f.
+    #[arg(long)]
+    zeta: f64,
+    /// Corner frequency f_f = ω_f/2π [Hz].
+    #[arg(long)]
+    wf_hz: f64,
+    /// Sample rate [Hz].
+    #[arg(long, default_value_t = 10_000.0)]
+    fs: f64,
+    /// Prewarp at ω_f.
+    #[arg(long)]
+    prewarp: bool,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run_ppf(a: PpfArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let p = Ppf {
+        g: a.g,
+        zeta: a.zeta,
+        wf: 2.0 * PI * a.wf_hz,
+    };
+    let (b, den) = p.c_of_z(a.fs, a.prewarp)?;
+    let (ln, ld) = labview_order(&b, &den);
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &json!({"b": b, "a": den, "labview_num": ln, "labview_den": ld})
+            )?
+        );
+    } else {
+        println!(
+            "C(s) = -{} * wf^2 / (s^2 + 2*{}*wf*s + wf^2), wf = 2π·{} Hz, Tustin at {} Hz{}",
+            a.g,
+            a.zeta,
+            a.wf_hz,
+            a.fs,
+            if a.prewarp { ", prewarped" } else { "" }
+        );
+        println!("b = [{:.10e}, {:.10e}, {:.10e}]", b[0], b[1], b[2]);
+        println!("a = [{:.10}, {:.10}, {:.10}]", den[0], den[1], den[2]);
+        println!(
+            "LabVIEW (reversed): num = [{:.10e}, {:.10e}, {:.10e}], den = [{:.10}, {:.10}, {:.10}]",
+            ln[0], ln[1], ln[2], ld[0], ld[1], ld[2]
+        );
+    }
+    Ok(())
+}

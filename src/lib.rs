@@ -12,6 +12,9 @@
 //! - [`frf`]: the FRD type, CSV and UFF-58 formats, excitation signals, H1 estimation and
 //!   resonance detection.
 //! - [`control`]: the parameter-set contract and the real-time building blocks (biquad).
+//! - [`rt`]: pinning, priority, memory locking, the sample clock, latency histograms.
+//! - [`ipc`]: iceoryx2 payload types and service names.
+//! - [`rig`]: the runtime configuration of a rig (`configs/sim.toml`).
 //! - [`design`] (above them): blend vectors, PPF, closed-loop prediction, plots.
 //!
 //! Numerics never import IPC; the real-time kernel never imports design code.
@@ -21,4 +24,7 @@
 pub mod control;
 pub mod design;
 pub mod frf;
+pub mod ipc;
 pub mod model;
+pub mod rig;
+pub mod rt;

@@ -3,6 +3,7 @@
 mod beam;
 mod design;
 mod frd;
+mod runtime;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -27,6 +28,23 @@ enum Command {
     Design(design::DesignArgs),
     /// PPF coefficients of C(s) = −g ω_f²/(s² + 2ζ_f ω_f s + ω_f²) by Tustin.
     Ppf(design::PpfArgs),
+    /// Start io and loop as separate processes on a rig; Ctrl-C stops them cleanly.
+    Up(runtime::UpArgs),
+    /// Live status of a running rig (per process: cycles, misses, versions, latency).
+    Status {
+        /// Rig name.
+        #[arg(long, default_value = "sim")]
+        rig: String,
+        /// JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Parameter sets.
+    #[command(subcommand)]
+    Params(runtime::ParamsCmd),
+    /// Latency reports.
+    #[command(subcommand)]
+    Latency(runtime::LatencyCmd),
 }
 
 /// Where to read the rig from (the built-in thesis rig when absent).
@@ -50,5 +68,9 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Frd(c) => frd::run(c),
         Command::Design(a) => design::run_design(a),
         Command::Ppf(a) => design::run_ppf(a),
+        Command::Up(a) => runtime::run_up(a),
+        Command::Status { rig, json } => runtime::run_status(&rig, json),
+        Command::Params(c) => runtime::run_params(c),
+        Command::Latency(c) => runtime::run_latency(c),
     }
 }

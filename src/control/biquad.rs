@@ -17,6 +17,13 @@ pub struct Biquad {
 }
 
 impl Biquad {
+    /// The zero filter (b = 0, a = [1, 0, 0]).
+    pub const ZERO: Biquad = Biquad {
+        b: [0.0; 3],
+        a: [1.0, 0.0, 0.0],
+        s: [0.0; 2],
+    };
+
     /// A section from coefficients normalised so a₀ = 1 (a₀ is not checked here; see
     /// [`Biquad::is_stable`] and [`crate::control::ParamSet::validate`]).
     pub fn new(b: [f64; 3], a: [f64; 3]) -> Self {

@@ -2,7 +2,9 @@
 //! real-time building blocks ([`biquad`]). Nothing here imports design code.
 
 pub mod biquad;
+pub mod kernel;
 pub mod params;
 
 pub use biquad::Biquad;
+pub use kernel::{Kernel, Prepared};
 pub use params::{ModalChannel, ParamError, ParamLimits, ParamSet};

@@ -190,13 +190,13 @@ impl ParamSet {
         if self.format != PARAMS_FORMAT {
             return Err(ParamError::Format(self.format));
         }
-        if let Some(active) = active {
-            if self.version <= active {
-                return Err(ParamError::Version {
-                    got: self.version,
-                    active,
-                });
-            }
+        if let Some(active) = active
+            && self.version <= active
+        {
+            return Err(ParamError::Version {
+                got: self.version,
+                active,
+            });
         }
         if !self.rate_hz.is_finite() {
             return Err(ParamError::NonFinite("rate_hz".into()));

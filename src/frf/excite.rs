@@ -139,7 +139,7 @@ pub fn band_limited_random(
             *c = num_complex::Complex64::new(0.0, 0.0);
         }
     }
-    if n % 2 == 0 {
+    if n.is_multiple_of(2) {
         spec[n / 2].im = 0.0;
     }
     let mut y = vec![0.0; n];

@@ -84,7 +84,7 @@ pub fn assemble(mesh: &Mesh, point_masses: &[(usize, f64)]) -> Assembled {
         // local DOF a maps to global dof of node e (a < 2) or node e+1 (a >= 2)
         let map = |a: usize| -> Option<usize> {
             let node = e + a / 2;
-            if a % 2 == 0 {
+            if a.is_multiple_of(2) {
                 w_dof(node)
             } else {
                 theta_dof(node)

@@ -1,0 +1,436 @@
+//! Shared-memory payloads. All `#[repr(C)]`, fixed capacity, `ZeroCopySend`, with an explicit
+//! type name (which carries the layout version), a sequence number and CLOCK_MONOTONIC
+//! timestamps, so a reader always knows what it holds and what it missed.
+
+pub use crate::control::kernel::{MAX_CHANNELS, MAX_MODAL};
+use crate::control::params::{ModalChannel, PARAMS_FORMAT, ParamSet};
+use crate::rt::latency::Summary;
+use iceoryx2::prelude::*;
+/// Layout version written into every payload.
+pub const LAYOUT_VERSION: u32 = 1;
+
+/// One sample of the rig, published by io at every tick.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("modalrt::Sample_v1")]
+#[repr(C)]
+pub struct Sample {
+    /// [`LAYOUT_VERSION`].
+    pub layout: u32,
+    /// Valid entries of `sensors`.
+    pub n_sensors: u32,
+    /// Valid entries of `actuators`.
+    pub n_actuators: u32,
+    /// Bit 0: watchdog active (outputs ramped to zero). Bit 1: the applied command was a miss
+    /// (held or zeroed). Bit 2: lockstep.
+    pub flags: u32,
+    /// Sample index k, from 0, without gaps.
+    pub seq: u64,
+    /// CLOCK_MONOTONIC [ns] at the tick that sampled it.
+    pub t_sample_ns: u64,
+    /// CLOCK_MONOTONIC [ns] just before publishing.
+    pub t_pub_ns: u64,
+    /// Piezo sensor voltages.
+    pub sensors: [f64; MAX_CHANNELS],
+    /// Accelerometer (performance channel).
+    pub acc: f64,
+    /// Stack drive applied during this sample (disturbance).
+    pub stack: f64,
+    /// Actuator values applied during this sample.
+    pub actuators: [f64; MAX_CHANNELS],
+    /// Parameter version of the command applied (0: none).
+    pub applied_param_version: u64,
+}
+
+impl Sample {
+    /// Flag: watchdog active.
+    pub const WATCHDOG: u32 = 1;
+    /// Flag: the command for the previous sample missed its deadline.
+    pub const MISS: u32 = 2;
+    /// Flag: lockstep clock.
+    pub const LOCKSTEP: u32 = 4;
+
+    /// An all-zero sample of the current layout.
+    pub fn zeroed() -> Self {
+        Sample {
+            layout: LAYOUT_VERSION,
+            n_sensors: 0,
+            n_actuators: 0,
+            flags: 0,
+            seq: 0,
+            t_sample_ns: 0,
+            t_pub_ns: 0,
+            sensors: [0.0; MAX_CHANNELS],
+            acc: 0.0,
+            stack: 0.0,
+            actuators: [0.0; MAX_CHANNELS],
+            applied_param_version: 0,
+        }
+    }
+}
+
+/// The loop's answer to one sample.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("modalrt::Command_v1")]
+#[repr(C)]
+pub struct Command {
+    /// [`LAYOUT_VERSION`].
+    pub layout: u32,
+    /// Valid entries of `actuators`.
+    pub n_actuators: u32,
+    /// Valid entries of `modal_y` / `modal_u`.
+    pub n_modal: u32,
+    /// Reserved.
+    pub flags: u32,
+    /// The sample seq this command answers.
+    pub seq: u64,
+    /// CLOCK_MONOTONIC [ns] when the loop received the sample.
+    pub t_rx_ns: u64,
+    /// CLOCK_MONOTONIC [ns] just before publishing.
+    pub t_tx_ns: u64,
+    /// Actuator commands [V], saturated.
+    pub actuators: [f64; MAX_CHANNELS],
+    /// Modal sensor signals y_i = T_y,iᵀ y.
+    pub modal_y: [f64; MAX_MODAL],
+    /// Modal controller outputs u_i.
+    pub modal_u: [f64; MAX_MODAL],
+    /// Active parameter-set version (0: open loop, no set).
+    pub param_version: u64,
+}
+
+impl Command {
+    /// An all-zero command of the current layout.
+    pub fn zeroed() -> Self {
+        Command {
+            layout: LAYOUT_VERSION,
+            n_actuators: 0,
+            n_modal: 0,
+            flags: 0,
+            seq: 0,
+            t_rx_ns: 0,
+            t_tx_ns: 0,
+            actuators: [0.0; MAX_CHANNELS],
+            modal_y: [0.0; MAX_MODAL],
+            modal_u: [0.0; MAX_MODAL],
+            param_version: 0,
+        }
+    }
+}
+
+/// One modal channel of a [`ParamsMsg`].
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("modalrt::ParamsChannel_v2")]
+#[repr(C)]
+pub struct ParamsChannel {
+    /// Name, UTF-8, zero padded.
+    pub name: [u8; 32],
+    /// Entries of `tu` in use.
+    pub tu_len: u32,
+    /// Entries of `ty` in use.
+    pub ty_len: u32,
+    /// Target resonance [Hz].
+    pub target_hz: f64,
+    /// T_u.
+    pub tu: [f64; MAX_CHANNELS],
+    /// T_y.
+    pub ty: [f64; MAX_CHANNELS],
+    /// Biquad numerator.
+    pub b: [f64; 3],
+    /// Biquad denominator.
+    pub a: [f64; 3],
+}
+
+/// A parameter set on the wire (`…/params`, history 1).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("modalrt::Params_v2")]
+#[repr(C)]
+pub struct ParamsMsg {
+    /// [`LAYOUT_VERSION`].
+    pub layout: u32,
+    /// Parameter-set file format ([`PARAMS_FORMAT`]).
+    pub format: u32,
+    /// Actuators addressed.
+    pub n_actuators: u32,
+    /// Sensors read.
+    pub n_sensors: u32,
+    /// Modal channels used.
+    pub n_channels: u32,
+    /// Reserved.
+    pub reserved: u32,
+    /// Parameter-set version.
+    pub version: u64,
+    /// Activate at the cycle answering this sample seq (0: as soon as validated).
+    pub activate_at_seq: u64,
+    /// Publisher's CLOCK_MONOTONIC [ns].
+    pub t_pub_ns: u64,
+    /// Loop rate the filters were designed for.
+    pub rate_hz: f64,
+    /// Per-actuator saturation [V].
+    pub actuator_limit_v: f64,
+    /// Modal channels.
+    pub channels: [ParamsChannel; MAX_MODAL],
+}
+
+/// Why a parameter set does not fit the wire format.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ParamsMsgError {
+    /// More channels or entries than the fixed capacity.
+    #[error("parameter set exceeds the wire capacity: {0}")]
+    Capacity(String),
+}
+
+fn name_bytes(s: &str) -> [u8; 32] {
+    let mut b = [0u8; 32];
+    let mut n = 0;
+    for ch in s.chars() {
+        let mut buf = [0u8; 4];
+        let e = ch.encode_utf8(&mut buf).as_bytes();
+        if n + e.len() > 32 {
+            break;
+        }
+        b[n..n + e.len()].copy_from_slice(e);
+        n += e.len();
+    }
+    b
+}
+
+fn name_str(b: &[u8; 32]) -> String {
+    let end = b.iter().position(|c| *c == 0).unwrap_or(32);
+    String::from_utf8_lossy(&b[..end]).into_owned()
+}
+
+impl ParamsMsg {
+    /// Packs a parameter set (dimension problems beyond the capacity are refused here; all
+    /// other checks are the loop's).
+    pub fn from_params(p: &ParamSet, activate_at_seq: u64) -> Result<Self, ParamsMsgError> {
+        if p.channels.len() > MAX_MODAL {
+            return Err(ParamsMsgError::Capacity(format!(
+                "{} channels > {MAX_MODAL}",
+                p.channels.len()
+            )));
+        }
+        if p.n_actuators > MAX_CHANNELS || p.n_sensors > MAX_CHANNELS {
+            return Err(ParamsMsgError::Capacity(format!(
+                "more than {MAX_CHANNELS} actuators or sensors"
+            )));
+        }
+        let empty = ParamsChannel {
+            name: [0; 32],
+            tu_len: 0,
+            ty_len: 0,
+            target_hz: 0.0,
+            tu: [0.0; MAX_CHANNELS],
+            ty: [0.0; MAX_CHANNELS],
+            b: [0.0; 3],
+            a: [0.0; 3],
+        };
+        let mut channels = [empty; MAX_MODAL];
+        for (slot, c) in channels.iter_mut().zip(&p.channels) {
+            if c.tu.len() > MAX_CHANNELS || c.ty.len() > MAX_CHANNELS {
+                return Err(ParamsMsgError::Capacity(format!(
+                    "channel '{}' vectors too long",
+                    c.name
+                )));
+            }
+            slot.name = name_bytes(&c.name);
+            slot.tu_len = c.tu.len() as u32;
+            slot.ty_len = c.ty.len() as u32;
+            slot.target_hz = c.target_hz;
+            slot.tu[..c.tu.len()].copy_from_slice(&c.tu);
+            slot.ty[..c.ty.len()].copy_from_slice(&c.ty);
+            slot.b = c.b;
+            slot.a = c.a;
+        }
+        Ok(ParamsMsg {
+            layout: LAYOUT_VERSION,
+            format: p.format,
+            n_actuators: p.n_actuators as u32,
+            n_sensors: p.n_sensors as u32,
+            n_channels: p.channels.len() as u32,
+            reserved: 0,
+            version: p.version,
+            activate_at_seq,
+            t_pub_ns: 0,
+            rate_hz: p.rate_hz,
+            actuator_limit_v: p.actuator_limit_v,
+            channels,
+        })
+    }
+
+    /// Unpacks into a parameter set, vectors at their sent lengths (so a wrong dimension is
+    /// seen by the loop's validation).
+    pub fn to_params(&self) -> ParamSet {
+        ParamSet {
+            format: if self.layout == LAYOUT_VERSION {
+                self.format
+            } else {
+                0
+            },
+            version: self.version,
+            rate_hz: self.rate_hz,
+            n_actuators: self.n_actuators as usize,
+            n_sensors: self.n_sensors as usize,
+            actuators: Vec::new(),
+            sensors: Vec::new(),
+            actuator_limit_v: self.actuator_limit_v,
+            channels: self.channels[..(self.n_channels as usize).min(MAX_MODAL)]
+                .iter()
+                .map(|c| ModalChannel {
+                    name: name_str(&c.name),
+                    target_hz: c.target_hz,
+                    tu: c.tu[..(c.tu_len as usize).min(MAX_CHANNELS)].to_vec(),
+                    ty: c.ty[..(c.ty_len as usize).min(MAX_CHANNELS)].to_vec(),
+                    b: c.b,
+                    a: c.a,
+                })
+                .collect(),
+            report: None,
+        }
+    }
+}
+
+const _: () = assert!(PARAMS_FORMAT == 1);
+
+/// Per-stage latency percentiles [ns].
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("modalrt::StageStats_v1")]
+#[repr(C)]
+pub struct StageStats {
+    /// Samples recorded.
+    pub count: u64,
+    /// Median.
+    pub p50_ns: u64,
+    /// 99th percentile.
+    pub p99_ns: u64,
+    /// 99.9th percentile.
+    pub p999_ns: u64,
+    /// Maximum.
+    pub max_ns: u64,
+}
+
+impl From<&Summary> for StageStats {
+    fn from(s: &Summary) -> Self {
+        StageStats {
+            count: s.count,
+            p50_ns: s.p50_ns,
+            p99_ns: s.p99_ns,
+            p999_ns: s.p999_ns,
+            max_ns: s.max_ns,
+        }
+    }
+}
+
+/// Stages a status carries (io: tick jitter, end-to-end, command transport; loop: sample
+/// transport, compute).
+pub const MAX_STAGES: usize = 4;
+
+/// Health of one process, published at ~10 Hz on `…/status` (non-RT consumers).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("modalrt::Status_v1")]
+#[repr(C)]
+pub struct Status {
+    /// [`LAYOUT_VERSION`].
+    pub layout: u32,
+    /// 1 = io, 2 = loop, 3 = logger, 4 = designer.
+    pub source: u32,
+    /// Bit 0: watchdog active. Bit 1: lockstep. Bit 2: running.
+    pub flags: u32,
+    /// Stages filled.
+    pub n_stages: u32,
+    /// Status message counter.
+    pub seq: u64,
+    /// CLOCK_MONOTONIC [ns].
+    pub t_ns: u64,
+    /// Cycles run (io: samples published; loop: commands published).
+    pub cycles: u64,
+    /// Deadline misses (io: commands late or absent).
+    pub misses: u64,
+    /// Last sample seq handled.
+    pub last_seq: u64,
+    /// Active parameter-set version.
+    pub active_version: u64,
+    /// Highest parameter-set version seen (accepted or not).
+    pub last_seen_version: u64,
+    /// Version of the last rejected set (0: none).
+    pub rejected_version: u64,
+    /// Samples missed by the reader (gaps in seq).
+    pub gaps: u64,
+    /// Stage names, comma separated, UTF-8, zero padded.
+    pub stage_names: [u8; 64],
+    /// Stage percentiles.
+    pub stages: [StageStats; MAX_STAGES],
+    /// Last rejection reason (or event), UTF-8, zero padded.
+    pub message: [u8; 160],
+}
+
+impl Status {
+    /// Source id of io.
+    pub const IO: u32 = 1;
+    /// Source id of the loop.
+    pub const LOOP: u32 = 2;
+    /// Flag: watchdog active.
+    pub const WATCHDOG: u32 = 1;
+    /// Flag: lockstep.
+    pub const LOCKSTEP: u32 = 2;
+
+    /// An empty status from `source`.
+    pub fn new(source: u32) -> Self {
+        Status {
+            layout: LAYOUT_VERSION,
+            source,
+            flags: 0,
+            n_stages: 0,
+            seq: 0,
+            t_ns: 0,
+            cycles: 0,
+            misses: 0,
+            last_seq: 0,
+            active_version: 0,
+            last_seen_version: 0,
+            rejected_version: 0,
+            gaps: 0,
+            stage_names: [0; 64],
+            stages: [StageStats::default(); MAX_STAGES],
+            message: [0; 160],
+        }
+    }
+
+    /// Sets the message text (cut at a character boundary to fit).
+    pub fn set_message(&mut self, s: &str) {
+        self.message = [0; 160];
+        let mut n = 0;
+        for ch in s.chars() {
+            let l = ch.len_utf8();
+            if n + l > 160 {
+                break;
+            }
+            ch.encode_utf8(&mut self.message[n..n + l]);
+            n += l;
+        }
+    }
+
+    /// The message text.
+    pub fn message(&self) -> String {
+        let end = self.message.iter().position(|c| *c == 0).unwrap_or(160);
+        String::from_utf8_lossy(&self.message[..end]).into_owned()
+    }
+
+    /// Sets the stage names.
+    pub fn set_stage_names(&mut self, names: &[&str]) {
+        let joined = names.join(",");
+        let b = joined.as_bytes();
+        let n = b.len().min(64);
+        self.stage_names = [0; 64];
+        self.stage_names[..n].copy_from_slice(&b[..n]);
+        self.n_stages = names.len().min(MAX_STAGES) as u32;
+    }
+
+    /// The stage names.
+    pub fn stage_names(&self) -> Vec<String> {
+        let end = self.stage_names.iter().position(|c| *c == 0).unwrap_or(64);
+        String::from_utf8_lossy(&self.stage_names[..end])
+            .split(',')
+            .filter(|s| !s.is_empty())
+            .map(str::to_string)
+            .collect()
+    }
+}

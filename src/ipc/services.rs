@@ -1,0 +1,189 @@
+//! Service names and the port settings every modalrt process agrees on.
+//!
+//! Every service lives under a rig name, `modalrt/<rig>/samples|commands|params|status`, so
+//! parallel tests and several rigs on one host never collide. Parameter sets use
+//! publish-subscribe with history 1 (not the Blackboard, whose writer cannot be re-created after
+//! a SIGKILL: upstream issue #2008); a publisher calls `update_connections()` so that a late
+//! subscriber still gets the last set.
+
+use super::payload::{Command, ParamsMsg, Sample, Status};
+use iceoryx2::node::NodeListFailure;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::PortFactory as _;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+
+/// The four services of a rig.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ServiceKind {
+    /// io → loop, logger: every sample.
+    Samples,
+    /// loop → io, logger: every command.
+    Commands,
+    /// designer/CLI → loop: parameter sets (history 1).
+    Params,
+    /// every process → tools: health at ~10 Hz.
+    Status,
+}
+
+impl ServiceKind {
+    fn suffix(self) -> &'static str {
+        match self {
+            ServiceKind::Samples => "samples",
+            ServiceKind::Commands => "commands",
+            ServiceKind::Params => "params",
+            ServiceKind::Status => "status",
+        }
+    }
+}
+
+/// `modalrt/<rig>/<kind>`.
+pub fn service_name(rig: &str, kind: ServiceKind) -> String {
+    format!("modalrt/{rig}/{}", kind.suffix())
+}
+
+/// Subscriber buffer of the sample and command services: ≥ 1 s of lag at 10 kHz.
+pub const STREAM_BUFFER: usize = 16_384;
+
+/// Why an IPC endpoint could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    /// A name is not valid for iceoryx2.
+    #[error("invalid name '{0}' for iceoryx2")]
+    Name(String),
+    /// iceoryx2 refused.
+    #[error("iceoryx2: {what} failed for '{name}': {message}")]
+    Iceoryx {
+        /// What was being done.
+        what: &'static str,
+        /// Service or node name.
+        name: String,
+        /// iceoryx2's error.
+        message: String,
+    },
+}
+
+fn ice<E: std::fmt::Debug>(what: &'static str, name: &str) -> impl FnOnce(E) -> IpcError {
+    let name = name.to_string();
+    move |e| IpcError::Iceoryx {
+        what,
+        name,
+        message: format!("{e:?}"),
+    }
+}
+
+/// A process's node and the rig's services.
+#[derive(Debug)]
+pub struct Endpoints {
+    /// The iceoryx2 node (signal handling disabled: modalrt handles SIGINT/SIGTERM itself).
+    pub node: Node<ipc::Service>,
+    rig: String,
+}
+
+type Factory<T> = PortFactory<ipc::Service, T, ()>;
+
+impl Endpoints {
+    /// Creates a node called `node_name` for rig `rig`.
+    pub fn new(rig: &str, node_name: &str) -> Result<Self, IpcError> {
+        // iceoryx2 warns on stderr that no config file exists; modalrt uses its defaults
+        set_log_level_from_env_or(LogLevel::Error);
+        let nn = NodeName::new(node_name).map_err(|_| IpcError::Name(node_name.to_string()))?;
+        let node = NodeBuilder::new()
+            .name(&nn)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(ice("node creation", node_name))?;
+        Ok(Endpoints {
+            node,
+            rig: rig.to_string(),
+        })
+    }
+
+    /// The rig name.
+    pub fn rig(&self) -> &str {
+        &self.rig
+    }
+
+    fn open<T: std::fmt::Debug + ZeroCopySend + 'static>(
+        &self,
+        kind: ServiceKind,
+        history: usize,
+        buffer: usize,
+        publishers: usize,
+        subscribers: usize,
+    ) -> Result<Factory<T>, IpcError> {
+        let name = service_name(&self.rig, kind);
+        let sn: ServiceName = name
+            .as_str()
+            .try_into()
+            .map_err(|_| IpcError::Name(name.clone()))?;
+        self.node
+            .service_builder(&sn)
+            .publish_subscribe::<T>()
+            .history_size(history)
+            .subscriber_max_buffer_size(buffer)
+            .max_publishers(publishers)
+            .max_subscribers(subscribers)
+            .max_nodes(16)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(ice("open_or_create", &name))
+    }
+
+    /// `…/samples`.
+    pub fn samples(&self) -> Result<Factory<Sample>, IpcError> {
+        self.open(ServiceKind::Samples, 1, STREAM_BUFFER, 2, 4)
+    }
+
+    /// `…/commands`.
+    pub fn commands(&self) -> Result<Factory<Command>, IpcError> {
+        self.open(ServiceKind::Commands, 1, STREAM_BUFFER, 2, 4)
+    }
+
+    /// `…/params`.
+    pub fn params(&self) -> Result<Factory<ParamsMsg>, IpcError> {
+        self.open(ServiceKind::Params, 1, 4, 4, 4)
+    }
+
+    /// `…/status`.
+    pub fn status(&self) -> Result<Factory<Status>, IpcError> {
+        self.open(ServiceKind::Status, 4, 64, 8, 8)
+    }
+
+    /// A publisher on a factory.
+    pub fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
+        f: &Factory<T>,
+    ) -> Result<Publisher<ipc::Service, T, ()>, IpcError> {
+        f.publisher_builder()
+            .create()
+            .map_err(ice("publisher creation", f.name().as_str()))
+    }
+
+    /// A subscriber with `buffer` slots on a factory.
+    pub fn subscriber<T: std::fmt::Debug + ZeroCopySend + 'static>(
+        f: &Factory<T>,
+        buffer: usize,
+    ) -> Result<Subscriber<ipc::Service, T, ()>, IpcError> {
+        f.subscriber_builder()
+            .buffer_size(buffer)
+            .create()
+            .map_err(ice("subscriber creation", f.name().as_str()))
+    }
+}
+
+/// Removes the stale resources of every dead iceoryx2 node on this host (a SIGKILLed process
+/// leaves them behind). Returns (removed, failed).
+pub fn cleanup_dead_nodes() -> Result<(usize, usize), NodeListFailure> {
+    let (mut ok, mut failed) = (0, 0);
+    Node::<ipc::Service>::list(Config::global_config(), |state| {
+        if let NodeState::Dead(view) = state {
+            match view.try_remove_stale_resources() {
+                Ok(()) => ok += 1,
+                Err(_) => failed += 1,
+            }
+        }
+        CallbackProgression::Continue
+    })?;
+    Ok((ok, failed))
+}

@@ -1,0 +1,213 @@
+//! The runtime configuration of a rig (`configs/sim.toml`): its name (which scopes every IPC
+//! service), the beam model, the sample clock, and the settings of each process.
+
+use crate::control::params::ParamLimits;
+use crate::model::config::{BeamConfig, ConfigError};
+use crate::rt::{RtSettings, WaitStrategy};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Disturbance driven into the stack by the simulated backend (seeded where random).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case", tag = "kind", deny_unknown_fields)]
+pub enum Disturbance {
+    /// No drive.
+    #[default]
+    None,
+    /// Band-limited Gaussian noise.
+    Random {
+        /// RMS [V].
+        rms: f64,
+        /// Band [Hz].
+        f_min: f64,
+        /// Band [Hz].
+        f_max: f64,
+        /// Seed.
+        seed: u64,
+    },
+    /// Repeated logarithmic sweep.
+    Sweep {
+        /// Start [Hz].
+        f_start: f64,
+        /// Stop [Hz].
+        f_stop: f64,
+        /// Sweep length [s].
+        duration_s: f64,
+        /// Peak amplitude [V].
+        amplitude: f64,
+    },
+    /// Rectangular pulses: `width` samples of `amplitude` every `period_s`.
+    Impulse {
+        /// Amplitude [V].
+        amplitude: f64,
+        /// Pulse period [s].
+        period_s: f64,
+        /// Pulse width [samples].
+        width: u32,
+    },
+}
+
+/// What io does when the command answering the previous sample has not arrived.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum MissPolicy {
+    /// Hold the previous output.
+    #[default]
+    Hold,
+    /// Output zero.
+    Zero,
+}
+
+/// The io process.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IoConfig {
+    /// `sim` (the simulated beam); `crio` comes with the cRIO link.
+    pub backend: String,
+    /// RT settings of the clock thread.
+    pub rt: RtSettings,
+    /// How the sample clock waits.
+    pub wait: WaitStrategy,
+    /// Output on a missed command.
+    pub miss_policy: MissPolicy,
+    /// Consecutive misses after which the watchdog ramps the actuators to zero.
+    pub watchdog_misses: u32,
+    /// Length of that ramp [samples].
+    pub watchdog_ramp_samples: u32,
+    /// Lockstep: how long to wait for a command before counting a miss [ms].
+    pub lockstep_timeout_ms: u64,
+    /// Stack disturbance.
+    pub disturbance: Disturbance,
+}
+
+impl Default for IoConfig {
+    fn default() -> Self {
+        IoConfig {
+            backend: "sim".into(),
+            rt: RtSettings::default(),
+            wait: WaitStrategy::Spin,
+            miss_policy: MissPolicy::Hold,
+            watchdog_misses: 20,
+            watchdog_ramp_samples: 50,
+            lockstep_timeout_ms: 20,
+            disturbance: Disturbance::None,
+        }
+    }
+}
+
+/// The loop process.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LoopConfig {
+    /// RT settings of the cycle thread.
+    pub rt: RtSettings,
+    /// Limits a parameter set must respect.
+    pub limits: ParamLimits,
+    /// Enable ramp [ms].
+    pub enable_ramp_ms: f64,
+}
+
+impl Default for LoopConfig {
+    fn default() -> Self {
+        LoopConfig {
+            rt: RtSettings::default(),
+            limits: ParamLimits::default(),
+            enable_ramp_ms: 10.0,
+        }
+    }
+}
+
+/// A rig's runtime configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RigConfig {
+    /// Rig name: services are `modalrt/<rig>/…`.
+    pub rig: String,
+    /// Beam model file, relative to this file; absent: the built-in thesis rig.
+    #[serde(default)]
+    pub beam: Option<PathBuf>,
+    /// Sample rate [Hz] (overrides the beam file's `sim.rate_hz`).
+    pub rate_hz: f64,
+    /// Status publication rate [Hz].
+    #[serde(default = "default_status_hz")]
+    pub status_hz: f64,
+    /// io.
+    #[serde(default)]
+    pub io: IoConfig,
+    /// loop.
+    #[serde(default, rename = "loop")]
+    pub control: LoopConfig,
+}
+
+fn default_status_hz() -> f64 {
+    10.0
+}
+
+impl RigConfig {
+    /// Reads and checks a rig file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let name = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: name.clone(),
+            source,
+        })?;
+        let mut c: RigConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+            path: name.clone(),
+            message: e.to_string(),
+        })?;
+        if let Some(b) = &c.beam
+            && b.is_relative()
+        {
+            c.beam = Some(path.parent().unwrap_or(Path::new(".")).join(b));
+        }
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// Checks the values.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        if self.rig.is_empty()
+            || !self
+                .rig
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        {
+            return bad(format!(
+                "rig name '{}' must be non-empty [A-Za-z0-9_-]",
+                self.rig
+            ));
+        }
+        if !(self.rate_hz > 0.0 && self.rate_hz <= 100_000.0) {
+            return bad(format!("rate_hz {} must be in (0, 100000]", self.rate_hz));
+        }
+        if !(self.status_hz > 0.0 && self.status_hz <= 1000.0) {
+            return bad("status_hz must be in (0, 1000]".into());
+        }
+        if self.io.backend != "sim" {
+            return bad(format!(
+                "io.backend '{}' is not available (sim)",
+                self.io.backend
+            ));
+        }
+        if self.io.watchdog_misses == 0 {
+            return bad("io.watchdog_misses must be ≥ 1".into());
+        }
+        Ok(())
+    }
+
+    /// The beam model with `sim.rate_hz` set to the rig rate.
+    pub fn beam_config(&self) -> Result<BeamConfig, ConfigError> {
+        let mut b = BeamConfig::load(self.beam.as_deref())?;
+        b.sim.rate_hz = self.rate_hz;
+        b.validate()?;
+        Ok(b)
+    }
+
+    /// A copy under another rig name (tests run rigs in parallel).
+    pub fn with_rig(&self, rig: &str) -> Self {
+        let mut c = self.clone();
+        c.rig = rig.to_string();
+        c
+    }
+}

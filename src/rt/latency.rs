@@ -1,0 +1,267 @@
+//! Latency histograms (HdrHistogram, ns) per stage, their percentiles, and the files written on
+//! exit: one HdrHistogram percentile-distribution text file (`.hgrm`) per stage and a JSON
+//! summary.
+
+use hdrhistogram::Histogram;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// One stage's histogram. `record` never allocates (values are clamped into [1 ns, 10 s]).
+#[derive(Debug, Clone)]
+pub struct Stage {
+    /// Stage name, e.g. `e2e`.
+    pub name: String,
+    hist: Histogram<u64>,
+    over: u64,
+}
+
+/// Summary of one stage [ns].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Values recorded.
+    pub count: u64,
+    /// Minimum.
+    pub min_ns: u64,
+    /// Median.
+    pub p50_ns: u64,
+    /// 90th percentile.
+    pub p90_ns: u64,
+    /// 99th percentile.
+    pub p99_ns: u64,
+    /// 99.9th percentile.
+    pub p999_ns: u64,
+    /// 99.99th percentile.
+    pub p9999_ns: u64,
+    /// Maximum.
+    pub max_ns: u64,
+    /// Mean.
+    pub mean_ns: f64,
+    /// Values above a stage's deadline, if it has one.
+    pub over_deadline: u64,
+}
+
+const HIGHEST: u64 = 10_000_000_000;
+
+impl Stage {
+    /// An empty stage with 3 significant digits over 1 ns … 10 s.
+    pub fn new(name: &str) -> Self {
+        Stage {
+            name: name.to_string(),
+            hist: Histogram::new_with_bounds(1, HIGHEST, 3).expect("valid histogram bounds"),
+            over: 0,
+        }
+    }
+
+    /// Records one value [ns].
+    #[inline]
+    pub fn record(&mut self, ns: u64) {
+        self.hist.saturating_record(ns.clamp(1, HIGHEST));
+    }
+
+    /// Records one value and counts it if above `deadline_ns`.
+    #[inline]
+    pub fn record_with_deadline(&mut self, ns: u64, deadline_ns: u64) {
+        self.record(ns);
+        if ns > deadline_ns {
+            self.over += 1;
+        }
+    }
+
+    /// Number of values.
+    pub fn count(&self) -> u64 {
+        self.hist.len()
+    }
+
+    /// The summary.
+    pub fn summary(&self) -> Summary {
+        let h = &self.hist;
+        let q = |x: f64| {
+            if h.is_empty() {
+                0
+            } else {
+                h.value_at_quantile(x)
+            }
+        };
+        Summary {
+            count: h.len(),
+            min_ns: if h.is_empty() { 0 } else { h.min() },
+            p50_ns: q(0.5),
+            p90_ns: q(0.9),
+            p99_ns: q(0.99),
+            p999_ns: q(0.999),
+            p9999_ns: q(0.9999),
+            max_ns: if h.is_empty() { 0 } else { h.max() },
+            mean_ns: if h.is_empty() { 0.0 } else { h.mean() },
+            over_deadline: self.over,
+        }
+    }
+
+    /// HdrHistogram percentile-distribution text (the `.hgrm` format), values in µs.
+    pub fn hgrm(&self) -> String {
+        let h = &self.hist;
+        let mut s = String::from("       Value     Percentile TotalCount 1/(1-Percentile)\n\n");
+        if !h.is_empty() {
+            let mut total = 0u64;
+            for v in h.iter_quantiles(5) {
+                total += v.count_since_last_iteration();
+                let p = v.quantile_iterated_to();
+                let inv = if p < 1.0 {
+                    format!("{:14.2}", 1.0 / (1.0 - p))
+                } else {
+                    String::new()
+                };
+                s.push_str(&format!(
+                    "{:12.3} {:14.12} {:10} {}\n",
+                    v.value_iterated_to() as f64 / 1000.0,
+                    p,
+                    total,
+                    inv
+                ));
+            }
+        }
+        let sm = self.summary();
+        s.push_str(&format!(
+            "#[Mean    = {:12.3}, StdDeviation   = {:12.3}]\n#[Max     = {:12.3}, Total count    = {:12}]\n#[Buckets = {:12}, SubBuckets     = {:12}]\n",
+            sm.mean_ns / 1000.0,
+            if h.is_empty() { 0.0 } else { h.stdev() / 1000.0 },
+            sm.max_ns as f64 / 1000.0,
+            sm.count,
+            h.buckets(),
+            h.distinct_values()
+        ));
+        s
+    }
+
+    /// Merges another stage's values into this one.
+    pub fn merge(&mut self, other: &Stage) {
+        let _ = self.hist.add(&other.hist);
+        self.over += other.over;
+    }
+}
+
+/// The stages of one process.
+#[derive(Debug, Clone)]
+pub struct StageSet {
+    /// Process name (`io`, `loop`, …).
+    pub process: String,
+    /// Its stages.
+    pub stages: Vec<Stage>,
+    /// Deadline misses counted by the process.
+    pub misses: u64,
+    /// Cycles run.
+    pub cycles: u64,
+}
+
+/// The JSON summary written on exit.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunSummary {
+    /// Process name.
+    pub process: String,
+    /// Cycles run.
+    pub cycles: u64,
+    /// Deadline misses.
+    pub misses: u64,
+    /// Per stage.
+    pub stages: Vec<(String, Summary)>,
+}
+
+impl StageSet {
+    /// A set of named, empty stages.
+    pub fn new(process: &str, names: &[&str]) -> Self {
+        StageSet {
+            process: process.to_string(),
+            stages: names.iter().map(|n| Stage::new(n)).collect(),
+            misses: 0,
+            cycles: 0,
+        }
+    }
+
+    /// The JSON summary.
+    pub fn summary(&self) -> RunSummary {
+        RunSummary {
+            process: self.process.clone(),
+            cycles: self.cycles,
+            misses: self.misses,
+            stages: self
+                .stages
+                .iter()
+                .map(|s| (s.name.clone(), s.summary()))
+                .collect(),
+        }
+    }
+
+    /// Writes `<process>_<stage>.hgrm` per stage and `<process>_summary.json` into `dir`.
+    pub fn write(&self, dir: &Path) -> std::io::Result<()> {
+        std::fs::create_dir_all(dir)?;
+        for s in &self.stages {
+            std::fs::write(
+                dir.join(format!("{}_{}.hgrm", self.process, s.name)),
+                s.hgrm(),
+            )?;
+        }
+        let json = serde_json::to_string_pretty(&self.summary()).unwrap_or_default();
+        std::fs::write(dir.join(format!("{}_summary.json", self.process)), json)
+    }
+}
+
+/// Up to four stage values of one cycle [ns]; 0 means "not measured this cycle".
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct CycleTimes {
+    /// Values per stage, in the order of the [`StageSet`].
+    pub values: [u64; 4],
+}
+
+/// The RT side of a latency channel: [`Probe::push`] is wait-free and never allocates.
+pub struct Probe {
+    tx: rtrb::Producer<CycleTimes>,
+    /// Records dropped because the collector fell behind.
+    pub dropped: u64,
+}
+
+impl Probe {
+    /// Hands one cycle's values to the collector.
+    #[inline]
+    pub fn push(&mut self, t: CycleTimes) {
+        if self.tx.push(t).is_err() {
+            self.dropped += 1;
+        }
+    }
+}
+
+/// The non-RT side: drains the probe into histograms.
+pub struct Collector {
+    rx: rtrb::Consumer<CycleTimes>,
+    /// The histograms.
+    pub set: StageSet,
+    /// Per-stage deadline [ns] (`u64::MAX`: none).
+    pub deadlines: [u64; 4],
+}
+
+impl Collector {
+    /// Records everything pushed so far; returns how many cycles.
+    pub fn drain(&mut self) -> usize {
+        let mut n = 0;
+        while let Ok(t) = self.rx.pop() {
+            for (i, st) in self.set.stages.iter_mut().enumerate().take(4) {
+                if t.values[i] > 0 {
+                    st.record_with_deadline(t.values[i], self.deadlines[i]);
+                }
+            }
+            n += 1;
+        }
+        n
+    }
+}
+
+/// A probe/collector pair for the named stages (at most 4), buffering `capacity` cycles.
+pub fn channel(process: &str, names: &[&str], capacity: usize) -> (Probe, Collector) {
+    let (tx, rx) = rtrb::RingBuffer::new(capacity);
+    (
+        Probe { tx, dropped: 0 },
+        Collector {
+            rx,
+            set: StageSet::new(process, &names[..names.len().min(4)]),
+            deadlines: [u64::MAX; 4],
+        },
+    )
+}

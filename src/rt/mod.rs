@@ -1,0 +1,12 @@
+//! Real-time plumbing: the monotonic clock and sample clock ([`clock`]), per-process RT setup
+//! — core pinning, SCHED_FIFO, memory locking ([`setup`]) — and latency histograms
+//! ([`latency`]).
+
+pub mod clock;
+pub mod latency;
+pub mod setup;
+pub mod signals;
+
+pub use clock::{WaitStrategy, now_ns};
+pub use latency::{Collector, CycleTimes, Probe, Stage, StageSet};
+pub use setup::{RtSettings, apply};

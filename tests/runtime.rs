@@ -1,0 +1,462 @@
+//! The runtime over iceoryx2, in lockstep: closed-loop damping, parameter swaps at a documented
+//! sample, rejected sets, the watchdog after a SIGKILL and a restarted loop. Every test has its
+//! own rig name (its own services). Timing is never asserted here (see bench/).
+
+use modalrt::control::params::ParamSet;
+use modalrt::design::{DesignOptions, design};
+use modalrt::frf::{Frd, frd::grid, timedata};
+use modalrt::model::config::DEFAULT_BEAM_TOML;
+use modalrt::model::{BeamConfig, ModalModel, SimConfig, Simulator};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn bin(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_BIN_EXE_modalrt"))
+        .parent()
+        .unwrap()
+        .to_path_buf();
+    let p = dir.join(name);
+    assert!(
+        p.is_file(),
+        "{} missing: run the workspace tests (cargo test --workspace --release)",
+        p.display()
+    );
+    p
+}
+
+struct Rig {
+    dir: tempfile::TempDir,
+    name: String,
+    config: PathBuf,
+}
+
+/// A noise-free rig (beam + runtime config) with a unique name.
+fn rig(tag: &str, io_extra: &str) -> Rig {
+    let dir = tempfile::tempdir().unwrap();
+    let beam = DEFAULT_BEAM_TOML
+        .replace("sensor_noise_std = 0.0005", "sensor_noise_std = 0.0")
+        .replace("acc_noise_std = 0.0005", "acc_noise_std = 0.0")
+        .replace("adc_bits = 16", "adc_bits = 0");
+    std::fs::write(dir.path().join("beam.toml"), beam).unwrap();
+    let name = format!("t{}-{tag}", std::process::id());
+    let cfg = format!(
+        "rig = \"{name}\"\nbeam = \"beam.toml\"\nrate_hz = 10000.0\n[io]\n{io_extra}\n[loop]\nenable_ramp_ms = 0.0\n"
+    );
+    let config = dir.path().join("rig.toml");
+    std::fs::write(&config, cfg).unwrap();
+    Rig { dir, name, config }
+}
+
+fn noise_free_beam() -> BeamConfig {
+    BeamConfig::from_toml_str(
+        &DEFAULT_BEAM_TOML
+            .replace("sensor_noise_std = 0.0005", "sensor_noise_std = 0.0")
+            .replace("acc_noise_std = 0.0005", "acc_noise_std = 0.0")
+            .replace("adc_bits = 16", "adc_bits = 0"),
+        "beam",
+    )
+    .unwrap()
+}
+
+/// Designs target `t` (0-based) on the model's exact discrete FRD; returns (params, T_y per mode).
+fn designed(targets: &[usize], version: u64) -> (ParamSet, Vec<Vec<f64>>) {
+    let model = ModalModel::from_config(&noise_free_beam()).unwrap();
+    let sim = Simulator::new(&model, &SimConfig::ideal(10_000.0)).unwrap();
+    let frd = Frd::from_simulator(&sim, &model, grid(1.0, 1000.0, 0.05)).unwrap();
+    let modes = model.frequencies_hz()[..4].to_vec();
+    let o = |t: Vec<usize>| DesignOptions {
+        modes_hz: Some(modes.clone()),
+        targets: t,
+        perf: Some((4, 4)),
+        version,
+        ..Default::default()
+    };
+    let d = design(&frd, &o(targets.to_vec())).unwrap();
+    let ty = (0..4)
+        .map(|k| design(&frd, &o(vec![k])).unwrap().targets[0].ty.clone())
+        .collect();
+    (d.params, ty)
+}
+
+fn up(r: &Rig, extra: &[&str]) -> Output {
+    let out = Command::new(bin("modalrt"))
+        .arg("up")
+        .arg(&r.config)
+        .args(["--lockstep", "--latency-dir"])
+        .arg(r.dir.path().join("lat"))
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "up failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// Time constant of a decaying signal by backward energy integration: the time the remaining
+/// energy ∫_t^∞ y² takes to fall by e⁻² (one τ for a pure exponential).
+fn decay_tau(y: &[f64], start: usize, fs: f64) -> f64 {
+    let mut e = vec![0.0; y.len() + 1];
+    for k in (0..y.len()).rev() {
+        e[k] = e[k + 1] + y[k] * y[k];
+    }
+    let target = e[start] * (-2.0f64).exp();
+    let k = (start..y.len())
+        .find(|&k| e[k] <= target)
+        .expect("decays within the record");
+    (k - start) as f64 / fs
+}
+
+/// Band-pass (constant skirt, Q = 2) around f so that spillover modes do not bias the decay.
+fn bandpass(y: &[f64], f: f64, fs: f64) -> Vec<f64> {
+    let w = 2.0 * std::f64::consts::PI * f / fs;
+    let alpha = w.sin() / (2.0 * 2.0);
+    let a0 = 1.0 + alpha;
+    let mut bq = modalrt::control::Biquad::new(
+        [alpha / a0, 0.0, -alpha / a0],
+        [1.0, -2.0 * w.cos() / a0, (1.0 - alpha) / a0],
+    );
+    y.iter().map(|v| bq.process(*v)).collect()
+}
+
+fn mode_taus(record: &Path, ty: &[Vec<f64>], freqs: &[f64]) -> Vec<f64> {
+    let td = timedata::read(record).unwrap();
+    let sensors: Vec<&[f64]> = (1..=4)
+        .map(|s| td.column(&format!("sensor{s}")).unwrap())
+        .collect();
+    let stack = td.column("stack").unwrap();
+    let imp_end = stack.iter().rposition(|v| *v != 0.0).unwrap() + 1;
+    (0..4)
+        .map(|k| {
+            let ym: Vec<f64> = (0..td.len())
+                .map(|n| (0..4).map(|s| ty[k][s] * sensors[s][n]).sum())
+                .collect();
+            let bp = bandpass(&ym, freqs[k], 10_000.0);
+            let start = imp_end + (3.0 * 10_000.0 / freqs[k]) as usize;
+            decay_tau(&bp, start, 10_000.0)
+        })
+        .collect()
+}
+
+#[test]
+fn lockstep_closed_loop_damps_mode_3_and_leaves_the_others() {
+    // one 5-sample pulse on the stack at t = 0, then free decay for 8 s
+    let r = rig(
+        "damp",
+        "disturbance = { kind = \"impulse\", amplitude = 5.0, period_s = 1000.0, width = 5 }",
+    );
+    let (params, ty) = designed(&[2], 1);
+    let p = r.dir.path().join("p.toml");
+    std::fs::write(&p, params.to_toml()).unwrap();
+    let open = r.dir.path().join("open.csv");
+    let closed = r.dir.path().join("closed.csv");
+    up(&r, &["--seconds", "8", "--record", open.to_str().unwrap()]);
+    up(
+        &r,
+        &[
+            "--seconds",
+            "8",
+            "--record",
+            closed.to_str().unwrap(),
+            "--params",
+            p.to_str().unwrap(),
+        ],
+    );
+    let freqs = ModalModel::from_config(&noise_free_beam())
+        .unwrap()
+        .frequencies_hz();
+    let t_open = mode_taus(&open, &ty, &freqs);
+    let t_closed = mode_taus(&closed, &ty, &freqs);
+    eprintln!("free-decay τ open {t_open:.4?} s, closed {t_closed:.4?} s");
+    // the open loop matches the model: τ = 1/(ζω) (band-pass ringing adds a little)
+    let zeta = [0.012, 0.008, 0.006, 0.005];
+    for k in 0..4 {
+        let tau = 1.0 / (zeta[k] * 2.0 * std::f64::consts::PI * freqs[k]);
+        assert!(
+            (t_open[k] / tau - 1.0).abs() < 0.15,
+            "mode {} open τ {:.4} s vs 1/(ζω) {tau:.4} s",
+            k + 1,
+            t_open[k]
+        );
+    }
+    assert!(
+        t_closed[2] * 3.0 <= t_open[2],
+        "mode 3: τ {:.4} s → {:.4} s",
+        t_open[2],
+        t_closed[2]
+    );
+    for k in [0, 1, 3] {
+        let change = t_closed[k] / t_open[k] - 1.0;
+        assert!(
+            change.abs() < 0.10,
+            "mode {}: τ {:.4} → {:.4} s ({:+.1} %)",
+            k + 1,
+            t_open[k],
+            t_closed[k],
+            100.0 * change
+        );
+    }
+    // lockstep is bit-reproducible
+    let again = r.dir.path().join("again.csv");
+    up(
+        &r,
+        &[
+            "--seconds",
+            "8",
+            "--record",
+            again.to_str().unwrap(),
+            "--params",
+            p.to_str().unwrap(),
+        ],
+    );
+    let strip = |f: &Path| -> Vec<String> {
+        std::fs::read_to_string(f)
+            .unwrap()
+            .lines()
+            .map(|l| {
+                let mut c: Vec<&str> = l.split(',').collect();
+                c.remove(1); // wall-clock timestamp
+                c.join(",")
+            })
+            .collect()
+    };
+    assert_eq!(
+        strip(&closed),
+        strip(&again),
+        "same closed loop, bit for bit"
+    );
+}
+
+fn publish(r: &Rig, file: &Path, extra: &[&str]) -> Child {
+    Command::new(bin("modalrt"))
+        .args(["params", "publish"])
+        .arg(file)
+        .args(["--rig", &r.name])
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+#[test]
+fn parameter_swap_takes_effect_at_the_documented_sample() {
+    let r = rig(
+        "swap",
+        "disturbance = { kind = \"random\", rms = 0.2, f_min = 1.0, f_max = 1000.0, seed = 3 }",
+    );
+    let (p1, _) = designed(&[2], 1);
+    let (p2, _) = designed(&[1, 2], 2);
+    let (f1, f2) = (r.dir.path().join("p1.toml"), r.dir.path().join("p2.toml"));
+    std::fs::write(&f1, p1.to_toml()).unwrap();
+    std::fs::write(&f2, p2.to_toml()).unwrap();
+    const S: u64 = 100_000;
+    // the publisher waits for the loop and keeps offering the set (history 1)
+    let pubp = publish(
+        &r,
+        &f2,
+        &["--activate-at", &S.to_string(), "--timeout", "30"],
+    );
+    let rec = r.dir.path().join("rec.csv");
+    up(
+        &r,
+        &[
+            "--seconds",
+            "15",
+            "--record",
+            rec.to_str().unwrap(),
+            "--params",
+            f1.to_str().unwrap(),
+        ],
+    );
+    let out = pubp.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "publish: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let td = timedata::read(&rec).unwrap();
+    let seq = td.column("seq").unwrap();
+    let ver = td.column("param_version").unwrap();
+    // the command answering sample S (the first with version 2) is applied by io in sample S + 1
+    for (s, v) in seq.iter().zip(ver) {
+        let (s, v) = (*s as u64, *v as u64);
+        if s == 0 {
+            continue;
+        }
+        let want = if s <= S { 1 } else { 2 };
+        assert_eq!(v, want, "sample {s}");
+    }
+}
+
+#[test]
+fn invalid_sets_are_rejected_with_their_reason_and_the_loop_keeps_the_old_one() {
+    let r = rig(
+        "reject",
+        "disturbance = { kind = \"none\" }\nlockstep_timeout_ms = 5",
+    );
+    let (good, _) = designed(&[2], 1);
+    let f0 = r.dir.path().join("p0.toml");
+    std::fs::write(&f0, good.to_toml()).unwrap();
+    let mut upc = Command::new(bin("modalrt"))
+        .arg("up")
+        .arg(&r.config)
+        .args([
+            "--lockstep",
+            "--seconds",
+            "100000",
+            "--params",
+            f0.to_str().unwrap(),
+        ])
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut bad: Vec<(ParamSet, &str)> = Vec::new();
+    let mut p = good.clone();
+    p.version = 2;
+    p.channels[0].tu[0] = f64::NAN;
+    bad.push((p, "not finite"));
+    let mut p = good.clone();
+    p.version = 3;
+    p.channels[0].ty.pop();
+    bad.push((p, "dimension"));
+    let mut p = good.clone();
+    p.version = 4;
+    p.channels[0].tu = vec![1.0, 1.0, 0.0, 0.0];
+    bad.push((p, "is not 1"));
+    let mut p = good.clone();
+    p.version = 5;
+    p.channels[0].a = [1.0, -2.0, 1.05];
+    bad.push((p, "unit circle"));
+    let mut p = good.clone();
+    p.version = 6;
+    p.channels[0].b = [1e3, 2e3, 1e3];
+    bad.push((p, "static gain"));
+    let mut p = good.clone();
+    p.version = 1;
+    bad.push((p, "not newer"));
+    for (i, (p, why)) in bad.iter().enumerate() {
+        let f = r.dir.path().join(format!("bad{i}.toml"));
+        std::fs::write(&f, p.to_toml()).unwrap();
+        let out = publish(&r, &f, &["--timeout", "20"])
+            .wait_with_output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains(why),
+            "set {i}: expected a rejection with '{why}', got: {err}"
+        );
+    }
+    let status = Command::new(bin("modalrt"))
+        .args(["status", "--rig", &r.name, "--json"])
+        .output()
+        .unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&status.stdout).unwrap();
+    let lp = v
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["source"] == "loop")
+        .unwrap();
+    assert_eq!(lp["active_version"], 1, "the loop kept its last good set");
+    // a valid, newer set is still taken
+    let mut p = good.clone();
+    p.version = 7;
+    let f = r.dir.path().join("good7.toml");
+    std::fs::write(&f, p.to_toml()).unwrap();
+    let out = publish(&r, &f, &["--timeout", "20"])
+        .wait_with_output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    unsafe { libc::kill(upc.id() as i32, libc::SIGTERM) };
+    assert!(upc.wait().unwrap().success(), "up stops cleanly on SIGTERM");
+}
+
+fn spawn(name: &str, r: &Rig, extra: &[&str]) -> Child {
+    Command::new(bin(name))
+        .arg(&r.config)
+        .arg("--lockstep")
+        .args(extra)
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+#[test]
+fn watchdog_zeroes_outputs_after_a_sigkill_and_a_restarted_loop_resumes() {
+    let r = rig(
+        "watchdog",
+        "disturbance = { kind = \"random\", rms = 0.2, f_min = 1.0, f_max = 1000.0, seed = 5 }\nlockstep_timeout_ms = 5\nwatchdog_misses = 10\nwatchdog_ramp_samples = 20",
+    );
+    let (params, _) = designed(&[2], 1);
+    let p = r.dir.path().join("p.toml");
+    std::fs::write(&p, params.to_toml()).unwrap();
+    let rec = r.dir.path().join("rec.csv");
+    let mut lp = spawn("modalrt-loop", &r, &["--params", p.to_str().unwrap()]);
+    let mut io = spawn(
+        "modalrt-io",
+        &r,
+        &["--record", rec.to_str().unwrap(), "--seconds", "1000"],
+    );
+    std::thread::sleep(Duration::from_millis(600));
+    lp.kill().unwrap(); // SIGKILL
+    lp.wait().unwrap();
+    std::thread::sleep(Duration::from_millis(600)); // ≥ 10 misses + 20 ramp samples at 5 ms each
+    let mut lp2 = spawn("modalrt-loop", &r, &["--params", p.to_str().unwrap()]);
+    let t = Instant::now();
+    std::thread::sleep(Duration::from_millis(600));
+    unsafe { libc::kill(io.id() as i32, libc::SIGTERM) };
+    assert!(io.wait().unwrap().success());
+    unsafe { libc::kill(lp2.id() as i32, libc::SIGTERM) };
+    assert!(lp2.wait().unwrap().success());
+    assert!(t.elapsed() < Duration::from_secs(30));
+    let td = timedata::read(&rec).unwrap();
+    let flags: Vec<u32> = td
+        .column("flags")
+        .unwrap()
+        .iter()
+        .map(|v| *v as u32)
+        .collect();
+    let acts: Vec<[f64; 4]> = (0..td.len())
+        .map(|n| [1, 2, 3, 4].map(|a| td.column(&format!("act{a}")).unwrap()[n]))
+        .collect();
+    let first_miss = flags
+        .iter()
+        .position(|f| f & 2 != 0)
+        .expect("the kill shows as misses");
+    assert!(
+        acts[first_miss - 1].iter().any(|v| *v != 0.0),
+        "the loop was driving before the kill"
+    );
+    // watchdog exactly at the 10th consecutive miss; outputs zero 20 ramp samples later
+    assert!(flags[first_miss..first_miss + 9].iter().all(|f| f & 1 == 0));
+    assert!(
+        flags[first_miss + 9] & 1 != 0,
+        "watchdog on at the 10th miss"
+    );
+    let zero_from = first_miss + 9 + 19;
+    assert!(
+        acts[zero_from].iter().all(|v| *v == 0.0),
+        "outputs zero by the end of the ramp"
+    );
+    assert!(
+        acts[first_miss + 9 + 5].iter().any(|v| *v != 0.0),
+        "ramped, not cut"
+    );
+    // the restarted loop reattaches: misses stop, the watchdog clears, the loop drives again
+    let resumed = (zero_from..flags.len())
+        .find(|&n| flags[n] & 3 == 0)
+        .expect("commands resume");
+    assert!(
+        flags[resumed..].iter().all(|f| f & 3 == 0),
+        "no misses after the restart"
+    );
+    assert!(acts[resumed..].iter().any(|a| a.iter().any(|v| *v != 0.0)));
+}

@@ -175,6 +175,7 @@ impl Endpoints {
 /// Removes the stale resources of every dead iceoryx2 node on this host (a SIGKILLed process
 /// leaves them behind). Returns (removed, failed).
 pub fn cleanup_dead_nodes() -> Result<(usize, usize), NodeListFailure> {
+    set_log_level_from_env_or(LogLevel::Error);
     let (mut ok, mut failed) = (0, 0);
     Node::<ipc::Service>::list(Config::global_config(), |state| {
         if let NodeState::Dead(view) = state {

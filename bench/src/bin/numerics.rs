@@ -81,6 +81,44 @@ fn fem_eigen(elements: usize) -> Timing {
     })
 }
 
+fn kernel_4x4_four_channels() -> Timing {
+    use modalrt::control::params::{ModalChannel, PARAMS_FORMAT, ParamSet};
+    use modalrt::control::{Kernel, Prepared};
+    let ch = |i: usize| ModalChannel {
+        name: format!("mode{i}"),
+        target_hz: 50.0 * i as f64,
+        tu: vec![0.5, -0.5, 0.5, 0.5],
+        ty: vec![0.5, 0.5, -0.5, 0.5],
+        b: [0.0888, 0.1776, 0.0888],
+        a: [1.0, -1.812, 0.828],
+    };
+    let p = ParamSet {
+        format: PARAMS_FORMAT,
+        version: 1,
+        rate_hz: 10_000.0,
+        n_actuators: 4,
+        n_sensors: 4,
+        actuators: vec![],
+        sensors: vec![],
+        actuator_limit_v: 10.0,
+        channels: (1..=4).map(ch).collect(),
+        report: None,
+    };
+    let prep =
+        Prepared::from_params(&p, 4, 4, 10_000.0, &Default::default(), None, 0).expect("valid set");
+    let mut k = Kernel::new(prep, 0);
+    k.set_enabled(true);
+    let (mut y, mut u, mut my, mut mu) = ([0.0; 8], [0.0; 8], [0.0; 8], [0.0; 8]);
+    let n = 1_000_000u64;
+    time(7, n, || {
+        for i in 0..n {
+            y[0] = if i & 64 == 0 { 0.01 } else { -0.01 };
+            k.step(black_box(&y), 0.0, &mut u, &mut my, &mut mu);
+        }
+        black_box(&u);
+    })
+}
+
 fn main() {
     let json_out = std::env::args().any(|a| a == "--json");
     let r = json!({
@@ -91,6 +129,7 @@ fn main() {
         "sim_step_20_modes_noise_adc": sim_step(20, true),
         "h1_5x5_60s_10khz": h1_5x5(),
         "fem_eigen_100_elements": fem_eigen(100),
+        "kernel_4_channels_4x4": kernel_4x4_four_channels(),
     });
     if json_out {
         println!("{}", serde_json::to_string_pretty(&r).expect("json"));
@@ -104,6 +143,7 @@ fn main() {
         ("sim_step_20_modes_noise_adc", "-"),
         ("h1_5x5_60s_10khz", "≤ 1 s"),
         ("fem_eigen_100_elements", "≤ 50 ms"),
+        ("kernel_4_channels_4x4", "≤ 100 ns/cycle"),
     ] {
         let t = &r[k];
         let med = t["median_ns"].as_f64().unwrap_or(0.0);

@@ -153,7 +153,7 @@ impl Manager {
             if done {
                 break;
             }
-            std::thread::sleep(std::time::Duration::from_millis(2));
+            std::thread::sleep(std::time::Duration::from_millis(10));
         }
         self.collector.set.cycles = self.live.cycles.load(Ordering::Relaxed);
         if let Some(d) = &self.latency_dir

@@ -3,6 +3,7 @@
 mod beam;
 mod design;
 mod frd;
+mod logcmd;
 mod runtime;
 
 use clap::{Parser, Subcommand};
@@ -45,6 +46,9 @@ enum Command {
     /// Latency reports.
     #[command(subcommand)]
     Latency(runtime::LatencyCmd),
+    /// Logs: verify, export (CSV, .npy), FRD from a logged run.
+    #[command(subcommand)]
+    Log(logcmd::LogCmd),
 }
 
 /// Where to read the rig from (the built-in thesis rig when absent).
@@ -72,5 +76,6 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Status { rig, json } => runtime::run_status(&rig, json),
         Command::Params(c) => runtime::run_params(c),
         Command::Latency(c) => runtime::run_latency(c),
+        Command::Log(c) => logcmd::run(c),
     }
 }

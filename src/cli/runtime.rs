@@ -37,6 +37,9 @@ pub struct UpArgs {
     /// Latency histograms and summaries go here (default: modalrt-run/<rig>).
     #[arg(long)]
     latency_dir: Option<PathBuf>,
+    /// Start the logger too, recording every sample into this directory.
+    #[arg(long)]
+    log_dir: Option<PathBuf>,
 }
 
 /// Runtime helpers.
@@ -136,8 +139,29 @@ pub fn run_up(a: UpArgs) -> Result<(), Box<dyn std::error::Error>> {
             cmd.arg("--lockstep");
         }
     };
+    let mut logger = match &a.log_dir {
+        Some(d) => {
+            let mut c = Command::new(service_binary("modalrt-logger")?);
+            c.arg(&a.config)
+                .arg("--rig")
+                .arg(&cfg.rig)
+                .arg("--log-dir")
+                .arg(d);
+            let child = c
+                .spawn()
+                .map_err(|e| format!("cannot start modalrt-logger: {e}"))?;
+            // the logger subscribes before io publishes sample 0: wait for its first status
+            let seen = collect_status(&cfg.rig, Duration::from_millis(1500)).unwrap_or_default();
+            if !seen.iter().any(|s| s.source == 3) {
+                eprintln!("modalrt up: warning: no status from the logger yet; starting anyway");
+            }
+            Some(child)
+        }
+        None => None,
+    };
     let mut lp = Command::new(service_binary("modalrt-loop")?);
     common(&mut lp);
+    let _ = &mut logger;
     if let Some(p) = &a.params {
         lp.arg("--params").arg(p);
     }
@@ -199,13 +223,22 @@ pub fn run_up(a: UpArgs) -> Result<(), Box<dyn std::error::Error>> {
         terminate(&mut loop_child);
         loop_status = Some(loop_child.wait()?);
     }
+    let mut logger_ok = true;
+    if let Some(l) = logger.as_mut() {
+        terminate(l);
+        logger_ok = l.wait()?.success();
+    }
     eprintln!("modalrt up: latency files in {}", dir.display());
     let (io_s, loop_s) = (
         io_status.unwrap_or_default(),
         loop_status.unwrap_or_default(),
     );
-    if !io_s.success() || !loop_s.success() {
-        return Err(format!("io exited with {io_s}, loop with {loop_s}").into());
+    if !io_s.success() || !loop_s.success() || !logger_ok {
+        return Err(format!(
+            "io exited with {io_s}, loop with {loop_s}{}",
+            if logger_ok { "" } else { ", the logger failed" }
+        )
+        .into());
     }
     Ok(())
 }

@@ -1,0 +1,196 @@
+//! `modalrt log verify | export | frd`
+
+use clap::Subcommand;
+use modalrt::frf::estimate::{self, Signal, WelchOptions, Window};
+use modalrt::frf::{self, Channel};
+use modalrt::log::{LogReader, export};
+use std::path::PathBuf;
+
+#[derive(Debug, Subcommand)]
+pub enum LogCmd {
+    /// Check every chunk's CRC and the sequence numbers; list the gaps.
+    Verify {
+        /// Log directory (or one .mrtlog file).
+        path: PathBuf,
+        /// JSON: {"samples", "first_seq", "last_seq", "gaps": [[first, len]], "crc_errors", …}.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Export to CSV (MATLAB readtable, pandas) or NumPy (.npy per column).
+    Export {
+        /// Log directory (or one .mrtlog file).
+        path: PathBuf,
+        /// CSV file to write.
+        #[arg(long)]
+        csv: Option<PathBuf>,
+        /// Directory for one .npy per column.
+        #[arg(long)]
+        npy: Option<PathBuf>,
+    },
+    /// H1 estimate (Welch) from a logged run.
+    Frd {
+        /// Log directory (or one .mrtlog file).
+        path: PathBuf,
+        /// Input columns, e.g. act1 or stack.
+        #[arg(long, value_delimiter = ',', required = true)]
+        inputs: Vec<String>,
+        /// Output columns, e.g. sensor1,sensor2,acc.
+        #[arg(long, value_delimiter = ',', required = true)]
+        outputs: Vec<String>,
+        /// Sample rate [Hz].
+        #[arg(long, default_value_t = 10_000.0)]
+        fs: f64,
+        /// Welch segment length.
+        #[arg(long, default_value_t = 16384)]
+        nperseg: usize,
+        /// Overlap.
+        #[arg(long, default_value_t = 0.5)]
+        overlap: f64,
+        /// Lowest frequency kept [Hz].
+        #[arg(long, default_value_t = 0.0)]
+        f_min: f64,
+        /// Highest frequency kept [Hz].
+        #[arg(long, default_value_t = f64::INFINITY)]
+        f_max: f64,
+        /// FRD file to write (.csv or .uff).
+        #[arg(long, short)]
+        out: PathBuf,
+    },
+}
+
+pub fn run(cmd: LogCmd) -> Result<(), Box<dyn std::error::Error>> {
+    match cmd {
+        LogCmd::Verify { path, json } => {
+            let log = LogReader::open(&path)?;
+            let v = log.verify();
+            if json {
+                println!("{}", serde_json::to_string_pretty(&v)?);
+            } else {
+                println!(
+                    "{}: {} files, {} samples, seq {} … {}, {} gaps ({} samples), {} CRC errors, {} unaccounted ranges, {} events{}",
+                    path.display(),
+                    v.files,
+                    v.samples,
+                    v.first_seq.map_or("-".into(), |s| s.to_string()),
+                    v.last_seq.map_or("-".into(), |s| s.to_string()),
+                    v.gaps.len(),
+                    v.gaps.iter().map(|g| g.1).sum::<u64>(),
+                    v.crc_errors,
+                    v.unaccounted.len(),
+                    v.events,
+                    if v.truncated_bytes > 0 {
+                        format!(", {} bytes of an incomplete last chunk", v.truncated_bytes)
+                    } else {
+                        String::new()
+                    }
+                );
+                for (f, l) in &v.gaps {
+                    println!("  gap: {l} samples from {f}");
+                }
+                for (f, l) in &v.unaccounted {
+                    println!("  lost (damaged chunk): {l} samples from {f}");
+                }
+            }
+            Ok(())
+        }
+        LogCmd::Export { path, csv, npy } => {
+            if csv.is_none() && npy.is_none() {
+                return Err("give --csv FILE and/or --npy DIR".into());
+            }
+            let log = LogReader::open(&path)?;
+            if let Some(c) = csv {
+                let n = export::csv(&log, &c)
+                    .map_err(|e| format!("cannot write {}: {e}", c.display()))?;
+                eprintln!("wrote {} ({n} rows)", c.display());
+            }
+            if let Some(d) = npy {
+                let n = export::npy(&log, &d)
+                    .map_err(|e| format!("cannot write {}: {e}", d.display()))?;
+                eprintln!("wrote {} ({n} rows, one .npy per column)", d.display());
+            }
+            Ok(())
+        }
+        LogCmd::Frd {
+            path,
+            inputs,
+            outputs,
+            fs,
+            nperseg,
+            overlap,
+            f_min,
+            f_max,
+            out,
+        } => {
+            let log = LogReader::open(&path)?;
+            let v = log.verify();
+            if !v.gaps.is_empty() || !v.unaccounted.is_empty() {
+                eprintln!("warning: the log has gaps; H1 runs over the samples as recorded");
+            }
+            let layout = log.layout().ok_or("the log holds no samples")?;
+            let cols = layout.columns();
+            let rows: Vec<_> = log.rows().collect();
+            let column = |name: &str| -> Result<Vec<f64>, String> {
+                let c = cols
+                    .iter()
+                    .position(|c| c == name)
+                    .ok_or_else(|| format!("no column '{name}' (have {})", cols.join(", ")))?;
+                Ok(rows
+                    .iter()
+                    .map(|r| {
+                        let mut v = vec![r.seq as f64, r.t_sample_ns as f64];
+                        v.extend(&r.act);
+                        v.push(r.stack);
+                        v.extend(&r.sensors);
+                        v.push(r.acc);
+                        v.get(c).copied().unwrap_or(0.0)
+                    })
+                    .collect())
+            };
+            let ind: Vec<Vec<f64>> = inputs.iter().map(|n| column(n)).collect::<Result<_, _>>()?;
+            let outd: Vec<Vec<f64>> = outputs
+                .iter()
+                .map(|n| column(n))
+                .collect::<Result<_, _>>()?;
+            let inc: Vec<Channel> = inputs
+                .iter()
+                .map(|n| Channel::new(n.clone(), "V"))
+                .collect();
+            let outc: Vec<Channel> = outputs
+                .iter()
+                .map(|n| Channel::new(n.clone(), "V"))
+                .collect();
+            let ins: Vec<Signal<'_>> = ind
+                .iter()
+                .zip(&inc)
+                .map(|(d, c)| Signal {
+                    channel: c,
+                    data: d,
+                })
+                .collect();
+            let outs: Vec<Signal<'_>> = outd
+                .iter()
+                .zip(&outc)
+                .map(|(d, c)| Signal {
+                    channel: c,
+                    data: d,
+                })
+                .collect();
+            let opts = WelchOptions {
+                nperseg,
+                overlap,
+                window: Window::Hann,
+                detrend: true,
+            };
+            let frd = estimate::h1(fs, &ins, &outs, &opts, (f_min, f_max))?;
+            frf::write(&frd, &out)?;
+            eprintln!(
+                "wrote {} ({} frequencies, {} × {}, with coherence)",
+                out.display(),
+                frd.len(),
+                frd.ny(),
+                frd.nu()
+            );
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,382 @@
+//! The lossless logger: every sample of a 60 s lockstep run, an exact gap after a SIGKILL and
+//! restart, damaged chunks detected with the rest readable, exact CSV export, H1 from a log.
+
+use modalrt::log::reader::Item;
+use modalrt::log::{LogReader, LogWriter, Rotation, Row, export};
+use modalrt::model::config::DEFAULT_BEAM_TOML;
+use modalrt::model::{BeamConfig, ModalModel, Simulator};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+fn bin(name: &str) -> PathBuf {
+    let p = Path::new(env!("CARGO_BIN_EXE_modalrt"))
+        .parent()
+        .unwrap()
+        .join(name);
+    assert!(
+        p.is_file(),
+        "{} missing: run the workspace tests (cargo test --workspace --release)",
+        p.display()
+    );
+    p
+}
+
+fn rig(tag: &str, io_extra: &str) -> (tempfile::TempDir, String, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("beam.toml"), DEFAULT_BEAM_TOML).unwrap();
+    let name = format!("l{}-{tag}", std::process::id());
+    let cfg = dir.path().join("rig.toml");
+    std::fs::write(
+        &cfg,
+        format!("rig = \"{name}\"\nbeam = \"beam.toml\"\nrate_hz = 10000.0\n[io]\n{io_extra}\n"),
+    )
+    .unwrap();
+    (dir, name, cfg)
+}
+
+fn verify_json(dir: &Path) -> serde_json::Value {
+    let out = Command::new(bin("modalrt"))
+        .args(["log", "verify"])
+        .arg(dir)
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn a_60_s_lockstep_run_logs_every_sample_and_gives_the_frd() {
+    let (dir, _, cfg) = rig(
+        "full",
+        "disturbance = { kind = \"random\", rms = 0.5, f_min = 1.0, f_max = 1000.0, seed = 11 }",
+    );
+    let logdir = dir.path().join("log");
+    let out = Command::new(bin("modalrt"))
+        .arg("up")
+        .arg(&cfg)
+        .args(["--lockstep", "--seconds", "60", "--log-dir"])
+        .arg(&logdir)
+        .arg("--latency-dir")
+        .arg(dir.path().join("lat"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v = verify_json(&logdir);
+    assert_eq!(v["samples"], 600_000, "{v}");
+    assert_eq!(v["first_seq"], 0);
+    assert_eq!(v["last_seq"], 599_999);
+    assert_eq!(v["gaps"].as_array().unwrap().len(), 0);
+    assert_eq!(v["unaccounted"].as_array().unwrap().len(), 0);
+    assert_eq!(v["crc_errors"], 0);
+    assert_eq!(
+        v["rows_without_command"], 0,
+        "every sample joined with its command"
+    );
+    // H1 stack → acc from the log against the simulator's exact discrete FRD
+    let frd = dir.path().join("h.csv");
+    let o = Command::new(bin("modalrt"))
+        .args(["log", "frd"])
+        .arg(&logdir)
+        .args([
+            "--inputs",
+            "stack",
+            "--outputs",
+            "sensor1,acc",
+            "--nperseg",
+            "16384",
+            "--f-min",
+            "20",
+            "--f-max",
+            "900",
+            "--out",
+        ])
+        .arg(&frd)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let est = modalrt::frf::read(&frd).unwrap();
+    let beam = BeamConfig::from_toml_str(DEFAULT_BEAM_TOML, "beam").unwrap();
+    let model = ModalModel::from_config(&beam).unwrap();
+    let sim = Simulator::new(&model, &beam.sim).unwrap();
+    let mut good = 0;
+    let mut total = 0;
+    for k in 0..est.len() {
+        let f = est.freqs_hz()[k];
+        let h = sim.frequency_response(f);
+        for (o, row) in [(0usize, 0usize), (1, 4)] {
+            if est.coherence(k, o, 0).unwrap() > 0.99 {
+                total += 1;
+                let rel = (est.get(k, o, 0) - h[(row, 4)]).norm() / h[(row, 4)].norm();
+                if rel < 0.05 {
+                    good += 1;
+                }
+            }
+        }
+    }
+    assert!(
+        total > 1000 && good as f64 >= 0.98 * total as f64,
+        "{good} of {total} high-coherence bins within 5 %"
+    );
+}
+
+fn spawn(name: &str, cfg: &Path, extra: &[&str]) -> Child {
+    Command::new(bin(name))
+        .arg(cfg)
+        .args(extra)
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+fn term(c: &mut Child) {
+    unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+    assert!(c.wait().unwrap().success());
+}
+
+#[test]
+fn a_sigkilled_logger_restarts_with_exactly_one_gap_of_the_right_length() {
+    let (dir, _, cfg) = rig(
+        "kill",
+        "disturbance = { kind = \"random\", rms = 0.2, f_min = 1.0, f_max = 1000.0, seed = 3 }",
+    );
+    let logdir = dir.path().join("log");
+    let rec = dir.path().join("io.csv");
+    let ld = logdir.to_str().unwrap();
+    let mut logger = spawn("modalrt-logger", &cfg, &["--log-dir", ld]);
+    std::thread::sleep(Duration::from_millis(400));
+    let mut lp = spawn("modalrt-loop", &cfg, &["--lockstep"]);
+    let mut io = spawn(
+        "modalrt-io",
+        &cfg,
+        &[
+            "--lockstep",
+            "--seconds",
+            "1000",
+            "--record",
+            rec.to_str().unwrap(),
+        ],
+    );
+    std::thread::sleep(Duration::from_millis(700));
+    logger.kill().unwrap(); // SIGKILL
+    logger.wait().unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let mut logger2 = spawn("modalrt-logger", &cfg, &["--log-dir", ld]);
+    std::thread::sleep(Duration::from_millis(700));
+    term(&mut io);
+    std::thread::sleep(Duration::from_millis(300));
+    term(&mut logger2);
+    term(&mut lp);
+    let published = std::fs::read_to_string(&rec).unwrap().lines().count() as u64 - 1;
+    let log = LogReader::open(&logdir).unwrap();
+    let v = log.verify();
+    assert_eq!(v.files, 2, "the restart appends a new file");
+    assert_eq!(
+        v.crc_errors, 0,
+        "the killed file reads up to its last complete chunk"
+    );
+    assert!(v.unaccounted.is_empty(), "{:?}", v.unaccounted);
+    assert_eq!(v.gaps.len(), 1, "exactly one gap: {:?}", v.gaps);
+    let (gfirst, glen) = v.gaps[0];
+    assert_eq!(v.first_seq, Some(0));
+    assert_eq!(
+        v.last_seq,
+        Some(published - 1),
+        "the log reaches io's last sample"
+    );
+    assert_eq!(
+        v.samples + glen,
+        published,
+        "gap = samples io published while the logger was down"
+    );
+    assert!(gfirst > 0 && glen > 100, "gap {gfirst} + {glen}");
+    // the gap record sits exactly between the two runs' rows
+    let pos = log
+        .items
+        .iter()
+        .position(|i| matches!(i, Item::Gap { .. }))
+        .unwrap();
+    let before = log.items[..pos].iter().rev().find_map(|i| {
+        if let Item::Rows(r) = i {
+            r.last().map(|r| r.seq)
+        } else {
+            None
+        }
+    });
+    assert_eq!(before, Some(gfirst - 1));
+}
+
+fn rows(n: u64, start: u64) -> Vec<Row> {
+    (start..start + n)
+        .map(|k| {
+            let x = k as f64;
+            Row {
+                seq: k,
+                t_sample_ns: 1_000_000_000 + 100_000 * k,
+                flags: (k % 3) as u32,
+                has_command: k % 7 != 0,
+                param_version: k / 100,
+                t_cmd_rx_ns: 7 * k,
+                t_cmd_tx_ns: 7 * k + 3,
+                act: vec![0.1 * x, -0.0, 1e-300 * x, f64::MIN_POSITIVE / 3.0],
+                stack: (x * 0.37).sin() / 3.0,
+                sensors: vec![
+                    1.0 / 3.0 + x,
+                    std::f64::consts::PI * x,
+                    -2.5e-17,
+                    123_456_789.123_456_79,
+                ],
+                acc: x.sqrt() * 1e10,
+                modal_y: if k < 50 { vec![] } else { vec![x * 1.1, -x] },
+                modal_u: if k < 50 {
+                    vec![]
+                } else {
+                    vec![0.2 / (x + 1.0), x * 1e-5]
+                },
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn a_corrupted_chunk_is_detected_and_the_rest_still_reads() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut w, last) = LogWriter::open(dir.path(), "x", Rotation::default()).unwrap();
+    assert_eq!(last, None);
+    let all = rows(300, 100); // one layout: three chunks of 100 rows
+    for c in all.chunks(100) {
+        w.write_rows(c).unwrap();
+    }
+    w.write_event(399, "end").unwrap();
+    w.close().unwrap();
+    let file = w.current_path();
+    let clean = LogReader::open(dir.path()).unwrap();
+    assert_eq!(clean.verify().samples, 300);
+    let mut bytes = std::fs::read(&file).unwrap();
+    let (hdr, row_len) = (56, all[0].layout().row_len());
+    // flip one bit in a row of the second chunk (rows 200…299)
+    let second = hdr + (28 + 100 * row_len) + 28 + 40 * row_len + 70;
+    bytes[second] ^= 0x10;
+    std::fs::write(&file, &bytes).unwrap();
+    let v = LogReader::open(dir.path()).unwrap().verify();
+    assert_eq!(v.crc_errors, 1);
+    assert_eq!(v.samples, 200, "chunks one and three still read");
+    assert_eq!(
+        v.unaccounted,
+        vec![(200, 100)],
+        "the lost rows are accounted for"
+    );
+    assert_eq!(v.events, 1, "and so does what follows");
+    // a damaged chunk header: resynchronise on the next chunk
+    let mut bytes = std::fs::read(&file).unwrap();
+    bytes[second] ^= 0x10;
+    bytes[hdr + 1] = b'X';
+    std::fs::write(&file, &bytes).unwrap();
+    let v = LogReader::open(dir.path()).unwrap().verify();
+    assert!(
+        v.crc_errors >= 1 && v.samples == 200 && v.first_seq == Some(200),
+        "{v:?}"
+    );
+    // a truncated tail (a writer killed mid-chunk) is reported, not fatal
+    bytes[hdr + 1] = b'H';
+    bytes.truncate(bytes.len() - 5);
+    std::fs::write(&file, &bytes).unwrap();
+    let v = LogReader::open(dir.path()).unwrap().verify();
+    assert_eq!((v.samples, v.crc_errors, v.events), (300, 0, 0));
+    assert!(v.truncated_bytes > 0);
+    // not a log at all
+    std::fs::write(&file, b"hello").unwrap();
+    assert!(
+        LogReader::open(dir.path())
+            .unwrap_err()
+            .to_string()
+            .contains("not a modalrt log")
+    );
+}
+
+#[test]
+fn csv_export_round_trips_every_value_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut w, _) = LogWriter::open(
+        &dir.path().join("log"),
+        "x",
+        Rotation {
+            max_bytes: 4096,
+            max_secs: 1e9,
+        },
+    )
+    .unwrap();
+    let all = rows(500, 1000);
+    for c in all.chunks(37) {
+        w.write_rows(c).unwrap();
+    }
+    w.write_gap(1500, 10).unwrap();
+    w.close().unwrap();
+    let log = LogReader::open(&dir.path().join("log")).unwrap();
+    let v = log.verify();
+    assert!(v.files > 5, "rotation by size: {} files", v.files);
+    assert_eq!((v.samples, v.gaps.clone()), (500, vec![(1500, 10)]));
+    let csv = dir.path().join("x.csv");
+    assert_eq!(export::csv(&log, &csv).unwrap(), 500);
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(&header[..4], &["seq", "t_sample_ns", "act1", "act2"]);
+    assert!(header.contains(&"modal_u2") && header.contains(&"t_cmd_tx_ns"));
+    for (line, r) in lines.zip(&all) {
+        let f: Vec<&str> = line.split(',').collect();
+        assert_eq!(f[0].parse::<u64>().unwrap(), r.seq);
+        assert_eq!(f[1].parse::<u64>().unwrap(), r.t_sample_ns);
+        let vals: Vec<f64> = r
+            .act
+            .iter()
+            .chain([&r.stack])
+            .chain(&r.sensors)
+            .chain([&r.acc])
+            .copied()
+            .collect();
+        for (i, want) in vals.iter().enumerate() {
+            let got: f64 = f[2 + i].parse().unwrap();
+            assert_eq!(
+                got.to_bits(),
+                want.to_bits(),
+                "row {} column {}",
+                r.seq,
+                header[2 + i]
+            );
+        }
+        let base = 2 + vals.len();
+        for i in 0..2 {
+            let got: f64 = f[base + i].parse().unwrap();
+            match r.modal_y.get(i) {
+                Some(want) => assert_eq!(got.to_bits(), want.to_bits()),
+                None => assert!(got.is_nan(), "no modal channel yet: NaN"),
+            }
+        }
+        assert_eq!(f[f.len() - 1], if r.has_command { "1" } else { "0" });
+    }
+    // .npy: raw little-endian doubles behind a NumPy v1 header
+    let npy = dir.path().join("npy");
+    export::npy(&log, &npy).unwrap();
+    let b = std::fs::read(npy.join("sensor2.npy")).unwrap();
+    assert_eq!(&b[..8], b"\x93NUMPY\x01\x00");
+    let hl = u16::from_le_bytes([b[8], b[9]]) as usize;
+    assert_eq!((10 + hl) % 64, 0);
+    assert!(
+        std::str::from_utf8(&b[10..10 + hl])
+            .unwrap()
+            .contains("'descr': '<f8'")
+    );
+    let first = f64::from_le_bytes(b[10 + hl..18 + hl].try_into().unwrap());
+    assert_eq!(first.to_bits(), all[0].sensors[1].to_bits());
+    assert_eq!(b.len(), 10 + hl + 8 * 500);
+}

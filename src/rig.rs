@@ -8,43 +8,16 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// Disturbance driven into the stack by the simulated backend (seeded where random).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case", tag = "kind", deny_unknown_fields)]
-pub enum Disturbance {
-    /// No drive.
-    #[default]
-    None,
-    /// Band-limited Gaussian noise.
-    Random {
-        /// RMS [V].
-        rms: f64,
-        /// Band [Hz].
-        f_min: f64,
-        /// Band [Hz].
-        f_max: f64,
-        /// Seed.
-        seed: u64,
-    },
-    /// Repeated logarithmic sweep.
-    Sweep {
-        /// Start [Hz].
-        f_start: f64,
-        /// Stop [Hz].
-        f_stop: f64,
-        /// Sweep length [s].
-        duration_s: f64,
-        /// Peak amplitude [V].
-        amplitude: f64,
-    },
-    /// Rectangular pulses: `width` samples of `amplitude` every `period_s`.
-    Impulse {
-        /// Amplitude [V].
-        amplitude: f64,
-        /// Pulse period [s].
-        period_s: f64,
-        /// Pulse width [samples].
-        width: u32,
-    },
+pub use crate::frf::excite::StreamSpec as Disturbance;
+
+/// An excitation the loop adds to one actuator (identification through the loop).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Excitation {
+    /// Actuator, 1-based.
+    pub actuator: usize,
+    /// The signal.
+    pub signal: Disturbance,
 }
 
 /// What io does when the command answering the previous sample has not arrived.
@@ -105,6 +78,8 @@ pub struct LoopConfig {
     pub limits: ParamLimits,
     /// Enable ramp [ms].
     pub enable_ramp_ms: f64,
+    /// Optional excitation added to one actuator after the controllers.
+    pub excitation: Option<Excitation>,
 }
 
 impl Default for LoopConfig {
@@ -113,6 +88,7 @@ impl Default for LoopConfig {
             rt: RtSettings::default(),
             limits: ParamLimits::default(),
             enable_ramp_ms: 10.0,
+            excitation: None,
         }
     }
 }

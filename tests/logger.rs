@@ -22,14 +22,14 @@ fn bin(name: &str) -> PathBuf {
     p
 }
 
-fn rig(tag: &str, io_extra: &str) -> (tempfile::TempDir, String, PathBuf) {
+fn rig(tag: &str, extra: &str) -> (tempfile::TempDir, String, PathBuf) {
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("beam.toml"), DEFAULT_BEAM_TOML).unwrap();
     let name = format!("l{}-{tag}", std::process::id());
     let cfg = dir.path().join("rig.toml");
     std::fs::write(
         &cfg,
-        format!("rig = \"{name}\"\nbeam = \"beam.toml\"\nrate_hz = 10000.0\n[io]\n{io_extra}\n"),
+        format!("rig = \"{name}\"\nbeam = \"beam.toml\"\nrate_hz = 10000.0\n[io]\n{extra}\n"),
     )
     .unwrap();
     (dir, name, cfg)
@@ -52,9 +52,12 @@ fn verify_json(dir: &Path) -> serde_json::Value {
 
 #[test]
 fn a_60_s_lockstep_run_logs_every_sample_and_gives_the_frd() {
+    // random stack disturbance from io and, independent of it, a random excitation the loop adds
+    // to actuator 1: identification through the loop, both columns at once (MIMO H1)
     let (dir, _, cfg) = rig(
         "full",
-        "disturbance = { kind = \"random\", rms = 0.5, f_min = 1.0, f_max = 1000.0, seed = 11 }",
+        "disturbance = { kind = \"random\", rms = 0.5, f_min = 1.0, f_max = 1000.0, seed = 11 }\n\
+         [loop]\nexcitation = { actuator = 1, signal = { kind = \"random\", rms = 0.5, f_min = 1.0, f_max = 1000.0, seed = 12 } }",
     );
     let logdir = dir.path().join("log");
     let out = Command::new(bin("modalrt"))
@@ -89,7 +92,7 @@ fn a_60_s_lockstep_run_logs_every_sample_and_gives_the_frd() {
         .arg(&logdir)
         .args([
             "--inputs",
-            "stack",
+            "stack,act1",
             "--outputs",
             "sensor1,acc",
             "--nperseg",
@@ -113,18 +116,22 @@ fn a_60_s_lockstep_run_logs_every_sample_and_gives_the_frd() {
     for k in 0..est.len() {
         let f = est.freqs_hz()[k];
         let h = sim.frequency_response(f);
+        // (estimate output, model output) × (estimate input, model input)
         for (o, row) in [(0usize, 0usize), (1, 4)] {
-            if est.coherence(k, o, 0).unwrap() > 0.99 {
-                total += 1;
-                let rel = (est.get(k, o, 0) - h[(row, 4)]).norm() / h[(row, 4)].norm();
-                if rel < 0.05 {
-                    good += 1;
+            for (i, col) in [(0usize, 4usize), (1, 0)] {
+                if est.coherence(k, o, i).unwrap() > 0.99 {
+                    total += 1;
+                    let rel = (est.get(k, o, i) - h[(row, col)]).norm() / h[(row, col)].norm();
+                    if rel < 0.05 {
+                        good += 1;
+                    }
                 }
             }
         }
     }
+    eprintln!("log frd: {good} of {total} high-coherence bins within 5 % of the exact FRD");
     assert!(
-        total > 1000 && good as f64 >= 0.98 * total as f64,
+        total > 2000 && good as f64 >= 0.98 * total as f64,
         "{good} of {total} high-coherence bins within 5 %"
     );
 }

@@ -99,6 +99,28 @@ fn terminate(child: &mut Child) {
     unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
 }
 
+/// A child that is stopped (SIGTERM, then waited for) if `up` leaves early on an error.
+struct Guard(Option<Child>);
+
+impl Guard {
+    /// Stops the child now and returns whether it exited successfully.
+    fn stop(&mut self) -> std::io::Result<bool> {
+        match self.0.take() {
+            Some(mut c) => {
+                terminate(&mut c);
+                Ok(c.wait()?.success())
+            }
+            None => Ok(true),
+        }
+    }
+}
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        let _ = self.stop();
+    }
+}
+
 pub fn run_up(a: UpArgs) -> Result<(), Box<dyn std::error::Error>> {
     let mut cfg = RigConfig::load(&a.config)?;
     if let Some(r) = &a.rig {
@@ -147,9 +169,10 @@ pub fn run_up(a: UpArgs) -> Result<(), Box<dyn std::error::Error>> {
                 .arg(&cfg.rig)
                 .arg("--log-dir")
                 .arg(d);
-            let child = c
-                .spawn()
-                .map_err(|e| format!("cannot start modalrt-logger: {e}"))?;
+            let child = Guard(Some(
+                c.spawn()
+                    .map_err(|e| format!("cannot start modalrt-logger: {e}"))?,
+            ));
             // the logger subscribes before io publishes sample 0: wait for its first status
             let seen = collect_status(&cfg.rig, Duration::from_millis(1500)).unwrap_or_default();
             if !seen.iter().any(|s| s.source == 3) {
@@ -161,7 +184,6 @@ pub fn run_up(a: UpArgs) -> Result<(), Box<dyn std::error::Error>> {
     };
     let mut lp = Command::new(service_binary("modalrt-loop")?);
     common(&mut lp);
-    let _ = &mut logger;
     if let Some(p) = &a.params {
         lp.arg("--params").arg(p);
     }
@@ -223,11 +245,10 @@ pub fn run_up(a: UpArgs) -> Result<(), Box<dyn std::error::Error>> {
         terminate(&mut loop_child);
         loop_status = Some(loop_child.wait()?);
     }
-    let mut logger_ok = true;
-    if let Some(l) = logger.as_mut() {
-        terminate(l);
-        logger_ok = l.wait()?.success();
-    }
+    let logger_ok = match logger.as_mut() {
+        Some(l) => l.stop()?,
+        None => true,
+    };
     eprintln!("modalrt up: latency files in {}", dir.display());
     let (io_s, loop_s) = (
         io_status.unwrap_or_default(),

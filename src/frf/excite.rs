@@ -149,3 +149,109 @@ pub fn band_limited_random(
     scale_to_rms(&mut y, rms);
     y
 }
+
+/// A signal generated sample by sample for the runtime (the stack disturbance in io, the
+/// identification excitation in the loop). Seeded where random.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case", tag = "kind", deny_unknown_fields)]
+pub enum StreamSpec {
+    /// Zero.
+    #[default]
+    None,
+    /// Band-limited Gaussian noise (a 2²⁰-sample table, repeated).
+    Random {
+        /// RMS.
+        rms: f64,
+        /// Band [Hz].
+        f_min: f64,
+        /// Band [Hz].
+        f_max: f64,
+        /// Seed.
+        seed: u64,
+    },
+    /// Repeated logarithmic sweep.
+    Sweep {
+        /// Start [Hz].
+        f_start: f64,
+        /// Stop [Hz].
+        f_stop: f64,
+        /// Sweep length [s].
+        duration_s: f64,
+        /// Peak amplitude.
+        amplitude: f64,
+    },
+    /// Rectangular pulses: `width` samples of `amplitude` every `period_s`.
+    Impulse {
+        /// Amplitude.
+        amplitude: f64,
+        /// Pulse period [s].
+        period_s: f64,
+        /// Pulse width [samples].
+        width: u32,
+    },
+}
+
+/// The running generator of a [`StreamSpec`]; [`SignalStream::sample`] allocates nothing.
+#[derive(Debug, Clone)]
+pub struct SignalStream {
+    spec: StreamSpec,
+    table: Vec<f64>,
+    fs: f64,
+    k: u64,
+}
+
+impl SignalStream {
+    /// Prepares the stream at sample rate `fs` (the random table is computed here).
+    pub fn new(spec: StreamSpec, fs: f64) -> Self {
+        let table = match spec {
+            StreamSpec::Random {
+                rms,
+                f_min,
+                f_max,
+                seed,
+            } => band_limited_random(f_min, f_max.min(fs / 2.0), 1 << 20, fs, rms, seed),
+            _ => Vec::new(),
+        };
+        SignalStream {
+            spec,
+            table,
+            fs,
+            k: 0,
+        }
+    }
+
+    /// The value for the next sample.
+    #[inline]
+    pub fn sample(&mut self) -> f64 {
+        let k = self.k;
+        self.k += 1;
+        match self.spec {
+            StreamSpec::None => 0.0,
+            StreamSpec::Random { .. } => self.table[(k as usize) % self.table.len()],
+            StreamSpec::Sweep {
+                f_start,
+                f_stop,
+                duration_s,
+                amplitude,
+            } => {
+                let s = LogSweep {
+                    f_start,
+                    f_stop,
+                    duration_s,
+                    amplitude,
+                    fade_s: 0.0,
+                };
+                let n = (duration_s * self.fs).round().max(1.0) as u64;
+                s.value((k % n) as f64 / self.fs)
+            }
+            StreamSpec::Impulse {
+                amplitude,
+                period_s,
+                width,
+            } => {
+                let n = (period_s * self.fs).round().max(1.0) as u64;
+                if k % n < width as u64 { amplitude } else { 0.0 }
+            }
+        }
+    }
+}

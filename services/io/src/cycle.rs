@@ -2,9 +2,9 @@
 
 use crate::Args;
 use crate::backend::{Backend, SimBackend};
-use crate::disturbance::Generator;
 use crate::record::Recorder;
 use iceoryx2::port::update_connections::UpdateConnections;
+use modalrt::frf::excite::SignalStream;
 use modalrt::ipc::payload::StageStats;
 use modalrt::ipc::{Command, Endpoints, MAX_CHANNELS, Sample, Status, cleanup_dead_nodes};
 use modalrt::rig::{MissPolicy, RigConfig};
@@ -58,7 +58,7 @@ pub fn run(cfg: &RigConfig, args: &Args) -> Result<(), String> {
         .record
         .as_ref()
         .map(|_| Recorder::new(budget.unwrap_or(600 * rate as u64) as usize));
-    let mut dist = Generator::new(cfg.io.disturbance, rate);
+    let mut dist = SignalStream::new(cfg.io.disturbance, rate);
 
     let live = Arc::new(Live::default());
     let (mut probe, mut collector) = latency::channel("io", &STAGES, 1 << 16);
@@ -183,7 +183,7 @@ pub fn run(cfg: &RigConfig, args: &Args) -> Result<(), String> {
         if watchdog {
             flags |= Sample::WATCHDOG;
         }
-        let stack = dist.next();
+        let stack = dist.sample();
         let t_c0 = now_ns();
         let acc = backend.exchange(&u[..na], stack, &mut y[..ns]);
         let t_pub = now_ns();

@@ -6,7 +6,6 @@
 
 mod backend;
 mod cycle;
-mod disturbance;
 mod record;
 
 use clap::Parser;

@@ -4,6 +4,7 @@ use crate::Args;
 use crate::manager::{Live, Manager, STAGES};
 use modalrt::control::params::ParamSet;
 use modalrt::control::{Kernel, Prepared};
+use modalrt::frf::excite::SignalStream;
 use modalrt::ipc::{Command, Endpoints, MAX_CHANNELS, MAX_MODAL, cleanup_dead_nodes};
 use modalrt::rig::RigConfig;
 use modalrt::rt::latency::{self, CycleTimes};
@@ -61,6 +62,19 @@ pub fn run(cfg: &RigConfig, args: &Args, initial: Option<ParamSet>) -> Result<()
     let ramp = (cfg.control.enable_ramp_ms * 1e-3 * cfg.rate_hz).round() as u32;
     let mut kernel = Kernel::new(start, ramp);
     kernel.set_enabled(true);
+    let mut excitation = match cfg.control.excitation {
+        Some(e) if e.actuator >= 1 && e.actuator <= na => {
+            kernel.set_excitation_actuator(Some(e.actuator - 1));
+            Some(SignalStream::new(e.signal, cfg.rate_hz))
+        }
+        Some(e) => {
+            return Err(format!(
+                "loop.excitation.actuator {} does not exist (1…{na})",
+                e.actuator
+            ));
+        }
+        None => None,
+    };
     let mut pending: Option<Prepared> = None;
     let mut y = [0.0f64; MAX_CHANNELS];
     let mut u = [0.0f64; MAX_CHANNELS];
@@ -122,7 +136,8 @@ pub fn run(cfg: &RigConfig, args: &Args, initial: Option<ParamSet>) -> Result<()
             let _ = activated_tx.push((p.version, s.seq));
         }
         y[..ns].copy_from_slice(&s.sensors[..ns]);
-        kernel.step(&y, 0.0, &mut u, &mut my, &mut mu);
+        let exc = excitation.as_mut().map_or(0.0, |e| e.sample());
+        kernel.step(&y, exc, &mut u, &mut my, &mut mu);
         let active = kernel.active();
         let cmd = Command {
             n_actuators: na as u32,

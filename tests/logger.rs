@@ -1,6 +1,9 @@
 //! The lossless logger: every sample of a 60 s lockstep run, an exact gap after a SIGKILL and
 //! restart, damaged chunks detected with the rest readable, exact CSV export, H1 from a log.
 
+mod common;
+
+use common::bin;
 use modalrt::log::reader::Item;
 use modalrt::log::{LogReader, LogWriter, Rotation, Row, export};
 use modalrt::model::config::DEFAULT_BEAM_TOML;
@@ -8,19 +11,6 @@ use modalrt::model::{BeamConfig, ModalModel, Simulator};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
-
-fn bin(name: &str) -> PathBuf {
-    let p = Path::new(env!("CARGO_BIN_EXE_modalrt"))
-        .parent()
-        .unwrap()
-        .join(name);
-    assert!(
-        p.is_file(),
-        "{} missing: run the workspace tests (cargo test --workspace --release)",
-        p.display()
-    );
-    p
-}
 
 fn rig(tag: &str, extra: &str) -> (tempfile::TempDir, String, PathBuf) {
     let dir = tempfile::tempdir().unwrap();

@@ -2,6 +2,9 @@
 //! sample, rejected sets, the watchdog after a SIGKILL and a restarted loop. Every test has its
 //! own rig name (its own services). Timing is never asserted here (see bench/).
 
+mod common;
+
+use common::bin;
 use modalrt::control::params::ParamSet;
 use modalrt::design::{DesignOptions, design};
 use modalrt::frf::{Frd, frd::grid, timedata};
@@ -10,20 +13,6 @@ use modalrt::model::{BeamConfig, ModalModel, SimConfig, Simulator};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
-
-fn bin(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_BIN_EXE_modalrt"))
-        .parent()
-        .unwrap()
-        .to_path_buf();
-    let p = dir.join(name);
-    assert!(
-        p.is_file(),
-        "{} missing: run the workspace tests (cargo test --workspace --release)",
-        p.display()
-    );
-    p
-}
 
 struct Rig {
     dir: tempfile::TempDir,

@@ -24,3 +24,45 @@ pub fn mag_phase_err(a: Complex64, b: Complex64) -> (f64, f64) {
     let ph = (a / b).arg().to_degrees().abs();
     (mag, ph)
 }
+
+/// A workspace binary next to `modalrt` (target/<profile>/), built first if needed: `cargo test`
+/// builds only the binaries of the package under test, so the service binaries (other workspace
+/// packages) are built here, once per test process, with the same cargo and profile.
+pub fn bin(name: &str) -> std::path::PathBuf {
+    static BUILD: std::sync::Once = std::sync::Once::new();
+    let dir = std::path::Path::new(env!("CARGO_BIN_EXE_modalrt"))
+        .parent()
+        .unwrap()
+        .to_path_buf();
+    {
+        // `modalrt up` spawns the services too, so build for every name
+        BUILD.call_once(|| {
+            let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+            let release = dir.file_name().is_some_and(|d| d == "release");
+            let mut cmd = std::process::Command::new(cargo);
+            cmd.args([
+                "build",
+                "-p",
+                "modalrt-io",
+                "-p",
+                "modalrt-loop",
+                "-p",
+                "modalrt-logger",
+            ]);
+            if release {
+                cmd.arg("--release");
+            }
+            let out = cmd
+                .output()
+                .expect("run cargo build for the service binaries");
+            assert!(
+                out.status.success(),
+                "building the services failed: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        });
+    }
+    let p = dir.join(name);
+    assert!(p.is_file(), "{} missing", p.display());
+    p
+}

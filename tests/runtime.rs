@@ -300,6 +300,8 @@ fn invalid_sets_are_rejected_with_their_reason_and_the_loop_keeps_the_old_one() 
             "--params",
             f0.to_str().unwrap(),
         ])
+        .arg("--latency-dir")
+        .arg(r.dir.path().join("lat"))
         .stderr(Stdio::null())
         .spawn()
         .unwrap();

@@ -180,6 +180,19 @@ impl RigConfig {
         Ok(b)
     }
 
+    /// Reads a rig file, optionally under another rig name (the `--rig` of every process).
+    pub fn load_as(path: &Path, rig: Option<&str>) -> Result<Self, ConfigError> {
+        let c = Self::load(path)?;
+        match rig {
+            Some(r) => {
+                let c = c.with_rig(r);
+                c.validate()?;
+                Ok(c)
+            }
+            None => Ok(c),
+        }
+    }
+
     /// A copy under another rig name (tests run rigs in parallel).
     pub fn with_rig(&self, rig: &str) -> Self {
         let mut c = self.clone();

@@ -137,12 +137,10 @@ pub fn run(cmd: LogCmd) -> Result<(), Box<dyn std::error::Error>> {
                 Ok(rows
                     .iter()
                     .map(|r| {
-                        let mut v = vec![r.seq as f64, r.t_sample_ns as f64];
-                        v.extend(&r.act);
-                        v.push(r.stack);
-                        v.extend(&r.sensors);
-                        v.push(r.acc);
-                        v.get(c).copied().unwrap_or(0.0)
+                        export::row_values(r, layout.n_modal)
+                            .get(c)
+                            .copied()
+                            .unwrap_or(f64::NAN)
                     })
                     .collect())
             };

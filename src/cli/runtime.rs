@@ -122,11 +122,7 @@ impl Drop for Guard {
 }
 
 pub fn run_up(a: UpArgs) -> Result<(), Box<dyn std::error::Error>> {
-    let mut cfg = RigConfig::load(&a.config)?;
-    if let Some(r) = &a.rig {
-        cfg = cfg.with_rig(r);
-        cfg.validate()?;
-    }
+    let cfg = RigConfig::load_as(&a.config, a.rig.as_deref())?;
     if let Some(p) = &a.params {
         // fail early with the reason, before any process starts
         let beam = cfg.beam_config()?;

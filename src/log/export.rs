@@ -6,7 +6,9 @@ use super::reader::LogReader;
 use std::io::Write;
 use std::path::Path;
 
-fn row_values(r: &Row, n_modal: usize) -> Vec<f64> {
+/// The row's values in export column order, up to the modal channels (`n_modal` each of
+/// modal_y and modal_u, NaN-padded), as f64.
+pub fn row_values(r: &Row, n_modal: usize) -> Vec<f64> {
     let mut v = vec![r.seq as f64, r.t_sample_ns as f64];
     v.extend(&r.act);
     v.push(r.stack);

@@ -71,11 +71,8 @@ pub fn disturbance_kind(kind: &str) -> Result<Disturbance, String> {
 fn main() -> ExitCode {
     let args = Args::parse();
     let run = || -> Result<(), String> {
-        let mut cfg = RigConfig::load(&args.config).map_err(|e| e.to_string())?;
-        if let Some(r) = &args.rig {
-            cfg = cfg.with_rig(r);
-            cfg.validate().map_err(|e| e.to_string())?;
-        }
+        let mut cfg =
+            RigConfig::load_as(&args.config, args.rig.as_deref()).map_err(|e| e.to_string())?;
         if let Some(d) = &args.disturbance {
             cfg.io.disturbance = disturbance_kind(d)?;
         }

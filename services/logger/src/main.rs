@@ -79,11 +79,7 @@ const JOIN_WINDOW: u64 = 2000;
 
 fn run(args: &Args) -> Result<(), String> {
     let stop = signals::termination_flag();
-    let mut cfg = RigConfig::load(&args.config).map_err(|e| e.to_string())?;
-    if let Some(r) = &args.rig {
-        cfg = cfg.with_rig(r);
-        cfg.validate().map_err(|e| e.to_string())?;
-    }
+    let cfg = RigConfig::load_as(&args.config, args.rig.as_deref()).map_err(|e| e.to_string())?;
     let _ = cleanup_dead_nodes();
     let ep = Endpoints::new(&cfg.rig, "modalrt-logger").map_err(|e| e.to_string())?;
     let samples = Endpoints::subscriber(&ep.samples().map_err(|e| e.to_string())?, STREAM_BUFFER)

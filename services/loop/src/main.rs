@@ -34,11 +34,8 @@ pub struct Args {
 fn main() -> ExitCode {
     let args = Args::parse();
     let run = || -> Result<(), String> {
-        let mut cfg = RigConfig::load(&args.config).map_err(|e| e.to_string())?;
-        if let Some(r) = &args.rig {
-            cfg = cfg.with_rig(r);
-            cfg.validate().map_err(|e| e.to_string())?;
-        }
+        let cfg =
+            RigConfig::load_as(&args.config, args.rig.as_deref()).map_err(|e| e.to_string())?;
         let initial = args
             .params
             .as_ref()

@@ -171,7 +171,7 @@ pub fn run_up(a: UpArgs) -> Result<(), Box<dyn std::error::Error>> {
             ));
             // the logger subscribes before io publishes sample 0: wait for its first status
             let seen = collect_status(&cfg.rig, Duration::from_millis(1500)).unwrap_or_default();
-            if !seen.iter().any(|s| s.source == 3) {
+            if !seen.iter().any(|s| s.source == Status::LOGGER) {
                 eprintln!("modalrt up: warning: no status from the logger yet; starting anyway");
             }
             Some(child)
@@ -285,8 +285,8 @@ fn source_name(s: u32) -> &'static str {
     match s {
         Status::IO => "io",
         Status::LOOP => "loop",
-        3 => "logger",
-        4 => "designer",
+        Status::LOGGER => "logger",
+        Status::DESIGNER => "designer",
         _ => "?",
     }
 }

@@ -367,6 +367,10 @@ impl Status {
     pub const IO: u32 = 1;
     /// Source id of the loop.
     pub const LOOP: u32 = 2;
+    /// Source id of the logger.
+    pub const LOGGER: u32 = 3;
+    /// Source id of the designer.
+    pub const DESIGNER: u32 = 4;
     /// Flag: watchdog active.
     pub const WATCHDOG: u32 = 1;
     /// Flag: lockstep.

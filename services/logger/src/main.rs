@@ -220,7 +220,7 @@ fn run(args: &Args) -> Result<(), String> {
         }
         if now_ns() >= next_status || stopping {
             next_status = now_ns() + 100_000_000;
-            let mut st = Status::new(3);
+            let mut st = Status::new(Status::LOGGER);
             st.seq = status_seq;
             st.t_ns = now_ns();
             st.cycles = rows;

@@ -223,6 +223,7 @@ fn report_json(d: &DesignOutput) -> serde_json::Value {
     json!({
         "modes_hz": d.modes_hz,
         "static_loop_gain": d.static_loop_gain,
+        "min_return_difference": d.prediction.as_ref().map(|p| p.min_return_difference),
         "designs": designs,
         "predicted_peak_change_db": d.peak_changes,
     })
@@ -265,6 +266,12 @@ fn print_report(d: &DesignOutput) {
         "\nstatic loop gain λ_max(G(0)K(0)) = {:.3} (< 1: stable at DC)",
         d.static_loop_gain
     );
+    if let Some(p) = &d.prediction {
+        println!(
+            "smallest return difference min |det(I − G_yu K)| over the FRD = {:.3} (near 0: close to instability)",
+            p.min_return_difference
+        );
+    }
     if !d.peak_changes.is_empty() {
         println!("predicted performance channel (disturbance → performance), peak per mode:");
         for p in &d.peak_changes {

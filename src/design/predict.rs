@@ -79,9 +79,10 @@ pub fn closed_loop(plant: &LoopPlant, lp: &ModalLoop) -> Prediction {
         let gzu = plant.g_zu.at(k);
         let gzw = plant.g_zw.get(k, 0, 0);
         let m = DMatrix::<Complex64>::identity(ny, ny) - &gyu * &kk;
-        min_rd = min_rd.min(m.determinant().norm());
-        let x = m
-            .lu()
+        // one LU gives both the return difference and the solve
+        let lu = m.lu();
+        min_rd = min_rd.min(lu.determinant().norm());
+        let x = lu
             .solve(&gyw)
             .unwrap_or_else(|| DMatrix::from_element(ny, 1, Complex64::new(f64::NAN, 0.0)));
         let p = gzw + (gzu * &kk * x)[(0, 0)];

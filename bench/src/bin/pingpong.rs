@@ -58,11 +58,11 @@ fn main() {
         });
         let deadline = t0 + 10_000_000;
         loop {
-            if let Ok(Some(c)) = sub.receive() {
-                if c.seq == k {
-                    rtt.record(now_ns() - t0);
-                    break;
-                }
+            if let Ok(Some(c)) = sub.receive()
+                && c.seq == k
+            {
+                rtt.record(now_ns() - t0);
+                break;
             }
             if now_ns() > deadline {
                 lost += 1;

@@ -257,11 +257,24 @@ impl Simulator {
     }
 
     /// One sample: applies `u` (held for one period) and writes the measured outputs into `y`.
+    /// The same as [`Simulator::measure`] followed by [`Simulator::advance`].
     ///
     /// # Panics
     /// If `u` or `y` has the wrong length (a programming error, checked in debug and release).
     #[inline]
     pub fn step(&mut self, u: &[f64], y: &mut [f64]) {
+        self.measure(u, y);
+        self.advance();
+    }
+
+    /// The first half of a sample: with `u` applied from now, writes the measured outputs of
+    /// this sample into `y` (state, feedthrough, noise, ADC, delay). The state moves on only with
+    /// [`Simulator::advance`], so a real-time caller can publish `y` first.
+    ///
+    /// # Panics
+    /// If `u` or `y` has the wrong length (a programming error, checked in debug and release).
+    #[inline]
+    pub fn measure(&mut self, u: &[f64], y: &mut [f64]) {
         assert!(
             u.len() == self.n_in && y.len() == self.n_out,
             "simulator I/O length mismatch"
@@ -297,11 +310,6 @@ impl Simulator {
             }
             *yo = acc;
         }
-        for ((x, m), f) in self.state.iter_mut().zip(&self.modes).zip(&self.force) {
-            let x0 = m.phi[0][0] * x[0] + m.phi[0][1] * x[1] + m.gamma[0] * f;
-            let x1 = m.phi[1][0] * x[0] + m.phi[1][1] * x[1] + m.gamma[1] * f;
-            *x = [x0, x1];
-        }
         if self.delay > 0 {
             let slot = &mut self.delay_line
                 [self.delay_pos * self.n_out..(self.delay_pos + 1) * self.n_out];
@@ -311,6 +319,17 @@ impl Simulator {
             self.delay_pos = (self.delay_pos + 1) % self.delay;
         }
         self.k += 1;
+    }
+
+    /// The second half of a sample: advances every mode over one period with the input given
+    /// to the last [`Simulator::measure`] held (exact zero-order hold).
+    #[inline]
+    pub fn advance(&mut self) {
+        for ((x, m), f) in self.state.iter_mut().zip(&self.modes).zip(&self.force) {
+            let x0 = m.phi[0][0] * x[0] + m.phi[0][1] * x[1] + m.gamma[0] * f;
+            let x1 = m.phi[1][0] * x[0] + m.phi[1][1] * x[1] + m.gamma[1] * f;
+            *x = [x0, x1];
+        }
     }
 
     /// Exact discrete-time frequency response of the noise-free simulator at `f_hz`,

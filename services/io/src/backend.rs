@@ -9,9 +9,12 @@ pub trait Backend {
     fn n_sensors(&self) -> usize;
     /// Piezo actuators.
     fn n_actuators(&self) -> usize;
-    /// Applies `actuators` and `stack` for one period and returns the sensors (written into
-    /// `sensors`) and the accelerometer.
+    /// Applies `actuators` and `stack` from now on and returns this sample's sensors (written
+    /// into `sensors`) and accelerometer.
     fn exchange(&mut self, actuators: &[f64], stack: f64, sensors: &mut [f64]) -> f64;
+
+    /// Work that may wait until the sample is published (the simulator's state update).
+    fn settle(&mut self) {}
 }
 
 /// The beam model, stepped with an exact zero-order hold.
@@ -49,8 +52,13 @@ impl Backend for SimBackend {
     fn exchange(&mut self, actuators: &[f64], stack: f64, sensors: &mut [f64]) -> f64 {
         self.u[..self.np].copy_from_slice(&actuators[..self.np]);
         self.u[self.np] = stack;
-        self.sim.step(&self.u, &mut self.y);
+        self.sim.measure(&self.u, &mut self.y);
         sensors[..self.np].copy_from_slice(&self.y[..self.np]);
         self.y[self.np]
+    }
+
+    #[inline]
+    fn settle(&mut self) {
+        self.sim.advance();
     }
 }

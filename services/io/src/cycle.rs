@@ -213,6 +213,7 @@ pub fn run(cfg: &RigConfig, args: &Args) -> Result<(), String> {
                 break;
             }
         }
+        backend.settle();
         if let Some(r) = recorder.as_mut() {
             r.push(&sample);
         }

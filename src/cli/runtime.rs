@@ -320,14 +320,20 @@ pub fn run_status(rig: &str, json: bool) -> Result<(), Box<dyn std::error::Error
     }
     for s in &st {
         println!(
-            "{:<6} cycles {:>10}  misses {:>6}  last seq {:>10}  params v{} (seen v{}, rejected v{})  gaps {}{}{}",
+            "{:<6} cycles {:>10}  misses {:>6}  last seq {:>10}  params v{}{}  gaps {}{}{}",
             source_name(s.source),
             s.cycles,
             s.misses,
             s.last_seq,
             s.active_version,
-            s.last_seen_version,
-            s.rejected_version,
+            if s.source == Status::LOOP {
+                format!(
+                    " (seen v{}, rejected v{})",
+                    s.last_seen_version, s.rejected_version
+                )
+            } else {
+                String::new()
+            },
             s.gaps,
             if s.flags & Status::WATCHDOG != 0 {
                 "  WATCHDOG"

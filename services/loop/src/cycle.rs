@@ -90,10 +90,8 @@ pub fn run(cfg: &RigConfig, args: &Args, initial: Option<ParamSet>) -> Result<()
         loop {
             match sub.receive() {
                 Ok(Some(s)) => {
-                    if let Some((old, _)) = newest.replace((*s, now_ns())) {
-                        let _: modalrt::ipc::Sample = old;
-                        live.gaps.fetch_add(1, Ordering::Relaxed);
-                    }
+                    // an older queued sample is skipped; the seq check below counts it
+                    newest = Some((*s, now_ns()));
                 }
                 Ok(None) => break,
                 Err(e) => {

@@ -135,11 +135,6 @@ fn spawn(name: &str, cfg: &Path, extra: &[&str]) -> Child {
         .unwrap()
 }
 
-fn term(c: &mut Child) {
-    unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
-    assert!(c.wait().unwrap().success());
-}
-
 #[test]
 fn a_sigkilled_logger_restarts_with_exactly_one_gap_of_the_right_length() {
     let (dir, _, cfg) = rig(
@@ -151,8 +146,8 @@ fn a_sigkilled_logger_restarts_with_exactly_one_gap_of_the_right_length() {
     let ld = logdir.to_str().unwrap();
     let mut logger = spawn("modalrt-logger", &cfg, &["--log-dir", ld]);
     std::thread::sleep(Duration::from_millis(400));
-    let mut lp = spawn("modalrt-loop", &cfg, &["--lockstep"]);
-    let mut io = spawn(
+    let lp = common::Reap(spawn("modalrt-loop", &cfg, &["--lockstep"]));
+    let io = common::Reap(spawn(
         "modalrt-io",
         &cfg,
         &[
@@ -162,17 +157,17 @@ fn a_sigkilled_logger_restarts_with_exactly_one_gap_of_the_right_length() {
             "--record",
             rec.to_str().unwrap(),
         ],
-    );
+    ));
     std::thread::sleep(Duration::from_millis(700));
     logger.kill().unwrap(); // SIGKILL
     logger.wait().unwrap();
     std::thread::sleep(Duration::from_millis(300));
-    let mut logger2 = spawn("modalrt-logger", &cfg, &["--log-dir", ld]);
+    let logger2 = common::Reap(spawn("modalrt-logger", &cfg, &["--log-dir", ld]));
     std::thread::sleep(Duration::from_millis(700));
-    term(&mut io);
+    assert!(io.stop(), "io stops cleanly");
     std::thread::sleep(Duration::from_millis(300));
-    term(&mut logger2);
-    term(&mut lp);
+    assert!(logger2.stop(), "the restarted logger stops cleanly");
+    assert!(lp.stop(), "the loop stops cleanly");
     let published = std::fs::read_to_string(&rec).unwrap().lines().count() as u64 - 1;
     let log = LogReader::open(&logdir).unwrap();
     let v = log.verify();

@@ -290,21 +290,23 @@ fn invalid_sets_are_rejected_with_their_reason_and_the_loop_keeps_the_old_one() 
     let (good, _) = designed(&[2], 1);
     let f0 = r.dir.path().join("p0.toml");
     std::fs::write(&f0, good.to_toml()).unwrap();
-    let mut upc = Command::new(bin("modalrt"))
-        .arg("up")
-        .arg(&r.config)
-        .args([
-            "--lockstep",
-            "--seconds",
-            "100000",
-            "--params",
-            f0.to_str().unwrap(),
-        ])
-        .arg("--latency-dir")
-        .arg(r.dir.path().join("lat"))
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let upc = common::Reap(
+        Command::new(bin("modalrt"))
+            .arg("up")
+            .arg(&r.config)
+            .args([
+                "--lockstep",
+                "--seconds",
+                "100000",
+                "--params",
+                f0.to_str().unwrap(),
+            ])
+            .arg("--latency-dir")
+            .arg(r.dir.path().join("lat"))
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
     let mut bad: Vec<(ParamSet, &str)> = Vec::new();
     let mut p = good.clone();
     p.version = 2;
@@ -366,8 +368,7 @@ fn invalid_sets_are_rejected_with_their_reason_and_the_loop_keeps_the_old_one() 
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    unsafe { libc::kill(upc.id() as i32, libc::SIGTERM) };
-    assert!(upc.wait().unwrap().success(), "up stops cleanly on SIGTERM");
+    assert!(upc.stop(), "up stops cleanly on SIGTERM");
 }
 
 fn spawn(name: &str, r: &Rig, extra: &[&str]) -> Child {
@@ -391,22 +392,25 @@ fn watchdog_zeroes_outputs_after_a_sigkill_and_a_restarted_loop_resumes() {
     std::fs::write(&p, params.to_toml()).unwrap();
     let rec = r.dir.path().join("rec.csv");
     let mut lp = spawn("modalrt-loop", &r, &["--params", p.to_str().unwrap()]);
-    let mut io = spawn(
+    let io = common::Reap(spawn(
         "modalrt-io",
         &r,
         &["--record", rec.to_str().unwrap(), "--seconds", "1000"],
-    );
+    ));
     std::thread::sleep(Duration::from_millis(600));
     lp.kill().unwrap(); // SIGKILL
     lp.wait().unwrap();
     std::thread::sleep(Duration::from_millis(600)); // ≥ 10 misses + 20 ramp samples at 5 ms each
-    let mut lp2 = spawn("modalrt-loop", &r, &["--params", p.to_str().unwrap()]);
+    let lp2 = common::Reap(spawn(
+        "modalrt-loop",
+        &r,
+        &["--params", p.to_str().unwrap()],
+    ));
     let t = Instant::now();
     std::thread::sleep(Duration::from_millis(600));
-    unsafe { libc::kill(io.id() as i32, libc::SIGTERM) };
-    assert!(io.wait().unwrap().success());
-    unsafe { libc::kill(lp2.id() as i32, libc::SIGTERM) };
-    assert!(lp2.wait().unwrap().success());
+    let io_ok = io.stop();
+    let lp2_ok = lp2.stop();
+    assert!(io_ok && lp2_ok, "io and the restarted loop stop cleanly");
     assert!(t.elapsed() < Duration::from_secs(30));
     let td = timedata::read(&rec).unwrap();
     let flags: Vec<u32> = td

@@ -391,16 +391,17 @@ pub fn run_params(cmd: ParamsCmd) -> Result<(), Box<dyn std::error::Error>> {
             if s.source != Status::LOOP || s.t_ns < msg.t_pub_ns {
                 continue;
             }
-            if s.rejected_version == set.version {
+            // the loop clears `rejected_version` when it accepts a set
+            let rejected = s.rejected_version == set.version;
+            let seen = s.last_seen_version >= set.version && !rejected;
+            if seen && (s.active_version == set.version || activate_at > 0) {
+                println!("loop accepted version {} ({})", set.version, s.message());
+                return Ok(());
+            }
+            if rejected {
                 return Err(
                     format!("loop rejected version {}: {}", set.version, s.message()).into(),
                 );
-            }
-            if s.last_seen_version >= set.version
-                && (s.active_version == set.version || activate_at > 0)
-            {
-                println!("loop accepted version {} ({})", set.version, s.message());
-                return Ok(());
             }
         }
         std::thread::sleep(Duration::from_millis(10));

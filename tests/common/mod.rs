@@ -66,3 +66,26 @@ pub fn bin(name: &str) -> std::path::PathBuf {
     assert!(p.is_file(), "{} missing", p.display());
     p
 }
+
+/// A child process sent SIGTERM (and waited for) when dropped, so that a failing assertion
+/// does not leave spinning rig processes behind.
+pub struct Reap(pub std::process::Child);
+
+impl Reap {
+    /// SIGTERM now; whether it then exited successfully.
+    pub fn stop(mut self) -> bool {
+        // SAFETY: kill(2) on our own child
+        unsafe { libc::kill(self.0.id() as i32, libc::SIGTERM) };
+        self.0.wait().map(|s| s.success()).unwrap_or(false)
+    }
+}
+
+impl Drop for Reap {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            // SAFETY: kill(2) on our own child
+            unsafe { libc::kill(self.0.id() as i32, libc::SIGTERM) };
+            let _ = self.0.wait();
+        }
+    }
+}

@@ -93,6 +93,8 @@ impl Manager {
                     ) {
                         Ok(prep) => {
                             self.accepted = p.version;
+                            rejected = 0;
+                            next_status = 0;
                             message = format!(
                                 "accepted parameter set version {}{}",
                                 p.version,

@@ -20,6 +20,23 @@ pub struct Excitation {
     pub signal: Disturbance,
 }
 
+/// A workspace binary (`modalrt-io`, `modalrt-loop`, …) next to the running executable (or up
+/// to two directories above it, for test and bench binaries under `target/<profile>/deps`).
+pub fn service_binary(name: &str) -> Result<PathBuf, String> {
+    let me = std::env::current_exe().map_err(|e| e.to_string())?;
+    let dir = me.parent().ok_or("no executable directory")?;
+    for d in [dir.to_path_buf(), dir.join(".."), dir.join("../..")] {
+        let p = d.join(name);
+        if p.is_file() {
+            return Ok(p);
+        }
+    }
+    Err(format!(
+        "{name} not found next to {} — build the workspace: cargo build --release --workspace",
+        me.display()
+    ))
+}
+
 /// What io does when the command answering the previous sample has not arrived.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]

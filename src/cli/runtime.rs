@@ -4,7 +4,7 @@ use clap::{Args, Subcommand};
 use modalrt::control::params::ParamSet;
 use modalrt::ipc::payload::ParamsMsg;
 use modalrt::ipc::{Endpoints, Status, cleanup_dead_nodes};
-use modalrt::rig::RigConfig;
+use modalrt::rig::{RigConfig, service_binary};
 use modalrt::rt::{now_ns, signals};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
@@ -75,23 +75,6 @@ pub enum LatencyCmd {
         #[arg(long)]
         json: bool,
     },
-}
-
-/// A service binary next to this executable.
-pub fn service_binary(name: &str) -> Result<PathBuf, String> {
-    let me = std::env::current_exe().map_err(|e| e.to_string())?;
-    let dir = me.parent().ok_or("no executable directory")?;
-    // test binaries live in target/<profile>/deps
-    for d in [dir.to_path_buf(), dir.join(".."), dir.join("../..")] {
-        let p = d.join(name);
-        if p.is_file() {
-            return Ok(p);
-        }
-    }
-    Err(format!(
-        "{name} not found next to {} — build the workspace: cargo build --release --workspace",
-        me.display()
-    ))
 }
 
 fn terminate(child: &mut Child) {

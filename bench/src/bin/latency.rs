@@ -6,6 +6,7 @@
 //! `cargo build --release --workspace && cargo run --release -p modalrt-bench --bin latency -- --seconds 10 --json`
 
 use modalrt::model::{BeamConfig, Simulator};
+use modalrt::rig::service_binary;
 use modalrt::rt::clock::{WaitStrategy, wait_until};
 use modalrt::rt::latency::{Stage, Summary};
 use modalrt::rt::now_ns;
@@ -13,7 +14,7 @@ use modalrt_bench::machine;
 use serde_json::{Value, json};
 use std::net::UdpSocket;
 use std::os::unix::net::UnixDatagram;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command};
 use std::time::Duration;
 
@@ -196,19 +197,6 @@ fn socket_run(kind: &str, seconds: f64, dir: &Path, pin: bool) -> Result<Value, 
     Ok(summary_json(&e2e.summary(), cycles, misses))
 }
 
-fn sibling(name: &str) -> Result<PathBuf, String> {
-    let me = std::env::current_exe().map_err(|e| e.to_string())?;
-    let p = me.parent().ok_or("no dir")?.join(name);
-    if p.is_file() {
-        Ok(p)
-    } else {
-        Err(format!(
-            "{} missing: cargo build --release --workspace",
-            p.display()
-        ))
-    }
-}
-
 fn iceoryx_run(seconds: f64, dir: &Path, pin: bool) -> Result<Value, String> {
     let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let beam = repo.join("configs/beam.toml");
@@ -225,14 +213,14 @@ fn iceoryx_run(seconds: f64, dir: &Path, pin: bool) -> Result<Value, String> {
     )
     .map_err(|e| e.to_string())?;
     let lat = dir.join("lat");
-    let mut lp = Command::new(sibling("modalrt-loop")?)
+    let mut lp = Command::new(service_binary("modalrt-loop")?)
         .arg(&cfg)
         .arg("--latency-dir")
         .arg(&lat)
         .spawn()
         .map_err(|e| e.to_string())?;
     std::thread::sleep(Duration::from_millis(300));
-    let io = Command::new(sibling("modalrt-io")?)
+    let io = Command::new(service_binary("modalrt-io")?)
         .arg(&cfg)
         .args(["--seconds", &seconds.to_string(), "--latency-dir"])
         .arg(&lat)

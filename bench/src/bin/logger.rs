@@ -5,19 +5,12 @@
 
 use modalrt::log::{LogReader, LogWriter, Rotation, Row};
 use modalrt::model::config::DEFAULT_BEAM_TOML;
+use modalrt::rig::service_binary;
 use modalrt_bench::machine;
 use serde_json::{Value, json};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn sibling(name: &str) -> PathBuf {
-    std::env::current_exe()
-        .expect("exe")
-        .parent()
-        .expect("dir")
-        .join(name)
-}
 
 fn cpu_seconds(pid: u32) -> f64 {
     let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
@@ -57,7 +50,7 @@ fn eight_patch_beam() -> String {
 }
 
 fn spawn(bin: &str, args: &[&str]) -> Child {
-    Command::new(sibling(bin))
+    Command::new(service_binary(bin).expect("service binary"))
         .args(args)
         .stderr(Stdio::null())
         .spawn()
@@ -88,7 +81,7 @@ fn run(dir: &Path, tag: &str, beam: &str, rate: f64, seconds: f64) -> Value {
     std::thread::sleep(Duration::from_millis(300));
     let cpu0 = cpu_seconds(logger.id());
     let t0 = Instant::now();
-    let io = Command::new(sibling("modalrt-io"))
+    let io = Command::new(service_binary("modalrt-io").expect("service binary"))
         .args([c, "--seconds", &seconds.to_string()])
         .stderr(Stdio::null())
         .status();

@@ -40,12 +40,6 @@ struct Args {
     /// Poll period [ms].
     #[arg(long, default_value_t = 2)]
     poll_ms: u64,
-    /// Rig accepted also when lockstep (ignored; for symmetry with io and loop).
-    #[arg(long, hide = true)]
-    lockstep: bool,
-    /// Ignored (io and loop take it).
-    #[arg(long, hide = true)]
-    latency_dir: Option<PathBuf>,
 }
 
 /// A sample waiting for its command.

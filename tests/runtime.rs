@@ -385,7 +385,7 @@ fn spawn(name: &str, r: &Rig, extra: &[&str]) -> Child {
 fn watchdog_zeroes_outputs_after_a_sigkill_and_a_restarted_loop_resumes() {
     let r = rig(
         "watchdog",
-        "disturbance = { kind = \"random\", rms = 0.2, f_min = 1.0, f_max = 1000.0, seed = 5 }\nlockstep_timeout_ms = 5\nwatchdog_misses = 10\nwatchdog_ramp_samples = 20",
+        "disturbance = { kind = \"random\", rms = 0.2, f_min = 1.0, f_max = 1000.0, seed = 5 }\nlockstep_timeout_ms = 20\nwatchdog_misses = 10\nwatchdog_ramp_samples = 20",
     );
     let (params, _) = designed(&[2], 1);
     let p = r.dir.path().join("p.toml");
@@ -400,7 +400,9 @@ fn watchdog_zeroes_outputs_after_a_sigkill_and_a_restarted_loop_resumes() {
     std::thread::sleep(Duration::from_millis(600));
     lp.kill().unwrap(); // SIGKILL
     lp.wait().unwrap();
-    std::thread::sleep(Duration::from_millis(600)); // ≥ 10 misses + 20 ramp samples at 5 ms each
+    // ≥ 10 misses + 20 ramp samples at 20 ms each (a 20 ms timeout: a loop merely starved by
+    // parallel tests does not miss)
+    std::thread::sleep(Duration::from_millis(1000));
     let lp2 = common::Reap(spawn(
         "modalrt-loop",
         &r,
@@ -422,10 +424,16 @@ fn watchdog_zeroes_outputs_after_a_sigkill_and_a_restarted_loop_resumes() {
     let acts: Vec<[f64; 4]> = (0..td.len())
         .map(|n| [1, 2, 3, 4].map(|a| td.column(&format!("act{a}")).unwrap()[n]))
         .collect();
-    let first_miss = flags
+    // the run of misses that the kill started is the one that ends in the watchdog
+    let watchdog_on = flags
         .iter()
-        .position(|f| f & 2 != 0)
-        .expect("the kill shows as misses");
+        .position(|f| f & 1 != 0)
+        .expect("the kill turns the watchdog on");
+    let first_miss = (0..watchdog_on)
+        .rev()
+        .take_while(|&n| flags[n] & 2 != 0)
+        .last()
+        .unwrap_or(watchdog_on);
     assert!(
         acts[first_miss - 1].iter().any(|v| *v != 0.0),
         "the loop was driving before the kill"

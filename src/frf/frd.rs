@@ -277,25 +277,16 @@ impl Frd {
                 });
             }
         }
-        let pick = |v: &Vec<f64>| -> Vec<f64> {
-            (0..self.len())
-                .flat_map(|k| {
-                    outputs.iter().flat_map(move |&i| {
-                        inputs
-                            .iter()
-                            .map(move |&j| v[(k * self.ny() + i) * self.nu() + j])
-                    })
-                })
-                .collect()
-        };
-        let mut data = Vec::with_capacity(self.len() * outputs.len() * inputs.len());
-        for k in 0..self.len() {
-            for &i in outputs {
-                for &j in inputs {
-                    data.push(self.get(k, i, j));
-                }
-            }
-        }
+        // flat indices of the kept entries, shared by data and coherence
+        let (ny, nu) = (self.ny(), self.nu());
+        let idx: Vec<usize> = (0..self.len())
+            .flat_map(|k| {
+                outputs
+                    .iter()
+                    .flat_map(move |&i| inputs.iter().map(move |&j| (k * ny + i) * nu + j))
+            })
+            .collect();
+        let data = idx.iter().map(|&p| self.data[p]).collect();
         let frd = Frd::new(
             self.freqs_hz.clone(),
             outputs.iter().map(|&i| self.outputs[i].clone()).collect(),
@@ -303,7 +294,7 @@ impl Frd {
             data,
         )?;
         match &self.coherence {
-            Some(c) => frd.with_coherence(pick(c)),
+            Some(c) => frd.with_coherence(idx.iter().map(|&p| c[p]).collect()),
             None => Ok(frd),
         }
     }

@@ -17,6 +17,8 @@
 //! - [`log`]: the lossless log format, its writer, reader and exports.
 //! - [`rig`]: the runtime configuration of a rig (`configs/sim.toml`).
 //! - [`design`] (above them): blend vectors, PPF, closed-loop prediction, plots.
+//! - [`runtime`] (top): the service skeleton, the hardware backends, the io / loop / logger
+//!   processes as library types, the parameter client and the supervisor.
 //!
 //! Numerics never import IPC; the real-time kernel never imports design code.
 
@@ -30,3 +32,4 @@ pub mod log;
 pub mod model;
 pub mod rig;
 pub mod rt;
+pub mod runtime;

@@ -6,6 +6,10 @@ use clap::Parser;
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
+    // a closed pipe (`modalrt frd peaks F | head -1`) ends the command quietly, as it does
+    // `cat` and `grep`: restore the default SIGPIPE action that Rust's runtime ignores
+    // SAFETY: signal(2) with a valid signal and the default disposition, before any thread.
+    unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
     let args = cli::Cli::parse();
     match cli::run(args) {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,6 +1,7 @@
 //! The runtime configuration of a rig (`configs/sim.toml`): its name (which scopes every IPC
 //! service), the beam model, the sample clock, and the settings of each process.
 
+use crate::control::kernel::MAX_CHANNELS;
 use crate::control::params::ParamLimits;
 use crate::model::config::{BeamConfig, ConfigError};
 use crate::rt::{RtSettings, WaitStrategy};
@@ -37,6 +38,36 @@ pub fn service_binary(name: &str) -> Result<PathBuf, String> {
     ))
 }
 
+/// The default parameters of each disturbance kind (`none`, `random`, `sweep`, `impulse`): the
+/// `--disturbance` override of `modalrt up` and `modalrt-io`.
+pub fn disturbance_kind(kind: &str) -> Result<Disturbance, String> {
+    Ok(match kind {
+        "none" => Disturbance::None,
+        "random" => Disturbance::Random {
+            rms: 0.2,
+            f_min: 1.0,
+            f_max: 1000.0,
+            seed: 7,
+        },
+        "sweep" => Disturbance::Sweep {
+            f_start: 1.0,
+            f_stop: 1000.0,
+            duration_s: 20.0,
+            amplitude: 0.5,
+        },
+        "impulse" => Disturbance::Impulse {
+            amplitude: 5.0,
+            period_s: 2.0,
+            width: 5,
+        },
+        other => {
+            return Err(format!(
+                "unknown disturbance '{other}' (none, random, sweep, impulse)"
+            ));
+        }
+    })
+}
+
 /// What io does when the command answering the previous sample has not arrived.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -48,12 +79,94 @@ pub enum MissPolicy {
     Zero,
 }
 
+/// The hardware behind io, chosen by `kind` (`[io] backend = { kind = "sim" }`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case", tag = "kind", deny_unknown_fields)]
+pub enum BackendConfig {
+    /// The simulated beam of the rig's beam file, ticked by io's clock (real time or lockstep).
+    #[default]
+    Sim,
+}
+
+/// Channel counts of a rig: what every process sizes its buffers and checks parameter sets by.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Channels {
+    /// Piezo actuators driven by the loop.
+    pub actuators: usize,
+    /// Piezo sensors read by the loop.
+    pub sensors: usize,
+}
+
+/// What the supervisor (`modalrt up`) does when a process exits before the run ends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RestartPolicy {
+    /// Start it again (after a back-off, up to `max_restarts`).
+    Restart,
+    /// Stop the whole rig.
+    Stop,
+}
+
+/// The `[supervise]` table: a restart policy per process, a restart limit and a back-off.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SuperviseConfig {
+    /// io owns the sample clock and the actuators' safe state: only `stop`.
+    pub io: RestartPolicy,
+    /// The loop: `restart` (default) comes back with the last active parameter set.
+    #[serde(rename = "loop")]
+    pub control: RestartPolicy,
+    /// The logger: `restart` (default) appends to the same log, with one explicit gap.
+    pub logger: RestartPolicy,
+    /// Restarts allowed per process in one run; one more stops the rig with an error.
+    pub max_restarts: u32,
+    /// Back-off before the first restart [ms]; doubles with each restart of the same process.
+    pub backoff_ms: u64,
+    /// Longest back-off [ms].
+    pub max_backoff_ms: u64,
+}
+
+impl Default for SuperviseConfig {
+    fn default() -> Self {
+        SuperviseConfig {
+            io: RestartPolicy::Stop,
+            control: RestartPolicy::Restart,
+            logger: RestartPolicy::Restart,
+            max_restarts: 5,
+            backoff_ms: 100,
+            max_backoff_ms: 2000,
+        }
+    }
+}
+
+impl SuperviseConfig {
+    fn validate(&self) -> Result<(), String> {
+        if self.io != RestartPolicy::Stop {
+            return Err("supervise.io must be \"stop\": io owns the sample clock (a new io would restart seq at 0) and the actuators' safe state".into());
+        }
+        if self.max_restarts > 1000 {
+            return Err(format!(
+                "supervise.max_restarts {} must be ≤ 1000",
+                self.max_restarts
+            ));
+        }
+        if self.backoff_ms > 60_000
+            || self.max_backoff_ms > 60_000
+            || self.backoff_ms > self.max_backoff_ms
+        {
+            return Err("supervise: backoff_ms ≤ max_backoff_ms ≤ 60000 required".into());
+        }
+        Ok(())
+    }
+}
+
 /// The io process.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct IoConfig {
-    /// `sim` (the simulated beam); `crio` comes with the cRIO link.
-    pub backend: String,
+    /// The hardware: `{ kind = "sim" }` (the simulated beam); the cRIO link comes next.
+    pub backend: BackendConfig,
     /// RT settings of the clock thread.
     pub rt: RtSettings,
     /// How the sample clock waits.
@@ -73,7 +186,7 @@ pub struct IoConfig {
 impl Default for IoConfig {
     fn default() -> Self {
         IoConfig {
-            backend: "sim".into(),
+            backend: BackendConfig::Sim,
             rt: RtSettings::default(),
             wait: WaitStrategy::Spin,
             miss_policy: MissPolicy::Hold,
@@ -130,6 +243,13 @@ pub struct RigConfig {
     /// loop.
     #[serde(default, rename = "loop")]
     pub control: LoopConfig,
+    /// Restart policies of `modalrt up`.
+    #[serde(default)]
+    pub supervise: SuperviseConfig,
+    /// Channel counts; for the simulated backend they are read from the beam file at load
+    /// (and must match it when given).
+    #[serde(default)]
+    pub channels: Option<Channels>,
 }
 
 fn default_status_hz() -> f64 {
@@ -153,8 +273,40 @@ impl RigConfig {
         {
             c.beam = Some(path.parent().unwrap_or(Path::new(".")).join(b));
         }
+        c.resolve_channels()?;
         c.validate()?;
         Ok(c)
+    }
+
+    /// Fills in (or checks) the channel counts from the backend's description of the rig.
+    fn resolve_channels(&mut self) -> Result<(), ConfigError> {
+        let from_backend = match self.io.backend {
+            BackendConfig::Sim => {
+                let b = BeamConfig::load(self.beam.as_deref())?;
+                Channels {
+                    actuators: b.patches.len(),
+                    sensors: b.patches.len(),
+                }
+            }
+        };
+        match self.channels {
+            Some(c) if c != from_backend => Err(ConfigError::Invalid(format!(
+                "channels = {c:?} but the beam file has {} patch pairs",
+                from_backend.actuators
+            ))),
+            _ => {
+                self.channels = Some(from_backend);
+                Ok(())
+            }
+        }
+    }
+
+    /// The rig's channel counts (resolved by [`RigConfig::load`]).
+    pub fn channels(&self) -> Channels {
+        self.channels.unwrap_or(Channels {
+            actuators: 0,
+            sensors: 0,
+        })
     }
 
     /// Checks the values.
@@ -177,12 +329,22 @@ impl RigConfig {
         if !(self.status_hz > 0.0 && self.status_hz <= 1000.0) {
             return bad("status_hz must be in (0, 1000]".into());
         }
-        if self.io.backend != "sim" {
+        let ch = self.channels();
+        if ch.actuators > MAX_CHANNELS || ch.sensors > MAX_CHANNELS {
             return bad(format!(
-                "io.backend '{}' is not available (sim)",
-                self.io.backend
+                "the rig has {} actuators / {} sensors; the runtime carries at most {MAX_CHANNELS}",
+                ch.actuators, ch.sensors
             ));
         }
+        if let Some(e) = &self.control.excitation
+            && !(1..=ch.actuators).contains(&e.actuator)
+        {
+            return bad(format!(
+                "loop.excitation.actuator {} does not exist (1…{})",
+                e.actuator, ch.actuators
+            ));
+        }
+        self.supervise.validate().map_err(ConfigError::Invalid)?;
         if self.io.watchdog_misses == 0 {
             return bad("io.watchdog_misses must be ≥ 1".into());
         }

@@ -238,6 +238,29 @@ fn malformed_uff_files_name_file_and_line() {
     );
     let bin = good.replacen("    58", "    58b", 1);
     assert!(uff_err(&bin).contains("58b"));
+    // a 58b file as bytes (pyuff binary=1: an ASCII header, then raw doubles) and stray
+    // non-UTF-8 bytes: read per line, never "stream did not contain valid UTF-8"
+    let dir = tempfile::tempdir().unwrap();
+    let mut raw = good.replacen("    58", "    58b", 1).into_bytes();
+    raw.extend_from_slice(&[0xff, 0xfe, 0x00, 0x9c, b'\n']);
+    let f = dir.path().join("binary.uff");
+    std::fs::write(&f, &raw).unwrap();
+    let e = frf::read(&f).unwrap_err().to_string();
+    assert!(e.contains("58b") && e.contains("binary.uff"), "{e}");
+    let latin1 = good.replace("y1", "y\u{0}");
+    // µ in Latin-1 (one byte 0xB5), not UTF-8
+    let bytes: Vec<u8> = latin1
+        .bytes()
+        .map(|b| if b == 0 { 0xb5 } else { b })
+        .collect();
+    let f = dir.path().join("latin1.uff");
+    std::fs::write(&f, &bytes).unwrap();
+    let frd = frf::read(&f).unwrap();
+    assert_eq!(
+        frd.outputs()[0].name,
+        "y\u{b5}",
+        "the Latin-1 byte decodes as µ"
+    );
     assert!(uff_err("    -1\n   151\nheader\n    -1\n").contains("no dataset 58"));
     let e = frf::read(Path::new("/tmp/does-not-exist.uff"))
         .unwrap_err()

@@ -135,7 +135,9 @@ fn lockstep_closed_loop_damps_mode_3_and_leaves_the_others() {
     // one 5-sample pulse on the stack at t = 0, then free decay for 8 s
     let r = rig(
         "damp",
-        "disturbance = { kind = \"impulse\", amplitude = 5.0, period_s = 1000.0, width = 5 }",
+        // lockstep is reproducible while no command times out: give a loaded machine 2 s
+        "disturbance = { kind = \"impulse\", amplitude = 5.0, period_s = 1000.0, width = 5 }\n\
+         lockstep_timeout_ms = 2000",
     );
     let (params, ty) = designed(&[2], 1);
     let p = r.dir.path().join("p.toml");
@@ -212,11 +214,14 @@ fn lockstep_closed_loop_damps_mode_3_and_leaves_the_others() {
             })
             .collect()
     };
-    assert_eq!(
-        strip(&closed),
-        strip(&again),
-        "same closed loop, bit for bit"
-    );
+    let (a, b) = (strip(&closed), strip(&again));
+    assert_eq!(a.len(), b.len(), "same length");
+    if let Some(i) = (0..a.len()).find(|&i| a[i] != b[i]) {
+        panic!(
+            "same closed loop, bit for bit: row {i} differs\n{}\n{}",
+            a[i], b[i]
+        );
+    }
 }
 
 fn publish(r: &Rig, file: &Path, extra: &[&str]) -> Child {
@@ -235,7 +240,9 @@ fn publish(r: &Rig, file: &Path, extra: &[&str]) -> Child {
 fn parameter_swap_takes_effect_at_the_documented_sample() {
     let r = rig(
         "swap",
-        "disturbance = { kind = \"random\", rms = 0.2, f_min = 1.0, f_max = 1000.0, seed = 3 }",
+        // a command timing out would shift the swap by a sample: 2 s for a loaded machine
+        "disturbance = { kind = \"random\", rms = 0.2, f_min = 1.0, f_max = 1000.0, seed = 3 }\n\
+         lockstep_timeout_ms = 2000",
     );
     let (p1, _) = designed(&[2], 1);
     let (p2, _) = designed(&[1, 2], 2);

@@ -5,7 +5,9 @@ use modalrt::design::plot::{Curve, bode_svg};
 use modalrt::design::ppf::{Ppf, labview_order};
 use modalrt::design::predict::blended_channel;
 use modalrt::design::shapes::ShapeMethod;
-use modalrt::design::{DEFAULT_KAPPA, DesignOptions, DesignOutput, Gain, PpfSpec, design};
+use modalrt::design::{
+    DEFAULT_KAPPA, DesignOptions, DesignOutput, Gain, PpfSpec, default_channels, design,
+};
 use modalrt::frf;
 use nalgebra::DVector;
 use plotters::style::RGBColor;
@@ -71,8 +73,8 @@ pub struct DesignArgs {
     #[arg(long, default_value_t = 10.0)]
     actuator_limit: f64,
     /// Parameter-set version (must increase from one published set to the next).
-    #[arg(long, default_value_t = 1)]
-    version: u64,
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    param_version: u64,
     /// Parameter-set file to write.
     #[arg(long, short, default_value = "params.toml")]
     out: PathBuf,
@@ -133,22 +135,16 @@ fn one_based(v: &[usize], what: &str) -> Result<Vec<usize>, String> {
         .collect()
 }
 
-fn find(names: &[frf::Channel], n: &str) -> Option<usize> {
-    names.iter().position(|c| c.name == n)
-}
-
 pub fn run_design(a: DesignArgs) -> Result<(), Box<dyn std::error::Error>> {
     let frd = frf::read(&a.frd)?;
-    let w = find(frd.inputs(), &a.perf_input);
-    let z = find(frd.outputs(), &a.perf_output);
-    let perf = w.zip(z);
+    let defaults = default_channels(&frd, &a.perf_input, &a.perf_output);
     let actuators = if a.actuators.is_empty() {
-        (0..frd.nu()).filter(|&j| Some(j) != w).collect()
+        defaults.actuators
     } else {
         one_based(&a.actuators, "actuator")?
     };
     let sensors = if a.sensors.is_empty() {
-        (0..frd.ny()).filter(|&i| Some(i) != z).collect()
+        defaults.sensors
     } else {
         one_based(&a.sensors, "sensor")?
     };
@@ -168,9 +164,9 @@ pub fn run_design(a: DesignArgs) -> Result<(), Box<dyn std::error::Error>> {
         ppf: parse_ppf(&a.ppf)?,
         fs: a.fs,
         prewarp: a.prewarp,
-        perf,
+        perf: defaults.perf,
         actuator_limit_v: a.actuator_limit,
-        version: a.version,
+        version: a.param_version,
         ..Default::default()
     };
     let d = design(&frd, &opts)?;

@@ -1,9 +1,11 @@
 //! `modalrt log verify | export | frd`
 
 use clap::Subcommand;
-use modalrt::frf::estimate::{self, Signal, WelchOptions, Window};
-use modalrt::frf::{self, Channel};
-use modalrt::log::{LogReader, export};
+use modalrt::frf::{
+    self,
+    estimate::{WelchOptions, Window},
+};
+use modalrt::log::{LogReader, export, identify};
 use std::path::PathBuf;
 
 #[derive(Debug, Subcommand)]
@@ -126,60 +128,13 @@ pub fn run(cmd: LogCmd) -> Result<(), Box<dyn std::error::Error>> {
             if !v.gaps.is_empty() || !v.unaccounted.is_empty() {
                 eprintln!("warning: the log has gaps; H1 runs over the samples as recorded");
             }
-            let layout = log.layout().ok_or("the log holds no samples")?;
-            let cols = layout.columns();
-            let rows: Vec<_> = log.rows().collect();
-            let column = |name: &str| -> Result<Vec<f64>, String> {
-                let c = cols
-                    .iter()
-                    .position(|c| c == name)
-                    .ok_or_else(|| format!("no column '{name}' (have {})", cols.join(", ")))?;
-                Ok(rows
-                    .iter()
-                    .map(|r| {
-                        export::row_values(r, layout.n_modal)
-                            .get(c)
-                            .copied()
-                            .unwrap_or(f64::NAN)
-                    })
-                    .collect())
-            };
-            let ind: Vec<Vec<f64>> = inputs.iter().map(|n| column(n)).collect::<Result<_, _>>()?;
-            let outd: Vec<Vec<f64>> = outputs
-                .iter()
-                .map(|n| column(n))
-                .collect::<Result<_, _>>()?;
-            let inc: Vec<Channel> = inputs
-                .iter()
-                .map(|n| Channel::new(n.clone(), "V"))
-                .collect();
-            let outc: Vec<Channel> = outputs
-                .iter()
-                .map(|n| Channel::new(n.clone(), "V"))
-                .collect();
-            let ins: Vec<Signal<'_>> = ind
-                .iter()
-                .zip(&inc)
-                .map(|(d, c)| Signal {
-                    channel: c,
-                    data: d,
-                })
-                .collect();
-            let outs: Vec<Signal<'_>> = outd
-                .iter()
-                .zip(&outc)
-                .map(|(d, c)| Signal {
-                    channel: c,
-                    data: d,
-                })
-                .collect();
             let opts = WelchOptions {
                 nperseg,
                 overlap,
                 window: Window::Hann,
                 detrend: true,
             };
-            let frd = estimate::h1(fs, &ins, &outs, &opts, (f_min, f_max))?;
+            let frd = identify::h1(&log, &inputs, &outputs, fs, &opts, (f_min, f_max))?;
             frf::write(&frd, &out)?;
             eprintln!(
                 "wrote {} ({} frequencies, {} × {}, with coherence)",

@@ -134,7 +134,7 @@ pub enum DesignError {
     #[error(transparent)]
     Frd(#[from] FrdError),
     /// No resonances given or found.
-    #[error("no resonances: give --modes-hz or check the FRD (no peak found)")]
+    #[error("no resonances: give the mode frequencies or check the FRD (no peak found)")]
     NoModes,
     /// A listed resonance lies outside the FRD's band.
     #[error("mode at {0} Hz lies outside the FRD's frequency range {1}–{2} Hz")]
@@ -313,6 +313,30 @@ fn max_real_eig(m: &DMatrix<f64>) -> f64 {
         .iter()
         .map(|c| c.re)
         .fold(f64::NEG_INFINITY, f64::max)
+}
+
+/// The channels a design uses by default, by name: the performance channel is input
+/// `perf_input` → output `perf_output` (when both exist); the actuators are every other input
+/// and the sensors every other output (0-based indices).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DefaultChannels {
+    /// FRD inputs used as actuators.
+    pub actuators: Vec<usize>,
+    /// FRD outputs used as sensors.
+    pub sensors: Vec<usize>,
+    /// (disturbance input, performance output), if both are in the FRD.
+    pub perf: Option<(usize, usize)>,
+}
+
+/// See [`DefaultChannels`].
+pub fn default_channels(frd: &Frd, perf_input: &str, perf_output: &str) -> DefaultChannels {
+    let w = frd.inputs().iter().position(|c| c.name == perf_input);
+    let z = frd.outputs().iter().position(|c| c.name == perf_output);
+    DefaultChannels {
+        actuators: (0..frd.nu()).filter(|&j| Some(j) != w).collect(),
+        sensors: (0..frd.ny()).filter(|&i| Some(i) != z).collect(),
+        perf: w.zip(z),
+    }
 }
 
 /// Runs the whole design.

@@ -86,13 +86,13 @@ fn format_of(path: &Path) -> Option<Format> {
 pub fn read(path: &Path) -> Result<Frd, ReadError> {
     let name = path.display().to_string();
     let fmt = format_of(path).ok_or(ReadError::UnknownFormat { path: name.clone() })?;
-    let text = std::fs::read_to_string(path).map_err(|source| ReadError::Io {
+    let io = |source| ReadError::Io {
         path: name.clone(),
         source,
-    })?;
+    };
     match fmt {
-        Format::Csv => csv_io::parse(&text, &name),
-        Format::Uff => uff58::parse(&text, &name),
+        Format::Csv => csv_io::parse(&std::fs::read_to_string(path).map_err(io)?, &name),
+        Format::Uff => uff58::parse_bytes(&std::fs::read(path).map_err(io)?, &name),
     }
 }
 

@@ -182,6 +182,20 @@ fn axis_label(line: &str) -> Option<Channel> {
     Some(Channel::new(l, if u == "NONE" { "" } else { u }))
 }
 
+/// Parses a UFF file's bytes: each line is decoded on its own (UTF-8, or Latin-1 where it is
+/// not — old writers put `µ` as byte 0xB5 into names), so a stray byte never stops the read,
+/// and a binary dataset (58b) is refused by name before its binary body is looked at.
+pub fn parse_bytes(bytes: &[u8], path: &str) -> Result<Frd, ReadError> {
+    let text: Vec<std::borrow::Cow<'_, str>> = bytes
+        .split(|b| *b == b'\n')
+        .map(|l| match std::str::from_utf8(l) {
+            Ok(s) => std::borrow::Cow::Borrowed(s),
+            Err(_) => std::borrow::Cow::Owned(l.iter().map(|&b| b as char).collect()),
+        })
+        .collect();
+    parse(&text.join("\n"), path)
+}
+
 /// Parses UFF text; `path` names the source in errors. Datasets other than 58 are skipped.
 pub fn parse(text: &str, path: &str) -> Result<Frd, ReadError> {
     let err = |line: usize, message: String| ReadError::Parse {

@@ -325,14 +325,15 @@ pub const MAX_STAGES: usize = 4;
 
 /// Health of one process, published at ~10 Hz on `…/status` (non-RT consumers).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("modalrt::Status_v1")]
+#[type_name("modalrt::Status_v2")]
 #[repr(C)]
 pub struct Status {
     /// [`LAYOUT_VERSION`].
     pub layout: u32,
-    /// 1 = io, 2 = loop, 3 = logger, 4 = designer.
+    /// 1 = io, 2 = loop, 3 = logger, 4 = designer, 5 = the supervisor (`modalrt up`).
     pub source: u32,
-    /// Bit 0: watchdog active. Bit 1: lockstep. Bit 2: running.
+    /// Bit 0 ([`Status::WATCHDOG`]): io's watchdog is active. Bit 1 ([`Status::LOCKSTEP`]):
+    /// lockstep clock.
     pub flags: u32,
     /// Stages filled.
     pub n_stages: u32,
@@ -354,6 +355,8 @@ pub struct Status {
     pub rejected_version: u64,
     /// Samples missed by the reader (gaps in seq).
     pub gaps: u64,
+    /// io: watchdog trips so far. Supervisor: process restarts so far.
+    pub restarts: u64,
     /// Stage names, comma separated, UTF-8, zero padded.
     pub stage_names: [u8; 64],
     /// Stage percentiles.
@@ -371,6 +374,8 @@ impl Status {
     pub const LOGGER: u32 = 3;
     /// Source id of the designer.
     pub const DESIGNER: u32 = 4;
+    /// Source id of the supervisor (`modalrt up`).
+    pub const SUPERVISOR: u32 = 5;
     /// Flag: watchdog active.
     pub const WATCHDOG: u32 = 1;
     /// Flag: lockstep.
@@ -392,6 +397,7 @@ impl Status {
             last_seen_version: 0,
             rejected_version: 0,
             gaps: 0,
+            restarts: 0,
             stage_names: [0; 64],
             stages: [StageStats::default(); MAX_STAGES],
             message: [0; 160],

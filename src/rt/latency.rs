@@ -96,7 +96,10 @@ impl Stage {
         }
     }
 
-    /// HdrHistogram percentile-distribution text (the `.hgrm` format), values in µs.
+    /// HdrHistogram's percentile-distribution text (`outputPercentileDistribution`, the
+    /// `.hgrm` format), values in µs: `Value Percentile TotalCount 1/(1-Percentile)` rows, the
+    /// last (percentile 1) without the fourth column, and the footer with the histogram's
+    /// bucket and sub-bucket counts.
     pub fn hgrm(&self) -> String {
         let h = &self.hist;
         let mut s = String::from("       Value     Percentile TotalCount 1/(1-Percentile)\n\n");
@@ -105,18 +108,15 @@ impl Stage {
             for v in h.iter_quantiles(5) {
                 total += v.count_since_last_iteration();
                 let p = v.quantile_iterated_to();
-                let inv = if p < 1.0 {
-                    format!("{:14.2}", 1.0 / (1.0 - p))
+                let value = v.value_iterated_to() as f64 / 1000.0;
+                if p < 1.0 {
+                    s.push_str(&format!(
+                        "{value:12.3} {p:14.12} {total:10} {:14.2}\n",
+                        1.0 / (1.0 - p)
+                    ));
                 } else {
-                    String::new()
-                };
-                s.push_str(&format!(
-                    "{:12.3} {:14.12} {:10} {}\n",
-                    v.value_iterated_to() as f64 / 1000.0,
-                    p,
-                    total,
-                    inv
-                ));
+                    s.push_str(&format!("{value:12.3} {p:14.12} {total:10}\n"));
+                }
             }
         }
         let sm = self.summary();
@@ -127,7 +127,7 @@ impl Stage {
             sm.max_ns as f64 / 1000.0,
             sm.count,
             h.buckets(),
-            h.distinct_values()
+            sub_bucket_count(h.sigfig()),
         ));
         s
     }
@@ -137,6 +137,43 @@ impl Stage {
         let _ = self.hist.add(&other.hist);
         self.over += other.over;
     }
+}
+
+/// HdrHistogram's sub-bucket count for `sigfig` significant digits: the power of two that
+/// resolves 2·10^sigfig (2048 for 3 digits).
+pub fn sub_bucket_count(sigfig: u8) -> u64 {
+    (2 * 10u64.pow(sigfig as u32)).next_power_of_two()
+}
+
+/// One row of a `.hgrm` file: value [µs], percentile, total count.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HgrmRow {
+    /// Value [µs].
+    pub value_us: f64,
+    /// Percentile (0…1).
+    pub percentile: f64,
+    /// Values up to here.
+    pub total: u64,
+}
+
+/// Reads the rows of a `.hgrm` percentile distribution (header and footer skipped; the last,
+/// three-column row at percentile 1 — the maximum — included).
+pub fn read_hgrm(text: &str) -> Vec<HgrmRow> {
+    text.lines()
+        .filter(|l| !l.starts_with('#'))
+        .filter_map(|l| {
+            let t: Vec<&str> = l.split_whitespace().collect();
+            if !(3..=4).contains(&t.len()) {
+                return None;
+            }
+            let row = HgrmRow {
+                value_us: t[0].parse().ok()?,
+                percentile: t[1].parse().ok()?,
+                total: t[2].parse().ok()?,
+            };
+            (row.value_us.is_finite() && (0.0..=1.0).contains(&row.percentile)).then_some(row)
+        })
+        .collect()
 }
 
 /// The stages of one process.
@@ -150,6 +187,8 @@ pub struct StageSet {
     pub misses: u64,
     /// Cycles run.
     pub cycles: u64,
+    /// Watchdog trips (io).
+    pub watchdog_trips: u64,
 }
 
 /// The JSON summary written on exit.
@@ -161,6 +200,9 @@ pub struct RunSummary {
     pub cycles: u64,
     /// Deadline misses.
     pub misses: u64,
+    /// Watchdog trips (io; 0 for the other processes).
+    #[serde(default)]
+    pub watchdog_trips: u64,
     /// Per stage.
     pub stages: Vec<(String, Summary)>,
 }
@@ -173,6 +215,7 @@ impl StageSet {
             stages: names.iter().map(|n| Stage::new(n)).collect(),
             misses: 0,
             cycles: 0,
+            watchdog_trips: 0,
         }
     }
 
@@ -182,6 +225,7 @@ impl StageSet {
             process: self.process.clone(),
             cycles: self.cycles,
             misses: self.misses,
+            watchdog_trips: self.watchdog_trips,
             stages: self
                 .stages
                 .iter()
@@ -264,4 +308,44 @@ pub fn channel(process: &str, names: &[&str], capacity: usize) -> (Probe, Collec
             deadlines: [u64::MAX; 4],
         },
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hgrm_is_hdrhistograms_format_and_reads_back_with_its_maximum() {
+        let mut st = Stage::new("e2e");
+        for v in 1..=1000u64 {
+            st.record(v * 1000); // 1 … 1000 µs
+        }
+        let text = st.hgrm();
+        assert!(
+            text.lines().all(|l| !l.ends_with(' ')),
+            "no trailing spaces"
+        );
+        assert!(text.contains("SubBuckets     =         2048]"), "{text}");
+        assert_eq!(sub_bucket_count(3), 2048);
+        assert_eq!(sub_bucket_count(2), 256);
+        let rows = read_hgrm(&text);
+        let last = rows.last().unwrap();
+        assert_eq!(
+            (last.percentile, last.total),
+            (1.0, 1000),
+            "the max row is read"
+        );
+        assert!(
+            (last.value_us - 1000.0).abs() <= 1.0,
+            "max {} µs",
+            last.value_us
+        );
+        let median = rows.iter().find(|r| r.percentile >= 0.5).unwrap();
+        assert!(
+            (median.value_us - 500.0).abs() <= 1.0,
+            "p50 {} µs",
+            median.value_us
+        );
+        assert!(rows.windows(2).all(|w| w[0].total <= w[1].total));
+    }
 }

@@ -89,3 +89,60 @@ impl Drop for Reap {
         }
     }
 }
+
+/// Pids of the live processes whose command line carries `rig` as an argument (the rig's
+/// children carry `--rig <name>`; zombies have no command line and do not count).
+pub fn rig_pids(rig: &str) -> Vec<u32> {
+    let mut out = Vec::new();
+    let Ok(dir) = std::fs::read_dir("/proc") else {
+        return out;
+    };
+    for e in dir.flatten() {
+        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
+            continue;
+        };
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        let args: Vec<&[u8]> = cmd.split(|b| *b == 0).collect();
+        if args.contains(&rig.as_bytes()) {
+            out.push(pid);
+        }
+    }
+    out.sort();
+    out
+}
+
+/// The pid of the rig's process `name` (e.g. `modalrt-loop`), if it runs.
+pub fn rig_pid(rig: &str, name: &str) -> Option<u32> {
+    rig_pids(rig).into_iter().find(|p| {
+        std::fs::read(format!("/proc/{p}/cmdline"))
+            .ok()
+            .and_then(|c| {
+                c.split(|b| *b == 0)
+                    .next()
+                    .map(|a| a.ends_with(name.as_bytes()))
+            })
+            .unwrap_or(false)
+    })
+}
+
+/// Polls `f` every 20 ms until it returns `Some`, for at most `secs` seconds.
+pub fn wait_for<T>(secs: f64, mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    let end = std::time::Instant::now() + std::time::Duration::from_secs_f64(secs);
+    loop {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        if std::time::Instant::now() >= end {
+            return None;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
+/// SIGKILL.
+pub fn kill9(pid: u32) {
+    // SAFETY: kill(2) with a pid found in /proc for this test's own rig
+    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+}

@@ -1,54 +1,49 @@
-//! `modalrt-loop`: the 10 kHz blend + PPF loop. The cycle thread busy-polls samples, runs the
-//! kernel and publishes the command; the manager thread validates parameter sets, prepares them
-//! off the hot path and hands them over for a swap at a cycle boundary; it also publishes status.
-
-mod cycle;
-mod manager;
+//! `modalrt-loop`: the 10 kHz blend + PPF loop of a rig — a thin main over
+//! [`modalrt::runtime::control_loop`].
 
 use clap::Parser;
-use modalrt::control::params::ParamSet;
-use modalrt::rig::RigConfig;
+use modalrt::runtime::control_loop::{self, LoopOptions};
+use modalrt::runtime::{Service, exit_code};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-/// The loop process of a modalrt rig.
+/// The loop process of a modalrt rig: answers every sample with the modal controllers'
+/// command; parameter sets arrive on …/params and are swapped in at a cycle boundary.
 #[derive(Debug, Parser)]
 #[command(name = "modalrt-loop", version, about)]
-pub struct Args {
+struct Args {
     /// Rig runtime configuration (e.g. configs/sim.toml).
-    pub config: PathBuf,
+    config: PathBuf,
     /// Override the rig name.
     #[arg(long)]
-    pub rig: Option<String>,
+    rig: Option<String>,
     /// Parameter set to start with (default: the open loop, zero output).
     #[arg(long)]
-    pub params: Option<PathBuf>,
+    params: Option<PathBuf>,
+    /// Write each activated set here; if the file exists at start, resume with it instead of
+    /// --params (how the supervisor restarts a loop without losing its controller).
+    #[arg(long)]
+    active_file: Option<PathBuf>,
     /// Lockstep (polls with back-off instead of a pure spin).
     #[arg(long)]
-    pub lockstep: bool,
+    lockstep: bool,
     /// Write latency histograms (.hgrm) and a JSON summary here on exit.
     #[arg(long)]
-    pub latency_dir: Option<PathBuf>,
+    latency_dir: Option<PathBuf>,
+}
+
+fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
+    let svc = Service::start("modalrt-loop", &a.config, a.rig.as_deref())?;
+    let opts = LoopOptions {
+        params: a.params,
+        active_file: a.active_file,
+        lockstep: a.lockstep,
+        latency_dir: a.latency_dir,
+    };
+    control_loop::run(&svc, &opts)?;
+    Ok(())
 }
 
 fn main() -> ExitCode {
-    let args = Args::parse();
-    let run = || -> Result<(), String> {
-        let cfg =
-            RigConfig::load_as(&args.config, args.rig.as_deref()).map_err(|e| e.to_string())?;
-        let initial = args
-            .params
-            .as_ref()
-            .map(|p| ParamSet::load(p))
-            .transpose()
-            .map_err(|e| e.to_string())?;
-        cycle::run(&cfg, &args, initial)
-    };
-    match run() {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("modalrt-loop: error: {e}");
-            ExitCode::FAILURE
-        }
-    }
+    exit_code("modalrt-loop", run(Args::parse()))
 }

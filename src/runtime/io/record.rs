@@ -1,7 +1,7 @@
 //! Optional in-memory capture of every sample, written as CSV on exit (`--record`). For tests
 //! and quick looks; the logger is the lossless recorder.
 
-use modalrt::ipc::Sample;
+use crate::ipc::Sample;
 use std::io::Write;
 use std::path::Path;
 

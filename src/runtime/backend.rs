@@ -1,0 +1,194 @@
+//! The hardware interface (ros2_control's *hardware component*): what io drives and samples.
+//!
+//! A backend has a lifecycle — [`Backend::start`], then one [`Backend::exchange`] per sample,
+//! then [`Backend::stop`] — and every step can fail. It either is **ticked** (io's clock, real
+//! time or lockstep, decides when a sample is taken: the simulated beam) or **owns the tick**
+//! (the hardware's own timer clocks the rig, as the cRIO's FPGA loop does): then io calls
+//! [`Backend::wait_tick`] instead of its own clock. The backend is chosen by the rig config's
+//! tagged [`BackendConfig`].
+
+use crate::model::{BeamConfig, Simulator};
+use crate::rig::{BackendConfig, Channels, RigConfig};
+
+/// Who decides when a sample is taken.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Clocking {
+    /// io's clock (real time or lockstep) ticks the backend.
+    Ticked,
+    /// The backend's hardware clocks the rig: io waits in [`Backend::wait_tick`].
+    OwnsTick,
+}
+
+/// Why a backend step failed.
+#[derive(Debug, thiserror::Error)]
+pub enum BackendError {
+    /// The backend could not be built from the configuration.
+    #[error("backend configuration: {0}")]
+    Config(String),
+    /// The channel counts do not match the rig configuration.
+    #[error("the backend has {got:?} channels, the rig config says {want:?}")]
+    Channels {
+        /// The backend's.
+        got: Channels,
+        /// The rig's.
+        want: Channels,
+    },
+    /// A step was called in the wrong lifecycle state.
+    #[error("backend not started")]
+    NotStarted,
+    /// [`Backend::wait_tick`] on a backend that does not own the tick.
+    #[error("this backend does not own the sample clock")]
+    NotClocking,
+    /// The hardware failed (link lost, fault latched, …).
+    #[error("backend: {0}")]
+    Hardware(String),
+}
+
+/// One sample's worth of I/O with the rig.
+pub trait Backend: Send {
+    /// Actuator and sensor counts.
+    fn channels(&self) -> Channels;
+    /// Who clocks the rig.
+    fn clocking(&self) -> Clocking {
+        Clocking::Ticked
+    }
+    /// Brings the hardware to a state where samples flow (outputs at zero).
+    fn start(&mut self) -> Result<(), BackendError>;
+    /// For [`Clocking::OwnsTick`]: blocks until the next sample tick, calling `poll` while it
+    /// waits; returns the tick's CLOCK_MONOTONIC time [ns].
+    fn wait_tick(&mut self, poll: &mut dyn FnMut()) -> Result<u64, BackendError> {
+        let _ = poll;
+        Err(BackendError::NotClocking)
+    }
+    /// Applies `actuators` and `stack` from now on, writes this sample's sensors into
+    /// `sensors` and returns the accelerometer. No allocation.
+    fn exchange(
+        &mut self,
+        actuators: &[f64],
+        stack: f64,
+        sensors: &mut [f64],
+    ) -> Result<f64, BackendError>;
+    /// Work that may wait until the sample is published (the simulator's state update).
+    fn settle(&mut self) {}
+    /// Outputs to their safe state and the hardware released.
+    fn stop(&mut self) -> Result<(), BackendError>;
+}
+
+/// The backend of a rig configuration, checked against the rig's channel counts.
+pub fn open(cfg: &RigConfig) -> Result<Box<dyn Backend>, BackendError> {
+    let b: Box<dyn Backend> = match cfg.io.backend {
+        BackendConfig::Sim => {
+            let beam = cfg
+                .beam_config()
+                .map_err(|e| BackendError::Config(e.to_string()))?;
+            Box::new(SimBackend::new(&beam)?)
+        }
+    };
+    if b.channels() != cfg.channels() {
+        return Err(BackendError::Channels {
+            got: b.channels(),
+            want: cfg.channels(),
+        });
+    }
+    Ok(b)
+}
+
+/// The beam model, stepped with an exact zero-order hold, ticked by io.
+pub struct SimBackend {
+    sim: Simulator,
+    u: Vec<f64>,
+    y: Vec<f64>,
+    np: usize,
+    started: bool,
+}
+
+impl SimBackend {
+    /// The simulator of a beam configuration (its `[sim]` table included).
+    pub fn new(cfg: &BeamConfig) -> Result<Self, BackendError> {
+        let sim = Simulator::from_config(cfg).map_err(|e| BackendError::Config(e.to_string()))?;
+        let np = cfg.patches.len();
+        Ok(SimBackend {
+            u: vec![0.0; sim.n_inputs()],
+            y: vec![0.0; sim.n_outputs()],
+            sim,
+            np,
+            started: false,
+        })
+    }
+}
+
+impl Backend for SimBackend {
+    fn channels(&self) -> Channels {
+        Channels {
+            actuators: self.np,
+            sensors: self.np,
+        }
+    }
+
+    fn start(&mut self) -> Result<(), BackendError> {
+        self.started = true;
+        Ok(())
+    }
+
+    #[inline]
+    fn exchange(
+        &mut self,
+        actuators: &[f64],
+        stack: f64,
+        sensors: &mut [f64],
+    ) -> Result<f64, BackendError> {
+        if !self.started {
+            return Err(BackendError::NotStarted);
+        }
+        self.u[..self.np].copy_from_slice(&actuators[..self.np]);
+        self.u[self.np] = stack;
+        self.sim.measure(&self.u, &mut self.y);
+        sensors[..self.np].copy_from_slice(&self.y[..self.np]);
+        Ok(self.y[self.np])
+    }
+
+    #[inline]
+    fn settle(&mut self) {
+        self.sim.advance();
+    }
+
+    fn stop(&mut self) -> Result<(), BackendError> {
+        self.started = false;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::config::DEFAULT_BEAM_TOML;
+
+    #[test]
+    fn the_sim_backend_follows_its_lifecycle() {
+        let quiet = DEFAULT_BEAM_TOML
+            .replace("sensor_noise_std = 0.0005", "sensor_noise_std = 0.0")
+            .replace("acc_noise_std = 0.0005", "acc_noise_std = 0.0")
+            .replace("adc_bits = 16", "adc_bits = 0");
+        let beam = BeamConfig::from_toml_str(&quiet, "beam").unwrap();
+        let mut b = SimBackend::new(&beam).unwrap();
+        assert_eq!(b.clocking(), Clocking::Ticked);
+        assert!(matches!(
+            b.wait_tick(&mut || {}),
+            Err(BackendError::NotClocking)
+        ));
+        let mut y = [0.0; 4];
+        assert!(matches!(
+            b.exchange(&[0.0; 4], 0.0, &mut y),
+            Err(BackendError::NotStarted)
+        ));
+        b.start().unwrap();
+        // the state moves only in settle(): a step on the stack shows after it
+        let a0 = b.exchange(&[0.0; 4], 1.0, &mut y).unwrap();
+        assert_eq!(b.exchange(&[0.0; 4], 1.0, &mut y).unwrap(), a0);
+        b.settle();
+        let a1 = b.exchange(&[0.0; 4], 1.0, &mut y).unwrap();
+        assert!(a1 != a0 && a1.is_finite());
+        b.stop().unwrap();
+        assert!(b.exchange(&[0.0; 4], 0.0, &mut y).is_err());
+    }
+}

@@ -1,0 +1,139 @@
+//! The loop's cycle thread: newest sample in, kernel, command out; parameter sets swapped at a
+//! cycle boundary. Busy-polls (with back-off in lockstep).
+
+use super::manager::Live;
+use crate::control::{Kernel, Prepared};
+use crate::frf::excite::SignalStream;
+use crate::ipc::{Command, MAX_CHANNELS, MAX_MODAL, Sample};
+use crate::rt::latency::{CycleTimes, Probe};
+use crate::rt::now_ns;
+use crate::runtime::service::Service;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::ipc;
+use std::sync::atomic::Ordering;
+
+/// The cycle's state.
+pub(super) struct Cycle<'a> {
+    pub svc: &'a Service,
+    pub kernel: Kernel,
+    pub excitation: Option<SignalStream>,
+    pub from_manager: rtrb::Consumer<Prepared>,
+    pub activated: rtrb::Producer<(u64, u64)>,
+    pub probe: Probe,
+    pub live: &'a Live,
+    pub lockstep: bool,
+}
+
+impl Cycle<'_> {
+    /// Runs until SIGINT/SIGTERM or a transport error.
+    pub fn run(
+        &mut self,
+        sub: &Subscriber<ipc::Service, Sample, ()>,
+        publisher: &Publisher<ipc::Service, Command, ()>,
+    ) -> Result<(), super::LoopError> {
+        let ch = self.svc.cfg.channels();
+        let (na, ns) = (ch.actuators, ch.sensors);
+        let mut pending: Option<Prepared> = None;
+        let (mut y, mut u) = ([0.0f64; MAX_CHANNELS], [0.0f64; MAX_CHANNELS]);
+        let (mut my, mut mu) = ([0.0f64; MAX_MODAL], [0.0f64; MAX_MODAL]);
+        let mut last_seq: Option<u64> = None;
+        let mut cycles = 0u64;
+        let mut idle: u32 = 0;
+        while !self.svc.stopping() {
+            let Some((s, t_rx)) = newest(sub)? else {
+                idle = idle.saturating_add(1);
+                self.back_off(idle);
+                continue;
+            };
+            idle = 0;
+            if let Some(prev) = last_seq
+                && s.seq > prev + 1
+            {
+                self.live
+                    .gaps
+                    .fetch_add(s.seq - prev - 1, Ordering::Relaxed);
+            }
+            last_seq = Some(s.seq);
+            self.boundary(&mut pending, s.seq);
+            y[..ns].copy_from_slice(&s.sensors[..ns]);
+            let exc = self.excitation.as_mut().map_or(0.0, |e| e.sample());
+            self.kernel.step(&y, exc, &mut u, &mut my, &mut mu);
+            let active = self.kernel.active();
+            let cmd = Command {
+                n_actuators: na as u32,
+                n_modal: active.n_channels as u32,
+                seq: s.seq,
+                t_rx_ns: t_rx,
+                t_tx_ns: now_ns(),
+                actuators: u,
+                modal_y: my,
+                modal_u: mu,
+                param_version: active.version,
+                ..Command::zeroed()
+            };
+            publisher.send_copy(cmd).map_err(|e| {
+                super::LoopError::Transport(format!("publishing command {}: {e:?}", s.seq))
+            })?;
+            self.probe.push(CycleTimes {
+                values: [
+                    t_rx.saturating_sub(s.t_pub_ns).max(1),
+                    (cmd.t_tx_ns - t_rx).max(1),
+                    0,
+                    0,
+                ],
+            });
+            cycles += 1;
+            self.live.cycles.store(cycles, Ordering::Relaxed);
+            self.live.last_seq.store(s.seq, Ordering::Relaxed);
+        }
+        Ok(())
+    }
+
+    /// Cycle boundary: take a prepared set, swap it in when due.
+    #[inline]
+    fn boundary(&mut self, pending: &mut Option<Prepared>, seq: u64) {
+        if let Ok(p) = self.from_manager.pop() {
+            *pending = Some(p);
+        }
+        if let Some(p) = pending
+            && (p.activate_at_seq == 0 || seq >= p.activate_at_seq)
+        {
+            self.kernel.swap(p);
+            self.live.active_version.store(p.version, Ordering::Relaxed);
+            let _ = self.activated.push((p.version, seq));
+            *pending = None;
+        }
+    }
+
+    #[inline]
+    fn back_off(&self, idle: u32) {
+        if self.lockstep && idle > 20_000 {
+            std::thread::yield_now();
+        }
+        if idle > 2_000_000 {
+            std::thread::sleep(std::time::Duration::from_micros(100));
+        }
+        std::hint::spin_loop();
+    }
+}
+
+/// The newest queued sample with its arrival time (older ones are skipped: the seq check
+/// counts them).
+#[inline]
+fn newest(
+    sub: &Subscriber<ipc::Service, Sample, ()>,
+) -> Result<Option<(Sample, u64)>, super::LoopError> {
+    let mut newest = None;
+    loop {
+        match sub.receive() {
+            Ok(Some(s)) => newest = Some((*s, now_ns())),
+            Ok(None) => return Ok(newest),
+            Err(e) => {
+                return Err(super::LoopError::Transport(format!(
+                    "receiving samples: {e:?}"
+                )));
+            }
+        }
+    }
+}

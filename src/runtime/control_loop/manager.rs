@@ -1,0 +1,206 @@
+//! The loop's manager thread (SCHED_OTHER, ros2_control's *controller manager*): receives
+//! parameter sets on `…/params`, validates and prepares them off the hot path, hands them to
+//! the cycle thread through a wait-free ring (the swap happens at a cycle boundary), records
+//! each activation in the active-set file, and publishes status.
+
+use crate::control::Prepared;
+use crate::control::params::ParamSet;
+use crate::ipc::payload::StageStats;
+use crate::ipc::{ParamsMsg, Status};
+use crate::rig::RigConfig;
+use crate::rt::latency::Collector;
+use crate::runtime::service::write_latency;
+use crate::runtime::status::StatusPublisher;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+/// Stage names of the loop, in probe order.
+pub const STAGES: [&str; 2] = ["sample_transport", "compute"];
+
+/// Counters the cycle thread shares with the manager.
+#[derive(Debug, Default)]
+pub struct Live {
+    /// Commands published.
+    pub cycles: AtomicU64,
+    /// Last sample seq answered.
+    pub last_seq: AtomicU64,
+    /// Active parameter version.
+    pub active_version: AtomicU64,
+    /// Samples skipped (gaps in seq).
+    pub gaps: AtomicU64,
+    /// Set by the cycle thread on exit.
+    pub done: AtomicBool,
+}
+
+/// Everything the manager owns.
+pub struct Manager {
+    /// Rig.
+    pub cfg: RigConfig,
+    /// Hand-over ring to the cycle thread.
+    pub to_cycle: rtrb::Producer<Prepared>,
+    /// Activations reported back by the cycle thread: (version, seq).
+    pub activated: rtrb::Consumer<(u64, u64)>,
+    /// Latency collector.
+    pub collector: Collector,
+    /// Shared counters.
+    pub live: Arc<Live>,
+    /// Version of the set running at start (the floor for new ones; 0: open loop).
+    pub start_version: u64,
+    /// Where to write latency files on exit.
+    pub latency_dir: Option<PathBuf>,
+    /// Where each activated set is written (the supervisor restarts the loop with it).
+    pub active_file: Option<PathBuf>,
+    /// Lockstep flag for status.
+    pub lockstep: bool,
+}
+
+/// The verdicts so far, for status.
+#[derive(Debug, Default)]
+struct Verdicts {
+    accepted: u64,
+    last_seen: u64,
+    rejected: u64,
+    message: String,
+}
+
+impl Manager {
+    /// Runs until the cycle thread is done.
+    pub fn run(mut self) {
+        let ep = crate::ipc::Endpoints::new(&self.cfg.rig, "modalrt-loop-manager");
+        let params_sub = ep.as_ref().map_err(|e| e.to_string()).and_then(|ep| {
+            ep.params()
+                .and_then(|f| crate::ipc::Endpoints::subscriber(&f, 4))
+                .map_err(|e| e.to_string())
+        });
+        if let Err(e) = &params_sub {
+            tracing::warn!("no parameter subscriber ({e}); sets cannot be changed at run time");
+        }
+        let mut status =
+            StatusPublisher::new(&self.cfg.rig, "modalrt-loop-status", self.cfg.status_hz)
+                .map_err(|e| tracing::warn!("no status publisher: {e}"))
+                .ok();
+        let start_version = self.start_version;
+        let mut v = Verdicts {
+            accepted: start_version,
+            last_seen: start_version,
+            ..Default::default()
+        };
+        let mut waiting: Vec<ParamSet> = Vec::new();
+        let mut pending: Option<Prepared> = None;
+        loop {
+            let done = self.live.done.load(Ordering::Relaxed);
+            if let Ok(sub) = &params_sub {
+                while let Ok(Some(msg)) = sub.receive() {
+                    if let Some((set, prep)) = self.consider(&msg, &mut v) {
+                        waiting.push(set);
+                        pending = Some(prep);
+                    }
+                    if let Some(s) = status.as_mut() {
+                        s.hurry();
+                    }
+                }
+            }
+            if let Some(p) = pending.take()
+                && let Err(rtrb::PushError::Full(p)) = self.to_cycle.push(p)
+            {
+                pending = Some(p);
+            }
+            while let Ok((version, at)) = self.activated.pop() {
+                v.message = format!("parameter set version {version} active from sample {at}");
+                tracing::info!("{}", v.message);
+                self.record_active(version, &mut waiting);
+                if let Some(s) = status.as_mut() {
+                    s.hurry();
+                }
+            }
+            self.collector.drain();
+            if let Some(s) = status.as_mut()
+                && (s.due() || done)
+            {
+                s.publish(self.status(&v));
+            }
+            if done {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        self.collector.set.cycles = self.live.cycles.load(Ordering::Relaxed);
+        write_latency(&self.collector.set, self.latency_dir.as_deref());
+    }
+
+    /// Validates and prepares one received set; the verdict goes into `v`.
+    fn consider(&self, msg: &ParamsMsg, v: &mut Verdicts) -> Option<(ParamSet, Prepared)> {
+        let p = msg.to_params();
+        v.last_seen = v.last_seen.max(p.version);
+        let ch = self.cfg.channels();
+        match Prepared::from_params(
+            &p,
+            ch.actuators,
+            ch.sensors,
+            self.cfg.rate_hz,
+            &self.cfg.control.limits,
+            Some(v.accepted),
+            msg.activate_at_seq,
+        ) {
+            Ok(prep) => {
+                v.accepted = p.version;
+                v.rejected = 0;
+                v.message = format!("accepted parameter set version {}", p.version);
+                if msg.activate_at_seq > 0 {
+                    v.message += &format!(", activates at sample {}", msg.activate_at_seq);
+                }
+                tracing::info!("{}", v.message);
+                Some((p, prep))
+            }
+            Err(e) => {
+                v.rejected = p.version;
+                v.message = format!("rejected parameter set version {}: {e}", p.version);
+                tracing::warn!(
+                    "{}; keeping version {}",
+                    v.message,
+                    self.live.active_version.load(Ordering::Relaxed)
+                );
+                None
+            }
+        }
+    }
+
+    /// Writes the set that became active (so a restarted loop resumes with it).
+    fn record_active(&self, version: u64, waiting: &mut Vec<ParamSet>) {
+        let Some(i) = waiting.iter().position(|p| p.version == version) else {
+            return;
+        };
+        let set = waiting.remove(i);
+        waiting.retain(|p| p.version > version);
+        if let Some(f) = &self.active_file
+            && let Err(e) = write_atomically(f, &set.to_toml())
+        {
+            tracing::warn!("cannot write the active set to {}: {e}", f.display());
+        }
+    }
+
+    fn status(&self, v: &Verdicts) -> Status {
+        let mut st = Status::new(Status::LOOP);
+        st.cycles = self.live.cycles.load(Ordering::Relaxed);
+        st.last_seq = self.live.last_seq.load(Ordering::Relaxed);
+        st.active_version = self.live.active_version.load(Ordering::Relaxed);
+        st.last_seen_version = v.last_seen;
+        st.rejected_version = v.rejected;
+        st.gaps = self.live.gaps.load(Ordering::Relaxed);
+        st.flags = if self.lockstep { Status::LOCKSTEP } else { 0 };
+        st.set_stage_names(&STAGES);
+        for (i, s) in self.collector.set.stages.iter().enumerate() {
+            st.stages[i] = StageStats::from(&s.summary());
+        }
+        st.set_message(&v.message);
+        st
+    }
+}
+
+/// Writes `text` to `path` through a temporary file and a rename (never half a file).
+pub fn write_atomically(path: &Path, text: &str) -> std::io::Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, text)?;
+    std::fs::rename(&tmp, path)
+}

@@ -1,0 +1,319 @@
+//! The io process as a library type: owns the sample clock (or follows the backend's), applies
+//! at tick k the command answering sample k − 1 (one sample of delay, as on the rig), steps
+//! the [`Backend`], drives the stack with the configured disturbance and publishes sample k.
+//!
+//! The RT thread does no allocation and prints nothing; its counters go through atomics to the
+//! status thread ([`status`]), its latencies through a wait-free ring.
+
+pub mod clock;
+pub mod output;
+pub mod record;
+pub mod status;
+
+use crate::frf::excite::SignalStream;
+use crate::ipc::{Command, IpcError, MAX_CHANNELS, Sample};
+use crate::rt::latency::{self, CycleTimes, Probe};
+use crate::rt::now_ns;
+use crate::runtime::backend::{self, Backend, BackendError};
+use crate::runtime::service::Service;
+use crate::runtime::watchdog::{Watchdog, WatchdogEvent};
+use clock::TickSource;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::ipc;
+use output::Outputs;
+use record::Recorder;
+use status::{Live, STAGES, StatusTask};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+
+/// How io runs (its command line).
+#[derive(Debug, Clone, Default)]
+pub struct IoOptions {
+    /// Stop after this many seconds (lockstep: simulated seconds).
+    pub seconds: Option<f64>,
+    /// Lockstep clock.
+    pub lockstep: bool,
+    /// Write every sample to this CSV on exit.
+    pub record: Option<PathBuf>,
+    /// Latency histograms and summary here on exit.
+    pub latency_dir: Option<PathBuf>,
+}
+
+/// Why io stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum IoError {
+    /// The hardware failed.
+    #[error(transparent)]
+    Backend(#[from] BackendError),
+    /// An endpoint could not be set up.
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    /// Publishing a sample failed.
+    #[error("publishing sample {seq}: {message}")]
+    Publish {
+        /// The sample.
+        seq: u64,
+        /// iceoryx2's error.
+        message: String,
+    },
+    /// The status thread could not start.
+    #[error("cannot start the status thread: {0}")]
+    Thread(std::io::Error),
+    /// `--record` could not be written.
+    #[error("cannot write {path}: {source}")]
+    Record {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+}
+
+/// What a run did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct IoReport {
+    /// Samples published.
+    pub samples: u64,
+    /// Ticks without their command.
+    pub misses: u64,
+    /// Commands late or answering another sample.
+    pub late: u64,
+    /// Watchdog trips.
+    pub watchdog_trips: u64,
+    /// Latency records the collector missed.
+    pub dropped: u64,
+}
+
+type Pub = Publisher<ipc::Service, Sample, ()>;
+type Sub = Subscriber<ipc::Service, Command, ()>;
+
+/// Runs io until SIGINT/SIGTERM, the sample budget, or an error.
+pub fn run(svc: &Service, opts: &IoOptions) -> Result<IoReport, IoError> {
+    let cfg = &svc.cfg;
+    let mut backend = backend::open(cfg)?;
+    let publisher = svc
+        .endpoints
+        .samples()
+        .and_then(|f| crate::ipc::Endpoints::publisher(&f))?;
+    let commands = svc
+        .endpoints
+        .commands()
+        .and_then(|f| crate::ipc::Endpoints::subscriber(&f, 64))?;
+    let budget = opts.seconds.map(|s| (s * cfg.rate_hz).round() as u64);
+    // at most 10 minutes in memory; the rest is counted and reported, never allocated
+    let ten_minutes = (600.0 * cfg.rate_hz) as u64;
+    let mut recorder = opts
+        .record
+        .as_ref()
+        .map(|_| Recorder::new(budget.unwrap_or(ten_minutes).min(ten_minutes) as usize));
+    let live = Arc::new(Live::default());
+    let (probe, mut collector) = latency::channel("io", &STAGES, 1 << 16);
+    collector.deadlines[1] = (1e9 / cfg.rate_hz) as u64;
+    let task = StatusTask {
+        rig: cfg.rig.clone(),
+        hz: cfg.status_hz,
+        lockstep: opts.lockstep,
+        live: Arc::clone(&live),
+        collector,
+        latency_dir: opts.latency_dir.clone(),
+    };
+    let status = std::thread::Builder::new()
+        .name("io-status".into())
+        .spawn(move || task.run())
+        .map_err(IoError::Thread)?;
+    svc.apply_rt(&cfg.io.rt);
+    let mut cycle = Cycle {
+        svc,
+        clock: TickSource::new(
+            backend.clocking(),
+            opts.lockstep,
+            cfg.rate_hz,
+            cfg.io.wait,
+            cfg.io.lockstep_timeout_ms,
+        ),
+        outputs: Outputs::new(
+            cfg.channels().actuators,
+            cfg.io.miss_policy,
+            Watchdog::new(cfg.io.watchdog_misses, cfg.io.watchdog_ramp_samples),
+        ),
+        dist: SignalStream::new(cfg.io.disturbance, cfg.rate_hz),
+        live: &live,
+        probe,
+        recorder: recorder.as_mut(),
+    };
+    let result = backend
+        .start()
+        .map_err(IoError::from)
+        .and_then(|()| cycle.run(backend.as_mut(), &publisher, &commands, budget));
+    let stopped = backend.stop();
+    let dropped = cycle.probe.dropped;
+    live.done.store(true, Ordering::Relaxed);
+    let _ = status.join();
+    let report = IoReport {
+        samples: live.cycles.load(Ordering::Relaxed),
+        misses: live.misses.load(Ordering::Relaxed),
+        late: live.late.load(Ordering::Relaxed),
+        watchdog_trips: live.trips.load(Ordering::Relaxed),
+        dropped,
+    };
+    if let (Some(r), Some(path)) = (&recorder, &opts.record) {
+        let ch = cfg.channels();
+        r.write(path, ch.actuators, ch.sensors)
+            .map_err(|source| IoError::Record {
+                path: path.display().to_string(),
+                source,
+            })?;
+        if r.overflow > 0 {
+            tracing::warn!(
+                "--record kept the first samples only; {} not recorded",
+                r.overflow
+            );
+        }
+    }
+    tracing::info!(
+        "{} samples, {} misses, {} late commands, {} watchdog trips, {} latency records dropped",
+        report.samples,
+        report.misses,
+        report.late,
+        report.watchdog_trips,
+        report.dropped
+    );
+    result?;
+    stopped?;
+    Ok(report)
+}
+
+/// The RT cycle's state.
+struct Cycle<'a> {
+    svc: &'a Service,
+    clock: TickSource,
+    outputs: Outputs,
+    dist: SignalStream,
+    live: &'a Live,
+    probe: Probe,
+    recorder: Option<&'a mut Recorder>,
+}
+
+impl Cycle<'_> {
+    fn run(
+        &mut self,
+        backend: &mut dyn Backend,
+        publisher: &Pub,
+        commands: &Sub,
+        budget: Option<u64>,
+    ) -> Result<(), IoError> {
+        let ch = self.svc.cfg.channels();
+        let (na, ns) = (ch.actuators, ch.sensors);
+        let mut y = [0.0f64; MAX_CHANNELS];
+        let mut prev_t_sample = 0u64;
+        let mut k: u64 = 0;
+        while !self.svc.stopping() && budget.is_none_or(|b| k < b) {
+            // the command answering the previous sample, with its io arrival time
+            let mut answer: Option<(Command, u64)> = None;
+            let live = self.live;
+            let mut poll = || {
+                while let Ok(Some(c)) = commands.receive() {
+                    if k > 0 && c.seq == k - 1 && answer.is_none() {
+                        answer = Some((*c, now_ns()));
+                    } else {
+                        live.late.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+                answer.is_some()
+            };
+            let mut idle = || {
+                // a late subscriber gets the history sample
+                let _ = publisher.update_connections();
+            };
+            let stopping = || self.svc.stopping();
+            let Some(tick) = self
+                .clock
+                .wait(k, backend, &mut poll, &mut idle, &stopping)?
+            else {
+                break;
+            };
+            let (mut flags, event) = self.outputs.tick(answer.as_ref().map(|a| &a.0));
+            self.note(event, flags);
+            if self.clock.is_lockstep() {
+                flags |= Sample::LOCKSTEP;
+            }
+            let (e2e, transport) = answer.map_or((0, 0), |(c, t_rx)| {
+                (
+                    t_rx.saturating_sub(prev_t_sample),
+                    t_rx.saturating_sub(c.t_tx_ns),
+                )
+            });
+            let stack = self.dist.sample();
+            let t_c0 = now_ns();
+            let acc = backend.exchange(&self.outputs.values()[..na], stack, &mut y[..ns])?;
+            let t_pub = now_ns();
+            let sample = Sample {
+                n_sensors: ns as u32,
+                n_actuators: na as u32,
+                flags,
+                seq: k,
+                t_sample_ns: tick.at_ns,
+                t_pub_ns: t_pub,
+                sensors: y,
+                acc,
+                stack,
+                actuators: *self.outputs.values(),
+                applied_param_version: self.outputs.applied_version(),
+                ..Sample::zeroed()
+            };
+            publish(publisher, sample)?;
+            backend.settle();
+            if let Some(r) = self.recorder.as_mut() {
+                r.push(&sample);
+            }
+            let jitter = match self.clock {
+                TickSource::Realtime { .. } => tick.at_ns.saturating_sub(tick.deadline_ns).max(1),
+                _ => 0, // no deadline of io's own
+            };
+            self.probe.push(CycleTimes {
+                values: [jitter, e2e, transport, (t_pub - t_c0).max(1)],
+            });
+            prev_t_sample = tick.at_ns;
+            self.live.cycles.store(k + 1, Ordering::Relaxed);
+            self.live.last_seq.store(k, Ordering::Relaxed);
+            self.live
+                .applied_version
+                .store(self.outputs.applied_version(), Ordering::Relaxed);
+            k += 1;
+        }
+        Ok(())
+    }
+
+    /// Counters for the status thread (which does the reporting).
+    #[inline]
+    fn note(&self, event: WatchdogEvent, flags: u32) {
+        let l = self.live;
+        if flags & Sample::MISS != 0 {
+            l.misses.fetch_add(1, Ordering::Relaxed);
+        }
+        match event {
+            WatchdogEvent::Tripped => {
+                l.trips.fetch_add(1, Ordering::Relaxed);
+                l.watchdog.store(true, Ordering::Relaxed);
+            }
+            WatchdogEvent::Released => l.watchdog.store(false, Ordering::Relaxed),
+            WatchdogEvent::None => {}
+        }
+    }
+}
+
+#[inline]
+fn publish(publisher: &Pub, sample: Sample) -> Result<(), IoError> {
+    let err = |e: String| IoError::Publish {
+        seq: sample.seq,
+        message: e,
+    };
+    let s = publisher.loan_uninit().map_err(|e| err(format!("{e:?}")))?;
+    s.write_payload(sample)
+        .send()
+        .map_err(|e| err(format!("{e:?}")))?;
+    Ok(())
+}

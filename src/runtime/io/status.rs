@@ -1,0 +1,120 @@
+//! io's status thread (SCHED_OTHER): drains the latency probe, publishes status at
+//! `status_hz`, reports watchdog trips and releases (the RT thread never prints), and writes
+//! the latency files on exit.
+
+use crate::ipc::Status;
+use crate::ipc::payload::StageStats;
+use crate::rt::latency::Collector;
+use crate::runtime::service::write_latency;
+use crate::runtime::status::StatusPublisher;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+/// Stage names of io, in probe order.
+pub const STAGES: [&str; 4] = ["tick_jitter", "e2e", "cmd_transport", "io_compute"];
+
+/// Counters the RT thread shares with the status thread (relaxed atomics only).
+#[derive(Debug, Default)]
+pub struct Live {
+    /// Samples published.
+    pub cycles: AtomicU64,
+    /// Ticks without the answering command.
+    pub misses: AtomicU64,
+    /// Last sample seq published.
+    pub last_seq: AtomicU64,
+    /// Watchdog tripped now.
+    pub watchdog: AtomicBool,
+    /// Watchdog trips so far.
+    pub trips: AtomicU64,
+    /// Parameter version of the command applied last.
+    pub applied_version: AtomicU64,
+    /// Commands that came too late or answered another sample.
+    pub late: AtomicU64,
+    /// Set by the RT thread when it ends.
+    pub done: AtomicBool,
+}
+
+/// What the status thread needs.
+pub struct StatusTask {
+    /// Rig name.
+    pub rig: String,
+    /// Status rate [Hz].
+    pub hz: f64,
+    /// Lockstep flag for the status.
+    pub lockstep: bool,
+    /// Shared counters.
+    pub live: Arc<Live>,
+    /// Latency histograms.
+    pub collector: Collector,
+    /// Where to write them on exit.
+    pub latency_dir: Option<PathBuf>,
+}
+
+impl StatusTask {
+    /// Runs until the RT thread is done, then writes the latency files.
+    pub fn run(mut self) {
+        let mut publisher = match StatusPublisher::new(&self.rig, "modalrt-io-status", self.hz) {
+            Ok(p) => Some(p),
+            Err(e) => {
+                tracing::warn!("no status publisher: {e}");
+                None
+            }
+        };
+        let mut watchdog = false;
+        loop {
+            let done = self.live.done.load(Ordering::Relaxed);
+            self.collector.drain();
+            let now_on = self.live.watchdog.load(Ordering::Relaxed);
+            if now_on != watchdog {
+                watchdog = now_on;
+                let seq = self.live.last_seq.load(Ordering::Relaxed);
+                if watchdog {
+                    tracing::warn!(
+                        "watchdog: commands missing at sample {seq}; ramping actuators to zero"
+                    );
+                } else {
+                    tracing::info!("commands resumed at sample {seq}; watchdog released");
+                }
+                if let Some(p) = publisher.as_mut() {
+                    p.hurry();
+                }
+            }
+            if let Some(p) = publisher.as_mut()
+                && (p.due() || done)
+            {
+                p.publish(self.status());
+            }
+            if done {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        let set = &mut self.collector.set;
+        set.cycles = self.live.cycles.load(Ordering::Relaxed);
+        set.misses = self.live.misses.load(Ordering::Relaxed);
+        set.watchdog_trips = self.live.trips.load(Ordering::Relaxed);
+        write_latency(set, self.latency_dir.as_deref());
+    }
+
+    fn status(&self) -> Status {
+        let l = &self.live;
+        let mut st = Status::new(Status::IO);
+        st.cycles = l.cycles.load(Ordering::Relaxed);
+        st.misses = l.misses.load(Ordering::Relaxed);
+        st.last_seq = l.last_seq.load(Ordering::Relaxed);
+        st.active_version = l.applied_version.load(Ordering::Relaxed);
+        st.restarts = l.trips.load(Ordering::Relaxed);
+        let watchdog = l.watchdog.load(Ordering::Relaxed);
+        st.flags = if watchdog { Status::WATCHDOG } else { 0 }
+            | if self.lockstep { Status::LOCKSTEP } else { 0 };
+        st.set_stage_names(&STAGES);
+        for (i, s) in self.collector.set.stages.iter().enumerate().take(4) {
+            st.stages[i] = StageStats::from(&s.summary());
+        }
+        if watchdog {
+            st.set_message("watchdog: commands missing, actuators ramped to zero");
+        }
+        st
+    }
+}

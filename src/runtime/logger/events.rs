@@ -1,0 +1,97 @@
+//! What the logger records besides samples: parameter sets as they are published, and changes
+//! seen on status — the loop's active version, io's watchdog, the supervisor's restarts.
+//! Pure: status in, event texts out.
+
+use crate::ipc::{ParamsMsg, Status};
+
+/// The event for a published parameter set.
+pub fn params_event(m: &ParamsMsg) -> String {
+    format!(
+        "parameter set version {} published (activate at {})",
+        m.version, m.activate_at_seq
+    )
+}
+
+/// Remembers what status last said, to turn changes into events.
+#[derive(Debug, Clone, Default)]
+pub struct StatusEvents {
+    loop_versions: Option<(u64, u64)>,
+    watchdog: bool,
+    restarts: Option<u64>,
+}
+
+impl StatusEvents {
+    /// The event (seq, text) this status makes, if it changes something.
+    pub fn on_status(&mut self, st: &Status) -> Option<(u64, String)> {
+        match st.source {
+            Status::LOOP => {
+                let v = (st.active_version, st.rejected_version);
+                if self.loop_versions == Some(v) || (self.loop_versions.is_none() && v == (0, 0)) {
+                    self.loop_versions = Some(v);
+                    return None;
+                }
+                self.loop_versions = Some(v);
+                Some((
+                    st.last_seq,
+                    format!(
+                        "loop: active parameter version {} ({})",
+                        st.active_version,
+                        st.message()
+                    ),
+                ))
+            }
+            Status::IO => {
+                let on = st.flags & Status::WATCHDOG != 0;
+                if on == self.watchdog {
+                    return None;
+                }
+                self.watchdog = on;
+                Some((
+                    st.last_seq,
+                    format!("io: watchdog {}", if on { "on" } else { "off" }),
+                ))
+            }
+            Status::SUPERVISOR => {
+                let before = self.restarts.replace(st.restarts);
+                if before == Some(st.restarts) || (before.is_none() && st.restarts == 0) {
+                    return None;
+                }
+                Some((
+                    st.last_seq,
+                    format!("up: {} restarts so far; {}", st.restarts, st.message()),
+                ))
+            }
+            _ => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn changes_become_events_once() {
+        let mut e = StatusEvents::default();
+        let mut lp = Status::new(Status::LOOP);
+        assert_eq!(e.on_status(&lp), None, "open loop at start is no event");
+        lp.active_version = 1;
+        lp.last_seq = 42;
+        assert_eq!(e.on_status(&lp).unwrap().0, 42);
+        assert_eq!(e.on_status(&lp), None);
+        let mut io = Status::new(Status::IO);
+        io.flags = Status::WATCHDOG;
+        assert_eq!(e.on_status(&io).unwrap().1, "io: watchdog on");
+        io.flags = 0;
+        assert_eq!(e.on_status(&io).unwrap().1, "io: watchdog off");
+        let mut up = Status::new(Status::SUPERVISOR);
+        assert_eq!(e.on_status(&up), None);
+        up.restarts = 1;
+        up.set_message("restarted modalrt-loop");
+        assert_eq!(
+            e.on_status(&up).unwrap().1,
+            "up: 1 restarts so far; restarted modalrt-loop"
+        );
+        assert_eq!(e.on_status(&up), None);
+    }
+}

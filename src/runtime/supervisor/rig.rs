@@ -1,0 +1,213 @@
+//! A rig run as `modalrt up` starts it: logger (with a log directory; first, so that it sees
+//! sample 0), loop, then io, each a separate process under the [`Supervisor`] with the rig's
+//! `[supervise]` policies. The run ends when io finishes (`--seconds`), on SIGINT/SIGTERM, or
+//! with an error when io fails or a process runs out of restarts.
+
+use super::child::ChildSpec;
+use super::policy::RestartTracker;
+use super::{RunEnd, Supervisor, SupervisorError};
+use crate::control::params::ParamSet;
+use crate::ipc::{Status, cleanup_dead_nodes};
+use crate::rig::{RestartPolicy, RigConfig, disturbance_kind, service_binary};
+use crate::runtime::status::StatusReader;
+use std::ffi::OsString;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+/// Everything `modalrt up` was asked for.
+#[derive(Debug, Clone)]
+pub struct RigRun {
+    /// The rig file (passed on to every process).
+    pub config: PathBuf,
+    /// Its contents (rig name already overridden).
+    pub cfg: RigConfig,
+    /// Run length (lockstep: simulated seconds); none: until a signal.
+    pub seconds: Option<f64>,
+    /// Lockstep clock.
+    pub lockstep: bool,
+    /// The loop's first parameter set.
+    pub params: Option<PathBuf>,
+    /// Disturbance override (none, random, sweep, impulse).
+    pub disturbance: Option<String>,
+    /// io's in-memory record, written on exit.
+    pub record: Option<PathBuf>,
+    /// Latency files (and the loop's active-set file) go here.
+    pub run_dir: PathBuf,
+    /// Start the logger into this directory.
+    pub log_dir: Option<PathBuf>,
+}
+
+/// Time a process gets between SIGTERM and SIGKILL.
+pub const GRACE: Duration = Duration::from_secs(2);
+/// The same for io with `--record`, which writes its CSV on exit.
+pub const RECORD_GRACE: Duration = Duration::from_secs(60);
+
+/// The loop's active-set file in a run directory (a restarted loop resumes with it).
+pub fn active_file(run_dir: &Path) -> PathBuf {
+    run_dir.join("loop_active_params.toml")
+}
+
+impl RigRun {
+    /// Checks what can be checked before any process starts: the parameter set against the
+    /// rig, the disturbance name, the binaries.
+    fn preflight(&self) -> Result<(), SupervisorError> {
+        let setup = |m: String| SupervisorError::Setup(m);
+        if let Some(p) = &self.params {
+            let ch = self.cfg.channels();
+            let set = ParamSet::load(p).map_err(|e| setup(e.to_string()))?;
+            set.validate(
+                ch.actuators,
+                ch.sensors,
+                self.cfg.rate_hz,
+                &self.cfg.control.limits,
+                None,
+            )
+            .map_err(|e| setup(format!("{}: {e}", p.display())))?;
+        }
+        if let Some(d) = &self.disturbance {
+            disturbance_kind(d).map_err(setup)?;
+        }
+        std::fs::create_dir_all(&self.run_dir)
+            .map_err(|e| setup(format!("cannot create {}: {e}", self.run_dir.display())))?;
+        match std::fs::remove_file(active_file(&self.run_dir)) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(setup(format!(
+                "cannot remove the previous run's active set: {e}"
+            ))),
+            _ => Ok(()),
+        }
+    }
+
+    fn spec(&self, name: &'static str, extra: Vec<OsString>) -> Result<ChildSpec, SupervisorError> {
+        let program =
+            service_binary(name).map_err(|message| SupervisorError::Spawn { name, message })?;
+        let mut args: Vec<OsString> = vec![
+            self.config.clone().into(),
+            "--rig".into(),
+            self.cfg.rig.clone().into(),
+        ];
+        args.extend(extra);
+        Ok(ChildSpec {
+            name,
+            program,
+            args,
+            grace: GRACE,
+        })
+    }
+
+    fn common(&self) -> Vec<OsString> {
+        let mut a: Vec<OsString> = vec!["--latency-dir".into(), self.run_dir.clone().into()];
+        if self.lockstep {
+            a.push("--lockstep".into());
+        }
+        a
+    }
+
+    fn tracker(&self, policy: RestartPolicy) -> RestartTracker {
+        let s = &self.cfg.supervise;
+        RestartTracker::new(
+            policy,
+            s.max_restarts,
+            Duration::from_millis(s.backoff_ms),
+            Duration::from_millis(s.max_backoff_ms),
+        )
+    }
+
+    fn logger_spec(&self, dir: &Path) -> Result<ChildSpec, SupervisorError> {
+        self.spec("modalrt-logger", vec!["--log-dir".into(), dir.into()])
+    }
+
+    fn loop_spec(&self) -> Result<ChildSpec, SupervisorError> {
+        let mut a = self.common();
+        a.extend(["--active-file".into(), active_file(&self.run_dir).into()]);
+        if let Some(p) = &self.params {
+            a.extend(["--params".into(), p.into()]);
+        }
+        self.spec("modalrt-loop", a)
+    }
+
+    fn io_spec(&self) -> Result<ChildSpec, SupervisorError> {
+        let mut a = self.common();
+        let mut opt = |k: &str, v: Option<OsString>| {
+            if let Some(v) = v {
+                a.extend([k.into(), v]);
+            }
+        };
+        opt("--seconds", self.seconds.map(|s| s.to_string().into()));
+        opt("--disturbance", self.disturbance.clone().map(Into::into));
+        opt("--record", self.record.clone().map(Into::into));
+        let mut spec = self.spec("modalrt-io", a)?;
+        if self.record.is_some() {
+            spec.grace = RECORD_GRACE; // writing up to 10 minutes of samples as CSV
+        }
+        Ok(spec)
+    }
+
+    /// Runs the rig under a supervisor until it ends; every child is reaped on every path.
+    pub fn run(&self, stop: Arc<AtomicBool>) -> Result<RunEnd, SupervisorError> {
+        self.preflight()?;
+        let (ok, failed) = cleanup_dead_nodes().unwrap_or((0, 0));
+        if ok + failed > 0 {
+            tracing::info!("removed stale resources of {ok} dead iceoryx2 nodes ({failed} failed)");
+        }
+        // every spec first: a missing binary fails before anything runs
+        let logger = self
+            .log_dir
+            .as_deref()
+            .map(|d| self.logger_spec(d))
+            .transpose()?;
+        let (lp, io) = (self.loop_spec()?, self.io_spec()?);
+        let sup_cfg = &self.cfg.supervise;
+        let mut sup = Supervisor::new(&self.cfg.rig, self.cfg.status_hz, stop);
+        if let Some(spec) = logger {
+            sup.start(spec, self.tracker(sup_cfg.logger))?;
+            wait_for_logger(&sup, &self.cfg.rig);
+        }
+        if sup.stopping() {
+            sup.shutdown();
+            return Ok(RunEnd::Signalled);
+        }
+        sup.start(lp, self.tracker(sup_cfg.control))?;
+        sup.start(io, self.tracker(sup_cfg.io))?;
+        tracing::info!(
+            "rig '{}': io pid {}, loop pid {}{}{}",
+            self.cfg.rig,
+            sup.pid("modalrt-io").unwrap_or(0),
+            sup.pid("modalrt-loop").unwrap_or(0),
+            sup.pid("modalrt-logger")
+                .map_or(String::new(), |p| format!(", logger pid {p}")),
+            if self.lockstep { " (lockstep)" } else { "" }
+        );
+        let end = sup.run("modalrt-io");
+        let failed = sup.shutdown();
+        tracing::info!("latency files in {}", self.run_dir.display());
+        let end = end?;
+        if !failed.is_empty() {
+            return Err(SupervisorError::Stopped(format!(
+                "did not stop cleanly: {}",
+                failed.join(", ")
+            )));
+        }
+        Ok(end)
+    }
+}
+
+/// The logger subscribes before io publishes sample 0: wait (≤ 1.5 s, or a signal) for its
+/// first status.
+fn wait_for_logger(sup: &Supervisor, rig: &str) {
+    let Ok(mut r) = StatusReader::new(rig, "modalrt-up-wait") else {
+        return;
+    };
+    let end = Instant::now() + Duration::from_millis(1500);
+    while Instant::now() < end && !sup.stopping() {
+        let _ = r.poll(|_| {});
+        if r.board.get(Status::LOGGER).is_some() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    if !sup.stopping() {
+        tracing::warn!("no status from the logger yet; starting anyway");
+    }
+}

@@ -1,0 +1,287 @@
+//! `modalrt up` as a supervisor, in lockstep: a SIGKILLed logger and loop come back (one gap,
+//! exact accounting, the same parameter version, the watchdog released), and no path — a
+//! missing binary, io failing at start, SIGTERM during start-up, SIGKILL of `up` itself —
+//! leaves a process behind. Every test has its own rig name. Timing is never asserted.
+
+mod common;
+
+use common::{bin, kill9, rig_pid, rig_pids, wait_for};
+use modalrt::frf::timedata;
+use modalrt::log::LogReader;
+use modalrt::log::reader::Item;
+use modalrt::model::config::DEFAULT_BEAM_TOML;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+struct Rig {
+    dir: tempfile::TempDir,
+    name: String,
+    config: PathBuf,
+}
+
+fn rig(tag: &str, extra: &str) -> Rig {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("beam.toml"), DEFAULT_BEAM_TOML).unwrap();
+    let name = format!("s{}-{tag}", std::process::id());
+    let config = dir.path().join("rig.toml");
+    std::fs::write(
+        &config,
+        format!("rig = \"{name}\"\nbeam = \"beam.toml\"\nrate_hz = 10000.0\n{extra}\n"),
+    )
+    .unwrap();
+    Rig { dir, name, config }
+}
+
+/// A mode-3 parameter set designed on the rig's exact FRD (version 1).
+fn params(r: &Rig) -> PathBuf {
+    let frd = r.dir.path().join("model.csv");
+    let p = r.dir.path().join("p.toml");
+    let beam = r.dir.path().join("beam.toml");
+    for args in [
+        vec![
+            "frd",
+            "model",
+            "--config",
+            beam.to_str().unwrap(),
+            "--out",
+            frd.to_str().unwrap(),
+        ],
+        vec![
+            "design",
+            "--frd",
+            frd.to_str().unwrap(),
+            "--target",
+            "3",
+            "--out",
+            p.to_str().unwrap(),
+        ],
+    ] {
+        let o = Command::new(bin("modalrt")).args(&args).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    p
+}
+
+fn up(r: &Rig, extra: &[&str]) -> common::Reap {
+    common::Reap(
+        Command::new(bin("modalrt"))
+            .arg("up")
+            .arg(&r.config)
+            .args(["--lockstep", "--latency-dir"])
+            .arg(r.dir.path().join("run"))
+            .args(extra)
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    )
+}
+
+/// Kills `name` and waits until the supervisor has started a new one; returns the new pid.
+fn kill_and_await_restart(rig: &str, name: &str) -> u32 {
+    let old = wait_for(20.0, || rig_pid(rig, name)).unwrap_or_else(|| panic!("{name} runs"));
+    kill9(old);
+    wait_for(20.0, || rig_pid(rig, name).filter(|p| *p != old))
+        .unwrap_or_else(|| panic!("{name} was restarted"))
+}
+
+fn events(log: &Path) -> Vec<String> {
+    LogReader::open(log)
+        .unwrap()
+        .items
+        .iter()
+        .filter_map(|i| match i {
+            Item::Event { text, .. } => Some(text.clone()),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn a_killed_logger_and_loop_come_back_with_one_gap_and_the_same_parameter_set() {
+    // the loop stays down ≥ 400 ms (back-off) = ≥ 20 lockstep timeouts: the watchdog trips
+    let r = rig(
+        "restart",
+        "[io]\ndisturbance = { kind = \"random\", rms = 0.2, f_min = 1.0, f_max = 1000.0, seed = 4 }\n\
+         lockstep_timeout_ms = 20\nwatchdog_misses = 5\nwatchdog_ramp_samples = 10\n\
+         [supervise]\nbackoff_ms = 400\nmax_backoff_ms = 400\n",
+    );
+    let p = params(&r);
+    let (log, rec) = (r.dir.path().join("log"), r.dir.path().join("io.csv"));
+    let mut child = up(
+        &r,
+        &[
+            "--seconds",
+            "100000",
+            "--params",
+            p.to_str().unwrap(),
+            "--log-dir",
+            log.to_str().unwrap(),
+            "--record",
+            rec.to_str().unwrap(),
+        ],
+    );
+    std::thread::sleep(std::time::Duration::from_millis(800));
+    kill_and_await_restart(&r.name, "modalrt-logger");
+    std::thread::sleep(std::time::Duration::from_millis(800));
+    kill_and_await_restart(&r.name, "modalrt-loop");
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    // SAFETY: kill(2) on our own child
+    unsafe { libc::kill(child.0.id() as i32, libc::SIGTERM) };
+    let out = child.0.wait().unwrap();
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.0.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(
+        out.success(),
+        "up exits 0 after restarts and SIGTERM: {err}"
+    );
+    assert!(
+        err.contains("restarted modalrt-logger") && err.contains("restarted modalrt-loop"),
+        "{err}"
+    );
+    assert!(rig_pids(&r.name).is_empty(), "nothing left behind");
+
+    // accounting: what io published = logged + one gap
+    let td = timedata::read(&rec).unwrap();
+    let published = td.len() as u64;
+    let v = LogReader::open(&log).unwrap().verify();
+    assert_eq!(v.gaps.len(), 1, "exactly one gap: {:?}", v.gaps);
+    assert!(v.unaccounted.is_empty() && v.crc_errors == 0, "{v:?}");
+    assert_eq!((v.first_seq, v.last_seq), (Some(0), Some(published - 1)));
+    assert_eq!(
+        v.samples + v.gaps[0].1,
+        published,
+        "logged + gap = published"
+    );
+
+    // control: the same version before and after the loop's restart, watchdog on then off
+    let flags: Vec<u32> = td
+        .column("flags")
+        .unwrap()
+        .iter()
+        .map(|f| *f as u32)
+        .collect();
+    let version = td.column("param_version").unwrap();
+    assert!(
+        version[1..].iter().all(|v| *v == 1.0),
+        "version 1 throughout, never open loop"
+    );
+    let on = flags
+        .iter()
+        .position(|f| f & 1 != 0)
+        .expect("the loop's kill trips the watchdog");
+    let off = (on..flags.len())
+        .find(|&n| flags[n] & 3 == 0)
+        .expect("released");
+    assert!(flags[off..].iter().all(|f| f & 1 == 0), "released for good");
+    let act1 = td.column("act1").unwrap();
+    assert!(
+        act1[off..].iter().any(|a| *a != 0.0),
+        "the restarted loop drives"
+    );
+
+    // the restarts are events in the log and in io's summary
+    let ev = events(&log);
+    assert!(ev.iter().any(|e| e.starts_with("up: 1 restarts")), "{ev:?}");
+    assert!(ev.iter().any(|e| e.starts_with("up: 2 restarts")), "{ev:?}");
+    assert!(
+        ev.iter().any(|e| e == "io: watchdog on") && ev.iter().any(|e| e == "io: watchdog off"),
+        "{ev:?}"
+    );
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(r.dir.path().join("run/io_summary.json")).unwrap(),
+    )
+    .unwrap();
+    assert!(
+        summary["watchdog_trips"].as_u64().unwrap() >= 1,
+        "{summary}"
+    );
+}
+
+/// A directory with `modalrt` and the given service binaries copied from the build.
+fn install(dir: &Path, services: &[&str]) -> PathBuf {
+    for name in std::iter::once("modalrt").chain(services.iter().copied()) {
+        std::fs::copy(bin(name), dir.join(name)).unwrap();
+    }
+    dir.join("modalrt")
+}
+
+fn up_from(modalrt: &Path, r: &Rig, extra: &[&str]) -> std::process::Output {
+    Command::new(modalrt)
+        .arg("up")
+        .arg(&r.config)
+        .args(["--lockstep", "--seconds", "2", "--latency-dir"])
+        .arg(r.dir.path().join("run"))
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn a_missing_io_binary_fails_before_anything_starts() {
+    let r = rig("nobin", "");
+    let bins = tempfile::tempdir().unwrap();
+    let m = install(bins.path(), &["modalrt-loop", "modalrt-logger"]);
+    let log = r.dir.path().join("log");
+    let out = up_from(&m, &r, &["--log-dir", log.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("modalrt-io not found"), "{err}");
+    assert_eq!(
+        err.lines().filter(|l| l.starts_with("error")).count(),
+        1,
+        "{err}"
+    );
+    assert!(rig_pids(&r.name).is_empty());
+    assert!(!log.exists(), "the logger never started");
+}
+
+#[test]
+fn io_failing_at_start_stops_the_loop_and_the_logger() {
+    let r = rig("iofail", "");
+    let bins = tempfile::tempdir().unwrap();
+    let m = install(bins.path(), &["modalrt-loop", "modalrt-logger"]);
+    let io = bins.path().join("modalrt-io");
+    std::fs::write(&io, "#!/bin/sh\nexit 3\n").unwrap();
+    std::fs::set_permissions(&io, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    let log = r.dir.path().join("log");
+    let out = up_from(&m, &r, &["--log-dir", log.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("modalrt-io exited (exit status 3)"), "{err}");
+    assert!(
+        err.contains("modalrt-loop:") && err.contains("modalrt-logger:"),
+        "both ran and stopped: {err}"
+    );
+    assert!(rig_pids(&r.name).is_empty(), "{:?} left", rig_pids(&r.name));
+}
+
+#[test]
+fn sigterm_during_start_up_leaves_no_process() {
+    let r = rig("early", "");
+    let log = r.dir.path().join("log");
+    let mut child = up(
+        &r,
+        &["--seconds", "100000", "--log-dir", log.to_str().unwrap()],
+    );
+    wait_for(20.0, || rig_pid(&r.name, "modalrt-logger")).expect("the logger starts first");
+    // SAFETY: kill(2) on our own child
+    unsafe { libc::kill(child.0.id() as i32, libc::SIGTERM) };
+    let status = child.0.wait().unwrap();
+    assert!(status.success(), "a signal is a clean stop");
+    assert!(rig_pids(&r.name).is_empty(), "{:?} left", rig_pids(&r.name));
+    assert!(
+        rig_pid(&r.name, "modalrt-io").is_none(),
+        "io never outlives up"
+    );
+}
+
+#[test]
+fn children_die_with_a_sigkilled_up() {
+    let r = rig("orphan", "");
+    let mut child = up(&r, &["--seconds", "100000"]);
+    wait_for(20.0, || rig_pid(&r.name, "modalrt-io")).expect("io starts");
+    child.0.kill().unwrap(); // SIGKILL: no cleanup code of up runs
+    child.0.wait().unwrap();
+    let gone = wait_for(20.0, || rig_pids(&r.name).is_empty().then_some(()));
+    assert!(gone.is_some(), "{:?} survived up", rig_pids(&r.name));
+}

@@ -68,6 +68,78 @@ pub fn disturbance_kind(kind: &str) -> Result<Disturbance, String> {
     })
 }
 
+/// How the loop waits for each sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case", tag = "kind", deny_unknown_fields)]
+pub enum LoopWait {
+    /// Block on the iceoryx2 event io notifies after publishing each sample (default).
+    #[default]
+    Event,
+    /// Busy-poll the sample subscriber (isolated cores only with SCHED_FIFO).
+    Spin,
+    /// Block on the event until `spin_us` before the next sample is due, then busy-poll for at
+    /// most `spin_us` (a bounded duty cycle: never 100 %).
+    SpinThenEvent {
+        /// Spin window before each expected sample [µs].
+        spin_us: u64,
+    },
+}
+
+impl LoopWait {
+    /// Whether the thread runs 100 % of the time.
+    pub fn spins_always(&self) -> bool {
+        matches!(self, LoopWait::Spin)
+    }
+}
+
+/// The RT settings io and the loop get by default: SCHED_FIFO (io above the loop: io is the
+/// clock), memory locked, timer slack 1 ns; io keeps its CPU awake with a SCHED_IDLE keeper
+/// (cores come from [`Placement`]). Where SCHED_FIFO is not permitted the process warns once
+/// and runs SCHED_OTHER.
+fn default_rt(priority: u8, idle_keeper: bool) -> RtSettings {
+    RtSettings {
+        priority,
+        lock_memory: true,
+        idle_keeper,
+        ..RtSettings::default()
+    }
+}
+
+/// Where io and the loop run when their `rt.core` is not given.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Placement {
+    /// Both on the last CPU: io's wake-up of the loop is local, not a (virtualised)
+    /// inter-processor interrupt (default; measured best in bench/README.md).
+    #[default]
+    SharedCpu,
+    /// io on the last CPU, the loop on the one before.
+    SeparateCpus,
+    /// No pinning (the scheduler decides).
+    Any,
+}
+
+impl Placement {
+    /// (io core, loop core) on a machine whose highest CPU id is `last`.
+    pub fn cores(self, last: usize) -> (Option<usize>, Option<usize>) {
+        match self {
+            Placement::SharedCpu => (Some(last), Some(last)),
+            Placement::SeparateCpus => (Some(last), Some(last.saturating_sub(1))),
+            Placement::Any => (None, None),
+        }
+    }
+}
+
+/// The highest CPU id this process may run on.
+pub fn last_cpu() -> usize {
+    core_affinity::get_core_ids()
+        .unwrap_or_default()
+        .iter()
+        .map(|c| c.id)
+        .max()
+        .unwrap_or(0)
+}
+
 /// What io does when the command answering the previous sample has not arrived.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -187,8 +259,8 @@ impl Default for IoConfig {
     fn default() -> Self {
         IoConfig {
             backend: BackendConfig::Sim,
-            rt: RtSettings::default(),
-            wait: WaitStrategy::Spin,
+            rt: default_rt(80, true),
+            wait: WaitStrategy::Sleep,
             miss_policy: MissPolicy::Hold,
             watchdog_misses: 20,
             watchdog_ramp_samples: 50,
@@ -204,6 +276,8 @@ impl Default for IoConfig {
 pub struct LoopConfig {
     /// RT settings of the cycle thread.
     pub rt: RtSettings,
+    /// How the cycle thread waits for samples.
+    pub wait: LoopWait,
     /// Limits a parameter set must respect.
     pub limits: ParamLimits,
     /// Enable ramp [ms].
@@ -215,7 +289,8 @@ pub struct LoopConfig {
 impl Default for LoopConfig {
     fn default() -> Self {
         LoopConfig {
-            rt: RtSettings::default(),
+            rt: default_rt(70, false),
+            wait: LoopWait::Event,
             limits: ParamLimits::default(),
             enable_ramp_ms: 10.0,
             excitation: None,
@@ -250,6 +325,9 @@ pub struct RigConfig {
     /// (and must match it when given).
     #[serde(default)]
     pub channels: Option<Channels>,
+    /// Where io and the loop run unless their `rt.core` says otherwise.
+    #[serde(default)]
+    pub placement: Placement,
 }
 
 fn default_status_hz() -> f64 {
@@ -274,8 +352,19 @@ impl RigConfig {
             c.beam = Some(path.parent().unwrap_or(Path::new(".")).join(b));
         }
         c.resolve_channels()?;
+        c.resolve_placement(last_cpu());
         c.validate()?;
         Ok(c)
+    }
+
+    /// Gives io and the loop the cores of the placement where their `rt.core` is unset.
+    pub fn resolve_placement(&mut self, last: usize) {
+        let (io, lp) = self.placement.cores(last);
+        self.io.rt.core = self.io.rt.core.or(io);
+        self.control.rt.core = self.control.rt.core.or(lp);
+        if self.placement == Placement::Any && self.io.rt.core.is_none() {
+            self.io.rt.idle_keeper = false; // the default keeper has no core to keep
+        }
     }
 
     /// Fills in (or checks) the channel counts from the backend's description of the rig.
@@ -345,6 +434,30 @@ impl RigConfig {
             ));
         }
         self.supervise.validate().map_err(ConfigError::Invalid)?;
+        self.io
+            .rt
+            .validate("io.rt", self.io.wait.spins_always())
+            .map_err(ConfigError::Invalid)?;
+        self.control
+            .rt
+            .validate("loop.rt", self.control.wait.spins_always())
+            .map_err(ConfigError::Invalid)?;
+        if let LoopWait::SpinThenEvent { spin_us } = self.control.wait
+            && !(1..(1e6 / self.rate_hz) as u64).contains(&spin_us)
+        {
+            return bad(format!(
+                "loop.wait.spin_us {spin_us} must be ≥ 1 and below the sample period ({} µs)",
+                (1e6 / self.rate_hz) as u64
+            ));
+        }
+        if let WaitStrategy::SleepSpin { margin_us } = self.io.wait
+            && margin_us >= (1e6 / self.rate_hz) as u64
+        {
+            return bad(format!(
+                "io.wait.margin_us {margin_us} must be below the sample period ({} µs)",
+                (1e6 / self.rate_hz) as u64
+            ));
+        }
         if self.io.watchdog_misses == 0 {
             return bad("io.watchdog_misses must be ≥ 1".into());
         }

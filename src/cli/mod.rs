@@ -49,6 +49,15 @@ enum Command {
     /// Logs: verify, export (CSV, .npy), FRD from a logged run.
     #[command(subcommand)]
     Log(logcmd::LogCmd),
+    /// This machine's real-time readiness: kernel, limits, CPUs, and the measured timer floor.
+    Doctor {
+        /// Seconds of timer measurement (split over SCHED_OTHER, SCHED_FIFO, FIFO + keeper).
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+        /// JSON instead of the screen.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// Where to read the rig from (the built-in thesis rig when absent).
@@ -77,5 +86,6 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Params(c) => runtime::run_params(c),
         Command::Latency(c) => runtime::run_latency(c),
         Command::Log(c) => logcmd::run(c),
+        Command::Doctor { seconds, json } => runtime::run_doctor(seconds, json),
     }
 }

@@ -227,3 +227,16 @@ pub fn run_latency(cmd: LatencyCmd) -> Result<(), Box<dyn std::error::Error>> {
     }
     Ok(())
 }
+
+pub fn run_doctor(seconds: f64, json: bool) -> Result<(), Box<dyn std::error::Error>> {
+    if !(seconds.is_finite() && (0.3..=600.0).contains(&seconds)) {
+        return Err(format!("--seconds {seconds} must be in [0.3, 600]").into());
+    }
+    let r = modalrt::runtime::doctor::run(seconds);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        print!("{}", modalrt::runtime::doctor::render(&r));
+    }
+    Ok(())
+}

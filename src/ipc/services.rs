@@ -1,6 +1,7 @@
 //! Service names and the port settings every modalrt process agrees on.
 //!
-//! Every service lives under a rig name, `modalrt/<rig>/samples|commands|params|status`, so
+//! Every service lives under a rig name, `modalrt/<rig>/samples|commands|params|status` (and
+//! the event `…/sample_event` that wakes the loop), so
 //! parallel tests and several rigs on one host never collide. Parameter sets use
 //! publish-subscribe with history 1 (not the Blackboard, whose writer cannot be re-created after
 //! a SIGKILL: upstream issue #2008); a publisher calls `update_connections()` so that a late
@@ -8,6 +9,8 @@
 
 use super::payload::{Command, ParamsMsg, Sample, Status};
 use iceoryx2::node::NodeListFailure;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -25,6 +28,8 @@ pub enum ServiceKind {
     Params,
     /// every process → tools: health at ~10 Hz.
     Status,
+    /// io → loop: an iceoryx2 event after each sample is published (the loop's wake-up).
+    SampleEvent,
 }
 
 impl ServiceKind {
@@ -34,6 +39,7 @@ impl ServiceKind {
             ServiceKind::Commands => "commands",
             ServiceKind::Params => "params",
             ServiceKind::Status => "status",
+            ServiceKind::SampleEvent => "sample_event",
         }
     }
 }
@@ -82,6 +88,8 @@ pub struct Endpoints {
 }
 
 type Factory<T> = PortFactory<ipc::Service, T, ()>;
+/// An event service's factory.
+pub type EventFactory = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
 
 impl Endpoints {
     /// Creates a node called `node_name` for rig `rig`.
@@ -149,6 +157,37 @@ impl Endpoints {
     /// `…/status`.
     pub fn status(&self) -> Result<Factory<Status>, IpcError> {
         self.open(ServiceKind::Status, 4, 64, 8, 8)
+    }
+
+    /// `…/sample_event`: io notifies, the loop listens.
+    pub fn sample_event(&self) -> Result<EventFactory, IpcError> {
+        let name = service_name(&self.rig, ServiceKind::SampleEvent);
+        let sn: ServiceName = name
+            .as_str()
+            .try_into()
+            .map_err(|_| IpcError::Name(name.clone()))?;
+        self.node
+            .service_builder(&sn)
+            .event()
+            .max_notifiers(2)
+            .max_listeners(4)
+            .max_nodes(16)
+            .open_or_create()
+            .map_err(ice("open_or_create", &name))
+    }
+
+    /// A notifier on an event factory.
+    pub fn notifier(f: &EventFactory) -> Result<Notifier<ipc::Service>, IpcError> {
+        f.notifier_builder()
+            .create()
+            .map_err(ice("notifier creation", f.name().as_str()))
+    }
+
+    /// A listener on an event factory.
+    pub fn listener(f: &EventFactory) -> Result<Listener<ipc::Service>, IpcError> {
+        f.listener_builder()
+            .create()
+            .map_err(ice("listener creation", f.name().as_str()))
     }
 
     /// A publisher on a factory.

@@ -3,6 +3,7 @@
 //! ([`latency`]).
 
 pub mod clock;
+pub mod floor;
 pub mod latency;
 pub mod setup;
 pub mod signals;

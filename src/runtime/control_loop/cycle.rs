@@ -1,17 +1,24 @@
 //! The loop's cycle thread: newest sample in, kernel, command out; parameter sets swapped at a
-//! cycle boundary. Busy-polls (with back-off in lockstep).
+//! cycle boundary. Waits as `[loop] wait` says — blocked on io's sample event, busy-polling,
+//! or blocked until a short spin window before the next sample — and polls with back-off in
+//! lockstep.
 
 use super::manager::Live;
 use crate::control::{Kernel, Prepared};
 use crate::frf::excite::SignalStream;
 use crate::ipc::{Command, MAX_CHANNELS, MAX_MODAL, Sample};
+use crate::rig::LoopWait;
 use crate::rt::latency::{CycleTimes, Probe};
 use crate::rt::now_ns;
 use crate::runtime::service::Service;
+use iceoryx2::port::listener::Listener;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
 use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+type SampleSub = Subscriber<ipc::Service, Sample, ()>;
 
 /// The cycle's state.
 pub(super) struct Cycle<'a> {
@@ -23,13 +30,21 @@ pub(super) struct Cycle<'a> {
     pub probe: Probe,
     pub live: &'a Live,
     pub lockstep: bool,
+    /// How to wait (real time).
+    pub wait: LoopWait,
+    /// io's sample event (real time, `event` and `spin_then_event`).
+    pub listener: Option<Listener<ipc::Service>>,
+    /// Sample period [ns].
+    pub period_ns: u64,
+    /// Arrival time of the last sample [ns].
+    pub last_rx: u64,
 }
 
 impl Cycle<'_> {
     /// Runs until SIGINT/SIGTERM or a transport error.
     pub fn run(
         &mut self,
-        sub: &Subscriber<ipc::Service, Sample, ()>,
+        sub: &SampleSub,
         publisher: &Publisher<ipc::Service, Command, ()>,
     ) -> Result<(), super::LoopError> {
         let ch = self.svc.cfg.channels();
@@ -41,12 +56,13 @@ impl Cycle<'_> {
         let mut cycles = 0u64;
         let mut idle: u32 = 0;
         while !self.svc.stopping() {
-            let Some((s, t_rx)) = newest(sub)? else {
+            let Some((s, t_rx)) = self.next_sample(sub)? else {
                 idle = idle.saturating_add(1);
                 self.back_off(idle);
                 continue;
             };
             idle = 0;
+            self.last_rx = t_rx;
             if let Some(prev) = last_seq
                 && s.seq > prev + 1
             {
@@ -106,8 +122,43 @@ impl Cycle<'_> {
         }
     }
 
+    /// The next sample, waiting as configured; `None` to come round again (stop flag checks).
+    #[inline]
+    fn next_sample(&mut self, sub: &SampleSub) -> Result<Option<(Sample, u64)>, super::LoopError> {
+        if let Some(s) = newest(sub)? {
+            return Ok(Some(s));
+        }
+        let Some(l) = self.listener.as_ref().filter(|_| !self.lockstep) else {
+            return Ok(None); // spin or lockstep: the caller backs off
+        };
+        const BLOCK: Duration = Duration::from_millis(50);
+        if let LoopWait::SpinThenEvent { spin_us } = self.wait {
+            let spin_from = (self.last_rx + self.period_ns).saturating_sub(spin_us * 1000);
+            let now = now_ns();
+            if now < spin_from {
+                let _ = l.timed_wait(|_| {}, Duration::from_nanos(spin_from - now));
+                if let Some(s) = newest(sub)? {
+                    return Ok(Some(s));
+                }
+            }
+            // a bounded spin: at most twice the window, then block again
+            let until = now_ns() + 2 * spin_us * 1000;
+            while now_ns() < until {
+                if let Some(s) = newest(sub)? {
+                    return Ok(Some(s));
+                }
+                std::hint::spin_loop();
+            }
+        }
+        let _ = l.timed_wait(|_| {}, BLOCK);
+        newest(sub)
+    }
+
     #[inline]
     fn back_off(&self, idle: u32) {
+        if self.listener.is_some() && !self.lockstep {
+            return; // the event wait did the waiting
+        }
         if self.lockstep && idle > 20_000 {
             std::thread::yield_now();
         }

@@ -13,7 +13,7 @@ use crate::control::params::{ParamError, ParamSet};
 use crate::control::{Kernel, Prepared};
 use crate::frf::excite::SignalStream;
 use crate::ipc::{Endpoints, IpcError};
-use crate::rt::latency;
+use crate::rt::{latency, now_ns};
 use crate::runtime::service::Service;
 use manager::{Live, Manager, STAGES, write_atomically};
 use std::path::PathBuf;
@@ -144,7 +144,21 @@ pub fn run(svc: &Service, opts: &LoopOptions) -> Result<LoopReport, LoopError> {
         .name("loop-manager".into())
         .spawn(move || manager.run())
         .map_err(LoopError::Thread)?;
-    svc.apply_rt(&cfg.control.rt);
+    // lockstep keeps no clock: no SCHED_FIFO for a thread that polls
+    svc.apply_rt(&if opts.lockstep {
+        cfg.control.rt.without_priority()
+    } else {
+        cfg.control.rt.clone()
+    });
+    let listener = if opts.lockstep || cfg.control.wait.spins_always() {
+        None
+    } else {
+        Some(
+            svc.endpoints
+                .sample_event()
+                .and_then(|f| Endpoints::listener(&f))?,
+        )
+    };
     let ramp = (cfg.control.enable_ramp_ms * 1e-3 * cfg.rate_hz).round() as u32;
     let mut kernel = Kernel::new(start, ramp);
     kernel.set_enabled(true);
@@ -161,6 +175,10 @@ pub fn run(svc: &Service, opts: &LoopOptions) -> Result<LoopReport, LoopError> {
         probe,
         live: &live,
         lockstep: opts.lockstep,
+        wait: cfg.control.wait,
+        listener,
+        period_ns: (1e9 / cfg.rate_hz) as u64,
+        last_rx: now_ns(),
     };
     let result = c.run(&sub, &publisher);
     let dropped = c.probe.dropped;

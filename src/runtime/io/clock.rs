@@ -54,10 +54,18 @@ impl TickSource {
                 started: false,
             },
             (Clocking::Ticked, false) => TickSource::Realtime {
-                t0: now_ns() + 2_000_000,
+                t0: 0,
                 period: (1e9 / rate_hz).round() as u64,
                 wait,
             },
+        }
+    }
+
+    /// Anchors a real-time schedule: the first tick is 2 ms from now. Call it when everything
+    /// else is ready — a schedule anchored earlier starts behind and bursts to catch up.
+    pub fn anchor(&mut self) {
+        if let TickSource::Realtime { t0, .. } = self {
+            *t0 = now_ns() + 2_000_000;
         }
     }
 

@@ -18,6 +18,7 @@ use crate::runtime::backend::{self, Backend, BackendError};
 use crate::runtime::service::Service;
 use crate::runtime::watchdog::{Watchdog, WatchdogEvent};
 use clock::TickSource;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -90,6 +91,13 @@ pub struct IoReport {
 type Pub = Publisher<ipc::Service, Sample, ()>;
 type Sub = Subscriber<ipc::Service, Command, ()>;
 
+/// io's ports.
+struct Ports<'a> {
+    publisher: &'a Pub,
+    commands: &'a Sub,
+    notifier: Option<&'a Notifier<ipc::Service>>,
+}
+
 /// Runs io until SIGINT/SIGTERM, the sample budget, or an error.
 pub fn run(svc: &Service, opts: &IoOptions) -> Result<IoReport, IoError> {
     let cfg = &svc.cfg;
@@ -124,7 +132,22 @@ pub fn run(svc: &Service, opts: &IoOptions) -> Result<IoReport, IoError> {
         .name("io-status".into())
         .spawn(move || task.run())
         .map_err(IoError::Thread)?;
-    svc.apply_rt(&cfg.io.rt);
+    // lockstep keeps no clock: no SCHED_FIFO for a thread that polls
+    svc.apply_rt(&if opts.lockstep {
+        cfg.io.rt.without_priority()
+    } else {
+        cfg.io.rt.clone()
+    });
+    // the loop's wake-up (real time only; in lockstep the loop polls)
+    let notifier = if opts.lockstep {
+        None
+    } else {
+        Some(
+            svc.endpoints
+                .sample_event()
+                .and_then(|f| crate::ipc::Endpoints::notifier(&f))?,
+        )
+    };
     let mut cycle = Cycle {
         svc,
         clock: TickSource::new(
@@ -144,10 +167,17 @@ pub fn run(svc: &Service, opts: &IoOptions) -> Result<IoReport, IoError> {
         probe,
         recorder: recorder.as_mut(),
     };
-    let result = backend
-        .start()
-        .map_err(IoError::from)
-        .and_then(|()| cycle.run(backend.as_mut(), &publisher, &commands, budget));
+    let result = backend.start().map_err(IoError::from).and_then(|()| {
+        cycle.run(
+            backend.as_mut(),
+            &Ports {
+                publisher: &publisher,
+                commands: &commands,
+                notifier: notifier.as_ref(),
+            },
+            budget,
+        )
+    });
     let stopped = backend.stop();
     let dropped = cycle.probe.dropped;
     live.done.store(true, Ordering::Relaxed);
@@ -168,7 +198,7 @@ pub fn run(svc: &Service, opts: &IoOptions) -> Result<IoReport, IoError> {
             })?;
         if r.overflow > 0 {
             tracing::warn!(
-                "--record kept the first samples only; {} not recorded",
+                "the in-memory record kept the first 10 minutes; {} samples not recorded",
                 r.overflow
             );
         }
@@ -201,10 +231,12 @@ impl Cycle<'_> {
     fn run(
         &mut self,
         backend: &mut dyn Backend,
-        publisher: &Pub,
-        commands: &Sub,
+        ports: &Ports<'_>,
         budget: Option<u64>,
     ) -> Result<(), IoError> {
+        let (publisher, commands) = (ports.publisher, ports.commands);
+        let _ = publisher.update_connections(); // subscribers' segments mapped before tick 0
+        self.clock.anchor();
         let ch = self.svc.cfg.channels();
         let (na, ns) = (ch.actuators, ch.sensors);
         let mut y = [0.0f64; MAX_CHANNELS];
@@ -214,6 +246,9 @@ impl Cycle<'_> {
             // the command answering the previous sample, with its io arrival time
             let mut answer: Option<(Command, u64)> = None;
             let live = self.live;
+
+            // every queued command is taken; the one answering sample k − 1 is applied, any
+            // other (an older sample's, arriving late) is counted
             let mut poll = || {
                 while let Ok(Some(c)) = commands.receive() {
                     if k > 0 && c.seq == k - 1 && answer.is_none() {
@@ -235,16 +270,17 @@ impl Cycle<'_> {
             else {
                 break;
             };
+            poll(); // a sleeping clock does not poll while it waits
             let (mut flags, event) = self.outputs.tick(answer.as_ref().map(|a| &a.0));
             self.note(event, flags);
             if self.clock.is_lockstep() {
                 flags |= Sample::LOCKSTEP;
             }
+            // e2e from the loop's own send stamp (same CLOCK_MONOTONIC): a sleeping io only
+            // sees the command at its next tick
             let (e2e, transport) = answer.map_or((0, 0), |(c, t_rx)| {
-                (
-                    t_rx.saturating_sub(prev_t_sample),
-                    t_rx.saturating_sub(c.t_tx_ns),
-                )
+                let e2e = c.t_tx_ns.saturating_sub(prev_t_sample).max(1);
+                (e2e, t_rx.saturating_sub(c.t_tx_ns).max(1))
             });
             let stack = self.dist.sample();
             let t_c0 = now_ns();
@@ -265,6 +301,9 @@ impl Cycle<'_> {
                 ..Sample::zeroed()
             };
             publish(publisher, sample)?;
+            if let Some(n) = ports.notifier {
+                let _ = n.notify();
+            }
             backend.settle();
             if let Some(r) = self.recorder.as_mut() {
                 r.push(&sample);

@@ -88,7 +88,7 @@ impl StatusTask {
             if done {
                 break;
             }
-            std::thread::sleep(std::time::Duration::from_millis(5));
+            std::thread::sleep(std::time::Duration::from_millis(50));
         }
         let set = &mut self.collector.set;
         set.cycles = self.live.cycles.load(Ordering::Relaxed);

@@ -27,8 +27,11 @@ pub struct Report {
     pub checks: Vec<Check>,
     /// Timer floor measurements.
     pub floor: Vec<FloorStats>,
-    /// Whether a SCHED_IDLE keeper made SCHED_FIFO wake-ups markedly better here.
+    /// Whether to run a SCHED_IDLE keeper: it made SCHED_FIFO wake-ups markedly better here,
+    /// or this is a virtual machine (whose idle vCPUs halt; see bench/README.md).
     pub needs_idle_keeper: bool,
+    /// The CPU reports a hypervisor.
+    pub virtual_machine: bool,
 }
 
 fn read(path: &str) -> Option<String> {
@@ -236,12 +239,17 @@ pub fn run(seconds: f64) -> Report {
         .collect();
     let (fifo, kept) = (&floor[1], &floor[2]);
     // the keeper helps if it removes most of the FIFO thread's late wake-ups (or halves p99)
-    let needs_idle_keeper = (fifo.late_50us > 10 && kept.late_50us * 3 < fifo.late_50us)
+    let helped = (fifo.late_50us > 10 && kept.late_50us * 3 < fifo.late_50us)
         || kept.lateness.p99_ns * 2 < fifo.lateness.p99_ns;
+    let virtual_machine = read("/proc/cpuinfo").is_some_and(|c| {
+        c.lines()
+            .any(|l| l.starts_with("flags") && l.split_whitespace().any(|f| f == "hypervisor"))
+    });
     Report {
         checks,
         floor,
-        needs_idle_keeper,
+        needs_idle_keeper: helped || virtual_machine,
+        virtual_machine,
     }
 }
 
@@ -279,10 +287,13 @@ pub fn render(r: &Report) -> String {
     }
     s += &format!(
         "\nidle keeper: {}\n",
-        if r.needs_idle_keeper {
-            "NEEDED — idle vCPUs halt and wake late here; set rt.core and rt.idle_keeper = true for io and loop"
-        } else {
-            "not needed on this machine (it did not markedly improve the SCHED_FIFO floor)"
+        match (r.needs_idle_keeper, r.virtual_machine) {
+            (true, true) =>
+                "keep it (the default) — a virtual machine: its vCPUs halt when idle, and under load the keeper cut the rig's misses 20× in bench/README.md",
+            (true, false) =>
+                "keep it (the default) — it markedly improved the SCHED_FIFO floor here",
+            _ =>
+                "not needed here (bare metal, no measured gain): io.rt.idle_keeper = false frees the core's idle time",
         }
     );
     s

@@ -78,7 +78,12 @@ fn io_side(link: &dyn Link, seconds: f64) -> (Stage, u64, u64) {
             while let Some(len) = link.recv(&mut rx) {
                 if len >= 16 && k > 0 && word(&rx, 0) == k - 1 && !got {
                     got = true;
-                    e2e.record_with_deadline(now_ns() - last_t_sample, period);
+                    // the same definition as modalrt-io's e2e: sample tick → the answer's send
+                    // stamp (word 1, the echo's CLOCK_MONOTONIC)
+                    e2e.record_with_deadline(
+                        word(&rx, 1).saturating_sub(last_t_sample).max(1),
+                        period,
+                    );
                     for (i, v) in u.iter_mut().enumerate().take(4) {
                         *v = f64::from_bits(word(&rx, 2 + i));
                     }
@@ -205,10 +210,12 @@ fn iceoryx_run(seconds: f64, dir: &Path, pin: bool) -> Result<Value, String> {
     std::fs::write(
         &cfg,
         format!(
-            "rig = \"{rig}\"\nbeam = \"{}\"\nrate_hz = 10000.0\n[io]\ndisturbance = {{ kind = \"random\", rms = 0.2, f_min = 1.0, f_max = 1000.0, seed = 7 }}\n{}\n[loop]\n{}\n",
+            // both busy-poll as SCHED_OTHER, like the socket pairs (a like-for-like transport
+            // comparison; the deadline benchmark compares the wait strategies)
+            "rig = \"{rig}\"\nbeam = \"{}\"\nrate_hz = 10000.0\nplacement = \"any\"\n[io]\ndisturbance = {{ kind = \"random\", rms = 0.2, f_min = 1.0, f_max = 1000.0, seed = 7 }}\nwait = {{ kind = \"spin\" }}\n{}\n[loop]\nwait = {{ kind = \"spin\" }}\n{}\n",
             beam.display(),
-            if pin { "rt = { core = 0 }" } else { "" },
-            if pin { "rt = { core = 1 }" } else { "" },
+            if pin { "rt = { core = 0, priority = 0 }" } else { "rt = { priority = 0 }" },
+            if pin { "rt = { core = 1, priority = 0 }" } else { "rt = { priority = 0 }" },
         ),
     )
     .map_err(|e| e.to_string())?;

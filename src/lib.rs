@@ -14,6 +14,7 @@
 //! - [`control`]: the parameter-set contract and the real-time building blocks (biquad).
 //! - [`rt`]: pinning, priority, memory locking, the sample clock, latency histograms.
 //! - [`ipc`]: iceoryx2 payload types and service names.
+//! - [`crio`]: the cRIO link's wire protocol (codec, sessions, box watchdog, calibration).
 //! - [`log`]: the lossless log format, its writer, reader and exports.
 //! - [`rig`]: the runtime configuration of a rig (`configs/sim.toml`).
 //! - [`design`] (above them): blend vectors, PPF, closed-loop prediction, plots.
@@ -25,6 +26,7 @@
 #![warn(missing_docs)]
 
 pub mod control;
+pub mod crio;
 pub mod design;
 pub mod frf;
 pub mod ipc;

@@ -164,6 +164,10 @@ impl Supervisor {
         if m.spec.name == main && status.success() {
             return Ok(Some(RunEnd::Finished));
         }
+        if self.stop.load(Ordering::Relaxed) {
+            // Ctrl-C reaches the whole process group: a child that stopped on it is no crash
+            return Ok(Some(RunEnd::Signalled));
+        }
         let how = describe(&status);
         match m.tracker.on_exit(m.spec.name, &how) {
             Decision::Restart { after, count } => {

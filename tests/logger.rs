@@ -46,7 +46,9 @@ fn a_60_s_lockstep_run_logs_every_sample_and_gives_the_frd() {
     // to actuator 1: identification through the loop, both columns at once (MIMO H1)
     let (dir, _, cfg) = rig(
         "full",
+        // every row has its command unless a lockstep wait times out: 2 s for a loaded machine
         "disturbance = { kind = \"random\", rms = 0.5, f_min = 1.0, f_max = 1000.0, seed = 11 }\n\
+         lockstep_timeout_ms = 2000\n\
          [loop]\nexcitation = { actuator = 1, signal = { kind = \"random\", rms = 0.5, f_min = 1.0, f_max = 1000.0, seed = 12 } }",
     );
     let logdir = dir.path().join("log");

@@ -1,10 +1,12 @@
 //! The hardware interface (ros2_control's *hardware component*): what io drives and samples.
 //!
-//! A backend has a lifecycle — [`Backend::start`], then one [`Backend::exchange`] per sample,
-//! then [`Backend::stop`] — and every step can fail. It either is **ticked** (io's clock, real
-//! time or lockstep, decides when a sample is taken: the simulated beam) or **owns the tick**
-//! (the hardware's own timer clocks the rig, as the cRIO's FPGA loop does): then io calls
-//! [`Backend::wait_tick`] instead of its own clock. The backend is chosen by the rig config's
+//! A backend has a lifecycle — [`Backend::start`], then per sample a [`Backend::write`] of the
+//! outputs and a [`Backend::read`] of the inputs, then [`Backend::stop`] — and every step can
+//! fail. It either is **ticked** (io's clock, real time or lockstep, decides when a sample is
+//! taken: the simulated beam; io writes the outputs answering the previous sample, then reads
+//! this one) or **owns the tick** (the hardware's own timer clocks the rig, as the cRIO's FPGA
+//! loop does): then io waits in [`Backend::wait_tick`] for the box's sample, reads it, and
+//! writes the answer before the box's next tick. The backend is chosen by the rig config's
 //! tagged [`BackendConfig`].
 
 use crate::model::{BeamConfig, Simulator};
@@ -60,14 +62,11 @@ pub trait Backend: Send {
         let _ = poll;
         Err(BackendError::NotClocking)
     }
-    /// Applies `actuators` and `stack` from now on, writes this sample's sensors into
-    /// `sensors` and returns the accelerometer. No allocation.
-    fn exchange(
-        &mut self,
-        actuators: &[f64],
-        stack: f64,
-        sensors: &mut [f64],
-    ) -> Result<f64, BackendError>;
+    /// Outputs from now on (a ticked backend applies them to the sample read next; a box
+    /// applies them at its next tick). No allocation.
+    fn write(&mut self, actuators: &[f64], stack: f64) -> Result<(), BackendError>;
+    /// This sample's sensors into `sensors`; returns the accelerometer. No allocation.
+    fn read(&mut self, sensors: &mut [f64]) -> Result<f64, BackendError>;
     /// Work that may wait until the sample is published (the simulator's state update).
     fn settle(&mut self) {}
     /// Outputs to their safe state and the hardware released.
@@ -131,17 +130,20 @@ impl Backend for SimBackend {
     }
 
     #[inline]
-    fn exchange(
-        &mut self,
-        actuators: &[f64],
-        stack: f64,
-        sensors: &mut [f64],
-    ) -> Result<f64, BackendError> {
+    fn write(&mut self, actuators: &[f64], stack: f64) -> Result<(), BackendError> {
         if !self.started {
             return Err(BackendError::NotStarted);
         }
         self.u[..self.np].copy_from_slice(&actuators[..self.np]);
         self.u[self.np] = stack;
+        Ok(())
+    }
+
+    #[inline]
+    fn read(&mut self, sensors: &mut [f64]) -> Result<f64, BackendError> {
+        if !self.started {
+            return Err(BackendError::NotStarted);
+        }
         self.sim.measure(&self.u, &mut self.y);
         sensors[..self.np].copy_from_slice(&self.y[..self.np]);
         Ok(self.y[self.np])
@@ -178,17 +180,23 @@ mod tests {
         ));
         let mut y = [0.0; 4];
         assert!(matches!(
-            b.exchange(&[0.0; 4], 0.0, &mut y),
+            b.write(&[0.0; 4], 0.0),
             Err(BackendError::NotStarted)
         ));
+        assert!(matches!(b.read(&mut y), Err(BackendError::NotStarted)));
         b.start().unwrap();
         // the state moves only in settle(): a step on the stack shows after it
-        let a0 = b.exchange(&[0.0; 4], 1.0, &mut y).unwrap();
-        assert_eq!(b.exchange(&[0.0; 4], 1.0, &mut y).unwrap(), a0);
+        b.write(&[0.0; 4], 1.0).unwrap();
+        let a0 = b.read(&mut y).unwrap();
+        assert_eq!(
+            b.read(&mut y).unwrap(),
+            a0,
+            "reading twice reads the same sample"
+        );
         b.settle();
-        let a1 = b.exchange(&[0.0; 4], 1.0, &mut y).unwrap();
+        let a1 = b.read(&mut y).unwrap();
         assert!(a1 != a0 && a1.is_finite());
         b.stop().unwrap();
-        assert!(b.exchange(&[0.0; 4], 0.0, &mut y).is_err());
+        assert!(b.read(&mut y).is_err());
     }
 }

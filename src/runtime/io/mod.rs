@@ -284,7 +284,8 @@ impl Cycle<'_> {
             });
             let stack = self.dist.sample();
             let t_c0 = now_ns();
-            let acc = backend.exchange(&self.outputs.values()[..na], stack, &mut y[..ns])?;
+            backend.write(&self.outputs.values()[..na], stack)?;
+            let acc = backend.read(&mut y[..ns])?;
             let t_pub = now_ns();
             let sample = Sample {
                 n_sensors: ns as u32,

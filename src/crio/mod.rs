@@ -1,7 +1,6 @@
 //! The cRIO link: the wire protocol between modalrt-io and an I/O box that owns the sample
-//! clock (`docs/crio-protocol.md`). This module is the protocol only — codec, session and
-//! watchdog state machines, calibration — with no I/O of its own beyond `Read`/`Write` for
-//! the control messages; the io backend and the box emulator build on it.
+//! clock (`docs/crio-protocol.md`) — codec, session and watchdog state machines, calibration
+//! — and an emulator of the box. The io backend that speaks it builds on this module.
 //!
 //! - [`crc`] — CRC32C.
 //! - [`frame`] — the UDP sample and command frames (no allocation per frame).
@@ -9,10 +8,12 @@
 //! - [`session`] — frame ordering and counters, the box's command choice, the client states.
 //! - [`watchdog`] — the box's command watchdog.
 //! - [`calibration`] — counts ↔ volts.
+//! - [`emulator`] — the box, emulated (`modalrt-crio-emu`).
 
 pub mod calibration;
 pub mod control;
 pub mod crc;
+pub mod emulator;
 pub mod frame;
 pub mod session;
 pub mod watchdog;

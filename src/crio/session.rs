@@ -187,6 +187,11 @@ impl CommandSelector {
         }
     }
 
+    /// The `ack_seq` of the command waiting for the next tick, if any.
+    pub fn peek_ack(&self) -> Option<u64> {
+        self.pending.map(|c| c.ack_seq)
+    }
+
     /// At a tick: the command to apply now, if a newer one arrived since the last tick.
     pub fn take(&mut self) -> Option<CommandFrame> {
         let c = self.pending.take()?;

@@ -1,0 +1,107 @@
+//! `modalrt-crio-emu`: an emulator of the I/O box — a thin main over
+//! [`modalrt::crio::emulator`].
+
+use clap::Parser;
+use modalrt::crio::calibration::Calibration;
+use modalrt::crio::emulator::{self, EmulatorOptions, Faults};
+use modalrt::crio::watchdog::WatchdogSpec;
+use modalrt::model::BeamConfig;
+use modalrt::rt::signals;
+use modalrt::runtime::service::{exit_code, init_tracing_as};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+/// The I/O box of the thesis rig, emulated: the beam on the box's own clock (or in lockstep)
+/// behind the cRIO link protocol (docs/crio-protocol.md), with injected faults.
+#[derive(Debug, Parser)]
+#[command(name = "modalrt-crio-emu", version, about)]
+struct Args {
+    /// Beam file (default: the built-in thesis rig).
+    #[arg(long)]
+    beam: Option<PathBuf>,
+    /// Control address to listen on.
+    #[arg(long, default_value = "127.0.0.1:47800")]
+    listen: String,
+    /// The rig this box serves (names the process for `pgrep`; not used otherwise).
+    #[arg(long)]
+    rig: Option<String>,
+    /// Analog input bits (NI 9201-like: 12; 16 for NI 9205-like).
+    #[arg(long, default_value_t = 16)]
+    ai_bits: u8,
+    /// Probability of dropping a sample frame.
+    #[arg(long, default_value_t = 0.0)]
+    drop: f64,
+    /// Probability of sending a frame twice.
+    #[arg(long, default_value_t = 0.0)]
+    duplicate: f64,
+    /// Probability of corrupting a frame.
+    #[arg(long, default_value_t = 0.0)]
+    corrupt: f64,
+    /// Probability of swapping a frame with the next.
+    #[arg(long, default_value_t = 0.0)]
+    reorder: f64,
+    /// Delay before each frame [µs].
+    #[arg(long, default_value_t = 0)]
+    delay_us: u64,
+    /// Close the control connection at this sample (a link loss).
+    #[arg(long)]
+    disconnect_at: Option<u64>,
+    /// Seed of the fault draws.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+fn probability(name: &str, p: f64) -> Result<f64, String> {
+    if (0.0..=1.0).contains(&p) {
+        Ok(p)
+    } else {
+        Err(format!("--{name} {p} must be a probability in [0, 1]"))
+    }
+}
+
+fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
+    init_tracing_as("modalrt-crio-emu");
+    let beam = BeamConfig::load(a.beam.as_deref())?;
+    if !(1..=16).contains(&a.ai_bits) || a.delay_us > 1_000_000 {
+        return Err("--ai-bits must be 1…16 and --delay-us ≤ 1000000".into());
+    }
+    let opts = EmulatorOptions {
+        beam,
+        ai: Calibration {
+            bits: a.ai_bits,
+            ..Calibration::ai_12bit_10v()
+        },
+        ao: Calibration::ao_16bit_10v(),
+        watchdog: WatchdogSpec::default(),
+        lockstep_timeout: Duration::from_secs(2),
+        faults: Faults {
+            drop: probability("drop", a.drop)?,
+            duplicate: probability("duplicate", a.duplicate)?,
+            corrupt: probability("corrupt", a.corrupt)?,
+            reorder: probability("reorder", a.reorder)?,
+            delay_us: a.delay_us,
+            disconnect_at: a.disconnect_at,
+            seed: a.seed,
+        },
+        max_sessions: None,
+    };
+    let listener = std::net::TcpListener::bind(&a.listen)
+        .map_err(|e| format!("cannot listen on {}: {e}", a.listen))?;
+    tracing::info!("listening on {}", listener.local_addr()?);
+    let r = emulator::run(listener, &opts, &signals::termination_flag())?;
+    tracing::info!(
+        "{} sessions ({} rejected), {} samples, {} dropped and {} corrupted on purpose, {} watchdog trips",
+        r.sessions,
+        r.rejected,
+        r.samples,
+        r.dropped,
+        r.corrupted,
+        r.trips
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    exit_code("modalrt-crio-emu", run(Args::parse()))
+}

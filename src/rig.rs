@@ -158,6 +158,38 @@ pub enum BackendConfig {
     /// The simulated beam of the rig's beam file, ticked by io's clock (real time or lockstep).
     #[default]
     Sim,
+    /// An I/O box over the cRIO link (`docs/crio-protocol.md`); the box owns the tick.
+    Crio {
+        /// The box's control address.
+        #[serde(default = "default_crio_address")]
+        address: String,
+        /// `modalrt up` starts `modalrt-crio-emu` (the rig's beam behind the link) there;
+        /// false: a real box.
+        #[serde(default = "default_true")]
+        emulator: bool,
+        /// Analog input resolution of the box [bits].
+        #[serde(default = "default_ai_bits")]
+        ai_bits: u8,
+        /// Input and output range ± [V].
+        #[serde(default = "default_range_v")]
+        range_v: f64,
+    },
+}
+
+fn default_crio_address() -> String {
+    "127.0.0.1:47800".into()
+}
+
+fn default_true() -> bool {
+    true
+}
+
+fn default_ai_bits() -> u8 {
+    16
+}
+
+fn default_range_v() -> f64 {
+    10.0
 }
 
 /// Channel counts of a rig: what every process sizes its buffers and checks parameter sets by.
@@ -370,7 +402,8 @@ impl RigConfig {
     /// Fills in (or checks) the channel counts from the backend's description of the rig.
     fn resolve_channels(&mut self) -> Result<(), ConfigError> {
         let from_backend = match self.io.backend {
-            BackendConfig::Sim => {
+            // the beam file describes the structure behind either backend
+            BackendConfig::Sim | BackendConfig::Crio { .. } => {
                 let b = BeamConfig::load(self.beam.as_deref())?;
                 Channels {
                     actuators: b.patches.len(),
@@ -434,6 +467,20 @@ impl RigConfig {
             ));
         }
         self.supervise.validate().map_err(ConfigError::Invalid)?;
+        if let BackendConfig::Crio {
+            address,
+            ai_bits,
+            range_v,
+            ..
+        } = &self.io.backend
+        {
+            if address.parse::<std::net::SocketAddr>().is_err() {
+                return bad(format!("io.backend.address '{address}' is not ip:port"));
+            }
+            if !((1..=16).contains(ai_bits) && range_v.is_finite() && *range_v > 0.0) {
+                return bad("io.backend: ai_bits must be 1…16 and range_v > 0".into());
+            }
+        }
         self.io
             .rt
             .validate("io.rt", self.io.wait.spins_always())

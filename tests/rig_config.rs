@@ -105,7 +105,19 @@ fn unsafe_or_impossible_strategies_are_refused_with_the_reason() {
     );
     refused("[io]\nwait = { kind = \"yield\" }", "yield");
     refused("[io]\nbackend = \"sim\"", "backend");
-    refused("[io]\nbackend = { kind = \"crio\" }", "crio");
+    refused(
+        "[io]\nbackend = { kind = \"crio\", address = \"box\" }",
+        "not ip:port",
+    );
+    refused(
+        "[io]\nbackend = { kind = \"crio\", ai_bits = 20 }",
+        "ai_bits",
+    );
+    refused("[io]\nbackend = { kind = \"ethercat\" }", "ethercat");
+    assert!(
+        load("[io]\nbackend = { kind = \"crio\" }").is_ok(),
+        "defaults: the emulator on localhost"
+    );
     refused(
         "[supervise]\nio = \"restart\"",
         "supervise.io must be \"stop\"",

@@ -1,6 +1,6 @@
 //! Counts ↔ volts (`docs/crio-protocol.md` § 4): a b-bit converter spans lo … hi over
-//! 2^b counts from −2^(b−1) (count 0 is the middle of a symmetric range, NI's convention);
-//! the rig's per-channel zero point and gain apply on top.
+//! 2^b counts from −2^(b−1), count 0 at the middle of the range (NI's convention); the rig's
+//! per-channel zero point and gain apply on top.
 
 /// One channel's conversion.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -62,18 +62,24 @@ impl Calibration {
         (self.hi - self.lo) / (1u32 << self.bits) as f64
     }
 
-    /// The physical value of a count.
+    /// The value of count 0: the middle of the range.
+    fn mid(&self) -> f64 {
+        0.5 * (self.lo + self.hi)
+    }
+
+    /// The physical value of a count (`mid + c · lsb`, which for a symmetric range is the
+    /// simulator's ADC `round(v / lsb) · lsb` exactly).
     pub fn to_volts(&self, c: i16) -> f64 {
         let c = (c as i32).clamp(self.cmin(), self.cmax());
-        let raw = self.lo + (c - self.cmin()) as f64 * self.lsb();
+        let raw = self.mid() + c as f64 * self.lsb();
         self.gain * (raw - self.zero)
     }
 
-    /// The count for a value: nearest, saturated; `None` flags saturation. Non-finite → 0 V.
+    /// The count for a value: nearest, saturated (the flag says so). Non-finite → 0 V.
     pub fn to_counts(&self, v: f64) -> (i16, bool) {
         let v = if v.is_finite() { v } else { 0.0 };
         let raw = v / self.gain + self.zero;
-        let c = ((raw - self.lo) / self.lsb()).round() + self.cmin() as f64;
+        let c = ((raw - self.mid()) / self.lsb()).round();
         let clamped = c.clamp(self.cmin() as f64, self.cmax() as f64);
         (clamped as i16, clamped != c)
     }

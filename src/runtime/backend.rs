@@ -21,6 +21,15 @@ pub enum Clocking {
     OwnsTick,
 }
 
+/// A sample the hardware clocked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BoxTick {
+    /// Arrival at io, CLOCK_MONOTONIC [ns].
+    pub at_ns: u64,
+    /// The sample's seq (continuing across box sessions).
+    pub seq: u64,
+}
+
 /// Why a backend step failed.
 #[derive(Debug, thiserror::Error)]
 pub enum BackendError {
@@ -56,10 +65,11 @@ pub trait Backend: Send {
     }
     /// Brings the hardware to a state where samples flow (outputs at zero).
     fn start(&mut self) -> Result<(), BackendError>;
-    /// For [`Clocking::OwnsTick`]: blocks until the next sample tick, calling `poll` while it
-    /// waits; returns the tick's CLOCK_MONOTONIC time [ns].
-    fn wait_tick(&mut self, poll: &mut dyn FnMut()) -> Result<u64, BackendError> {
-        let _ = poll;
+    /// For [`Clocking::OwnsTick`]: waits at most `timeout` for the box's next sample; returns
+    /// its arrival (CLOCK_MONOTONIC [ns]) and its seq, which io publishes as the sample's seq
+    /// (so a lost frame is a seq gap downstream).
+    fn poll_tick(&mut self, timeout: std::time::Duration) -> Result<Option<BoxTick>, BackendError> {
+        let _ = timeout;
         Err(BackendError::NotClocking)
     }
     /// Outputs from now on (a ticked backend applies them to the sample read next; a box
@@ -73,15 +83,29 @@ pub trait Backend: Send {
     fn stop(&mut self) -> Result<(), BackendError>;
 }
 
-/// The backend of a rig configuration, checked against the rig's channel counts.
-pub fn open(cfg: &RigConfig) -> Result<Box<dyn Backend>, BackendError> {
-    let b: Box<dyn Backend> = match cfg.io.backend {
+/// The backend of a rig configuration (lockstep or real time), checked against the rig's
+/// channel counts.
+pub fn open(cfg: &RigConfig, lockstep: bool) -> Result<Box<dyn Backend>, BackendError> {
+    let b: Box<dyn Backend> = match &cfg.io.backend {
         BackendConfig::Sim => {
             let beam = cfg
                 .beam_config()
                 .map_err(|e| BackendError::Config(e.to_string()))?;
             Box::new(SimBackend::new(&beam)?)
         }
+        BackendConfig::Crio {
+            address,
+            ai_bits,
+            range_v,
+            ..
+        } => Box::new(super::crio_backend::CrioBackend::new(
+            address,
+            cfg.channels(),
+            *ai_bits,
+            *range_v,
+            cfg.rate_hz,
+            lockstep,
+        )?),
     };
     if b.channels() != cfg.channels() {
         return Err(BackendError::Channels {
@@ -175,7 +199,7 @@ mod tests {
         let mut b = SimBackend::new(&beam).unwrap();
         assert_eq!(b.clocking(), Clocking::Ticked);
         assert!(matches!(
-            b.wait_tick(&mut || {}),
+            b.poll_tick(std::time::Duration::ZERO),
             Err(BackendError::NotClocking)
         ));
         let mut y = [0.0; 4];

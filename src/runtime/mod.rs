@@ -15,6 +15,7 @@
 
 pub mod backend;
 pub mod control_loop;
+pub mod crio_backend;
 pub mod doctor;
 pub mod io;
 pub mod joiner;

@@ -48,6 +48,8 @@ pub fn bin(name: &str) -> std::path::PathBuf {
                 "modalrt-loop",
                 "-p",
                 "modalrt-logger",
+                "-p",
+                "modalrt-crio-emu",
             ]);
             if release {
                 cmd.arg("--release");

@@ -4,7 +4,7 @@
 
 use crate::rt::clock::{WaitStrategy, poll_until, wait_until};
 use crate::rt::now_ns;
-use crate::runtime::backend::{Backend, BackendError, Clocking};
+use crate::runtime::backend::{BackendError, Clocking};
 
 /// A tick: when it happened and when it was due (the same for lockstep and backend ticks).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -34,8 +34,11 @@ pub enum TickSource {
         /// Whether a command has arrived yet (before: wait for ever).
         started: bool,
     },
-    /// The backend clocks the rig.
-    Backend,
+    /// The backend clocks the rig (see the box-clocked cycle).
+    Backend {
+        /// Lockstep session.
+        lockstep: bool,
+    },
 }
 
 impl TickSource {
@@ -48,7 +51,7 @@ impl TickSource {
         lockstep_timeout_ms: u64,
     ) -> Self {
         match (clocking, lockstep) {
-            (Clocking::OwnsTick, _) => TickSource::Backend,
+            (Clocking::OwnsTick, lockstep) => TickSource::Backend { lockstep },
             (Clocking::Ticked, true) => TickSource::Lockstep {
                 timeout_ns: lockstep_timeout_ms.saturating_mul(1_000_000),
                 started: false,
@@ -71,7 +74,10 @@ impl TickSource {
 
     /// Whether this is lockstep.
     pub fn is_lockstep(&self) -> bool {
-        matches!(self, TickSource::Lockstep { .. })
+        matches!(
+            self,
+            TickSource::Lockstep { .. } | TickSource::Backend { lockstep: true }
+        )
     }
 
     /// Waits for tick `k`. `poll` receives commands and says whether the answer to sample
@@ -80,7 +86,6 @@ impl TickSource {
     pub fn wait(
         &mut self,
         k: u64,
-        backend: &mut dyn Backend,
         poll: &mut dyn FnMut() -> bool,
         idle: &mut dyn FnMut(),
         stopping: &dyn Fn() -> bool,
@@ -123,16 +128,7 @@ impl TickSource {
                     deadline_ns: at_ns,
                 }))
             }
-            TickSource::Backend => {
-                let mut p = || {
-                    poll();
-                };
-                let at_ns = backend.wait_tick(&mut p)?;
-                Ok(Some(Tick {
-                    at_ns,
-                    deadline_ns: at_ns,
-                }))
-            }
+            TickSource::Backend { .. } => Err(BackendError::NotClocking), // see io::boxed
         }
     }
 }

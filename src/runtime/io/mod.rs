@@ -5,6 +5,7 @@
 //! The RT thread does no allocation and prints nothing; its counters go through atomics to the
 //! status thread ([`status`]), its latencies through a wait-free ring.
 
+mod boxed;
 pub mod clock;
 pub mod output;
 pub mod record;
@@ -14,7 +15,7 @@ use crate::frf::excite::SignalStream;
 use crate::ipc::{Command, IpcError, MAX_CHANNELS, Sample};
 use crate::rt::latency::{self, CycleTimes, Probe};
 use crate::rt::now_ns;
-use crate::runtime::backend::{self, Backend, BackendError};
+use crate::runtime::backend::{self, Backend, BackendError, Clocking};
 use crate::runtime::service::Service;
 use crate::runtime::watchdog::{Watchdog, WatchdogEvent};
 use clock::TickSource;
@@ -101,7 +102,7 @@ struct Ports<'a> {
 /// Runs io until SIGINT/SIGTERM, the sample budget, or an error.
 pub fn run(svc: &Service, opts: &IoOptions) -> Result<IoReport, IoError> {
     let cfg = &svc.cfg;
-    let mut backend = backend::open(cfg)?;
+    let mut backend = backend::open(cfg, opts.lockstep)?;
     let publisher = svc
         .endpoints
         .samples()
@@ -167,17 +168,21 @@ pub fn run(svc: &Service, opts: &IoOptions) -> Result<IoReport, IoError> {
         probe,
         recorder: recorder.as_mut(),
     };
-    let result = backend.start().map_err(IoError::from).and_then(|()| {
-        cycle.run(
-            backend.as_mut(),
-            &Ports {
-                publisher: &publisher,
-                commands: &commands,
-                notifier: notifier.as_ref(),
-            },
-            budget,
-        )
-    });
+    let ports = Ports {
+        publisher: &publisher,
+        commands: &commands,
+        notifier: notifier.as_ref(),
+    };
+    if let Some(n) = &notifier {
+        let _ = n.notify(); // the first notify connects to the loop's listener: not on tick 0
+    }
+    let result = backend
+        .start()
+        .map_err(IoError::from)
+        .and_then(|()| match backend.clocking() {
+            Clocking::Ticked => cycle.run(backend.as_mut(), &ports, budget),
+            Clocking::OwnsTick => cycle.run_boxed(backend.as_mut(), &ports, budget),
+        });
     let stopped = backend.stop();
     let dropped = cycle.probe.dropped;
     live.done.store(true, Ordering::Relaxed);
@@ -264,10 +269,7 @@ impl Cycle<'_> {
                 let _ = publisher.update_connections();
             };
             let stopping = || self.svc.stopping();
-            let Some(tick) = self
-                .clock
-                .wait(k, backend, &mut poll, &mut idle, &stopping)?
-            else {
+            let Some(tick) = self.clock.wait(k, &mut poll, &mut idle, &stopping)? else {
                 break;
             };
             poll(); // a sleeping clock does not poll while it waits

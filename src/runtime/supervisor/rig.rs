@@ -8,7 +8,7 @@ use super::policy::RestartTracker;
 use super::{RunEnd, Supervisor, SupervisorError};
 use crate::control::params::ParamSet;
 use crate::ipc::{Status, cleanup_dead_nodes};
-use crate::rig::{RestartPolicy, RigConfig, disturbance_kind, service_binary};
+use crate::rig::{BackendConfig, RestartPolicy, RigConfig, disturbance_kind, service_binary};
 use crate::runtime::status::StatusReader;
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
@@ -114,6 +114,40 @@ impl RigRun {
         )
     }
 
+    /// The box emulator, when the rig's backend is an emulated cRIO.
+    fn emulator_spec(&self) -> Result<Option<ChildSpec>, SupervisorError> {
+        let BackendConfig::Crio {
+            address,
+            emulator: true,
+            ai_bits,
+            ..
+        } = &self.cfg.io.backend
+        else {
+            return Ok(None);
+        };
+        let mut a: Vec<OsString> = vec![
+            "--listen".into(),
+            address.into(),
+            "--rig".into(),
+            self.cfg.rig.clone().into(),
+        ];
+        a.extend(["--ai-bits".into(), ai_bits.to_string().into()]);
+        if let Some(b) = &self.cfg.beam {
+            a.extend(["--beam".into(), b.into()]);
+        }
+        let program =
+            service_binary("modalrt-crio-emu").map_err(|message| SupervisorError::Spawn {
+                name: "modalrt-crio-emu",
+                message,
+            })?;
+        Ok(Some(ChildSpec {
+            name: "modalrt-crio-emu",
+            program,
+            args: a,
+            grace: GRACE,
+        }))
+    }
+
     fn logger_spec(&self, dir: &Path) -> Result<ChildSpec, SupervisorError> {
         self.spec("modalrt-logger", vec!["--log-dir".into(), dir.into()])
     }
@@ -157,9 +191,13 @@ impl RigRun {
             .as_deref()
             .map(|d| self.logger_spec(d))
             .transpose()?;
-        let (lp, io) = (self.loop_spec()?, self.io_spec()?);
+        let (lp, io, emu) = (self.loop_spec()?, self.io_spec()?, self.emulator_spec()?);
         let sup_cfg = &self.cfg.supervise;
         let mut sup = Supervisor::new(&self.cfg.rig, self.cfg.status_hz, stop);
+        if let Some(spec) = emu {
+            // the box first (io connects to it, retrying); stopped last; it is the hardware
+            sup.start(spec, self.tracker(RestartPolicy::Stop))?;
+        }
         if let Some(spec) = logger {
             sup.start(spec, self.tracker(sup_cfg.logger))?;
             wait_for_logger(&sup, &self.cfg.rig);

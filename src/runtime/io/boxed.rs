@@ -1,0 +1,147 @@
+//! io's cycle when the backend owns the tick (the cRIO box): take the box's sample, publish
+//! it, then forward the loop's answer to the box as soon as it arrives — before the box's
+//! next tick, so the delay is one sample as with the simulator — or, when it has not arrived
+//! in time, hold / zero and ramp exactly as with io's own clock. In lockstep the box waits for
+//! the answer, and io waits for it (for ever before the first one, then `lockstep_timeout_ms`).
+
+use super::{Cycle, IoError, Ports, publish};
+use crate::ipc::{Command, MAX_CHANNELS, Sample};
+use crate::rt::clock::{poll_until, sleep_until};
+use crate::rt::latency::CycleTimes;
+use crate::rt::now_ns;
+use crate::runtime::backend::Backend;
+use iceoryx2::port::update_connections::UpdateConnections;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+impl Cycle<'_> {
+    /// Runs until SIGINT/SIGTERM, the sample budget, or an error.
+    pub(super) fn run_boxed(
+        &mut self,
+        backend: &mut dyn Backend,
+        ports: &Ports<'_>,
+        budget: Option<u64>,
+    ) -> Result<(), IoError> {
+        let _ = ports.publisher.update_connections();
+        let cfg = &self.svc.cfg;
+        let (na, ns) = (cfg.channels().actuators, cfg.channels().sensors);
+        let lockstep = self.clock.is_lockstep();
+        let period = (1e9 / cfg.rate_hz) as u64;
+        // the answer must reach the box before its next tick (10 µs for the way there)
+        let within = if lockstep {
+            cfg.io.lockstep_timeout_ms.saturating_mul(1_000_000)
+        } else {
+            period.saturating_sub(10_000)
+        };
+        let mut y = [0.0f64; MAX_CHANNELS];
+        let (mut prev, mut stack, mut flags, mut started, mut n) =
+            (None::<(u64, u64)>, 0.0, 0u32, false, 0u64);
+        while !self.svc.stopping() && budget.is_none_or(|b| n < b) {
+            let mut times = [0u64; 4];
+            if let Some((seq, t_sample)) = prev {
+                let timeout = if lockstep && !started {
+                    u64::MAX
+                } else {
+                    within.saturating_sub(now_ns().saturating_sub(t_sample))
+                };
+                let answer = self.await_answer(ports, seq, timeout, lockstep);
+                started |= answer.is_some();
+                let (f, event) = self.outputs.tick(answer.as_ref().map(|a| &a.0));
+                self.note(event, f);
+                flags = f;
+                stack = self.dist.sample();
+                backend.write(&self.outputs.values()[..na], stack)?;
+                if let Some((c, t_rx)) = answer {
+                    times[1] = c.t_tx_ns.saturating_sub(t_sample).max(1);
+                    times[2] = t_rx.saturating_sub(c.t_tx_ns).max(1);
+                }
+            }
+            let Some(tick) = self.next_box_sample(backend)? else {
+                break;
+            };
+            let t_c0 = now_ns();
+            let acc = backend.read(&mut y[..ns])?;
+            let sample = Sample {
+                n_sensors: ns as u32,
+                n_actuators: na as u32,
+                flags: flags | if lockstep { Sample::LOCKSTEP } else { 0 },
+                seq: tick.seq,
+                t_sample_ns: tick.at_ns,
+                t_pub_ns: now_ns(),
+                sensors: y,
+                acc,
+                stack,
+                actuators: *self.outputs.values(),
+                applied_param_version: self.outputs.applied_version(),
+                ..Sample::zeroed()
+            };
+            publish(ports.publisher, sample)?;
+            if let Some(nt) = ports.notifier {
+                let _ = nt.notify();
+            }
+            if let Some(r) = self.recorder.as_mut() {
+                r.push(&sample);
+            }
+            times[3] = (now_ns() - t_c0).max(1);
+            self.probe.push(CycleTimes { values: times });
+            prev = Some((tick.seq, tick.at_ns));
+            n += 1;
+            self.live.cycles.store(n, Ordering::Relaxed);
+            self.live.last_seq.store(tick.seq, Ordering::Relaxed);
+            self.live
+                .applied_version
+                .store(self.outputs.applied_version(), Ordering::Relaxed);
+        }
+        Ok(())
+    }
+
+    /// The loop's command answering sample `seq`, waited for at most `timeout_ns`. In real
+    /// time io sleeps between polls (15 µs, then 10 µs; timer slack 1 ns): it runs above the
+    /// loop, often on the same CPU, so a spinning io would keep the loop from answering.
+    fn await_answer(
+        &self,
+        ports: &Ports<'_>,
+        seq: u64,
+        timeout_ns: u64,
+        lockstep: bool,
+    ) -> Option<(Command, u64)> {
+        let mut answer = None;
+        let mut ready = || {
+            while let Ok(Some(c)) = ports.commands.receive() {
+                if c.seq == seq && answer.is_none() {
+                    answer = Some((*c, now_ns()));
+                } else {
+                    self.live.late.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+            answer.is_some() || self.svc.stopping()
+        };
+        if lockstep {
+            poll_until(ready, timeout_ns, 2000, 20);
+        } else {
+            // first long enough for the loop's wake-up and cycle, then in 10 µs steps
+            let end = now_ns().saturating_add(timeout_ns);
+            let mut step = 15_000;
+            while !ready() && now_ns() < end {
+                sleep_until((now_ns() + step).min(end));
+                step = 10_000;
+            }
+        }
+        answer
+    }
+
+    /// Blocks for the box's next sample (checking the stop flag every 100 ms).
+    fn next_box_sample(
+        &self,
+        backend: &mut dyn Backend,
+    ) -> Result<Option<crate::runtime::backend::BoxTick>, IoError> {
+        loop {
+            if let Some(t) = backend.poll_tick(Duration::from_millis(100))? {
+                return Ok(Some(t));
+            }
+            if self.svc.stopping() {
+                return Ok(None);
+            }
+        }
+    }
+}

@@ -1,0 +1,94 @@
+//! io over the cRIO link, through `modalrt up` with the emulated box (lockstep): what io
+//! publishes is the simulator stepped as the box steps it, quantised by the box's converters,
+//! bit for bit; the loop's set runs through the link; nothing is lost. No timing is asserted.
+
+mod common;
+
+use common::{bin, rig_pids};
+use modalrt::crio::calibration::Calibration;
+use modalrt::frf::timedata;
+use modalrt::model::config::DEFAULT_BEAM_TOML;
+use modalrt::model::{BeamConfig, Simulator};
+use std::process::Command;
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+#[test]
+fn lockstep_through_the_emulated_box_is_the_simulator_bit_for_bit() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("beam.toml"), DEFAULT_BEAM_TOML).unwrap();
+    let rig = format!("c{}-link", std::process::id());
+    let cfg = dir.path().join("rig.toml");
+    // a 5-sample 5 V pulse on the stack (exact in 16-bit counts), then free decay, open loop
+    std::fs::write(
+        &cfg,
+        format!(
+            "rig = \"{rig}\"\nbeam = \"beam.toml\"\nrate_hz = 10000.0\n[io]\n\
+             backend = {{ kind = \"crio\", address = \"127.0.0.1:{}\" }}\nlockstep_timeout_ms = 2000\n\
+             disturbance = {{ kind = \"impulse\", amplitude = 5.0, period_s = 1000.0, width = 5 }}\n",
+            free_port()
+        ),
+    )
+    .unwrap();
+    let rec = dir.path().join("io.csv");
+    let out = Command::new(bin("modalrt"))
+        .arg("up")
+        .arg(&cfg)
+        .args(["--lockstep", "--seconds", "0.5", "--record"])
+        .arg(&rec)
+        .arg("--latency-dir")
+        .arg(dir.path().join("lat"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("0 lost, 0 stale, 0 duplicate, 0 malformed"),
+        "{err}"
+    );
+    assert!(
+        rig_pids(&rig).is_empty(),
+        "the emulator stopped with the rig"
+    );
+    let td = timedata::read(&rec).unwrap();
+    assert_eq!(td.len(), 5000);
+    // the box applies at sample k the command written after sample k − 1: the pulse is on
+    // samples 1…5
+    let mut beam = BeamConfig::from_toml_str(DEFAULT_BEAM_TOML, "beam").unwrap();
+    beam.sim.adc_bits = 0;
+    let mut sim = Simulator::from_config(&beam).unwrap();
+    let ai = Calibration {
+        bits: 16,
+        ..Calibration::ai_12bit_10v()
+    };
+    let (mut u, mut y) = (vec![0.0; 5], vec![0.0; 5]);
+    let cols: Vec<&[f64]> = ["sensor1", "sensor2", "sensor3", "sensor4", "acc"]
+        .iter()
+        .map(|c| td.column(c).unwrap())
+        .collect();
+    let seq = td.column("seq").unwrap();
+    let mut moved = false;
+    for k in 0..td.len() {
+        assert_eq!(seq[k] as usize, k);
+        u[4] = if (1..=5).contains(&k) { 5.0 } else { 0.0 };
+        sim.measure(&u, &mut y);
+        sim.advance();
+        for (c, col) in cols.iter().enumerate() {
+            let want = ai.to_volts(ai.to_counts(y[c]).0);
+            assert_eq!(
+                col[k].to_bits(),
+                want.to_bits(),
+                "sample {k}, channel {c}: {} vs {want}",
+                col[k]
+            );
+        }
+        moved |= cols[4][k].abs() > 0.1;
+    }
+    assert!(moved, "the pulse moves the accelerometer");
+}

@@ -173,6 +173,9 @@ pub enum BackendConfig {
         /// Input and output range ± [V].
         #[serde(default = "default_range_v")]
         range_v: f64,
+        /// Extra arguments for `modalrt-crio-emu` (faults: `["--drop", "0.01"]`, …).
+        #[serde(default)]
+        emulator_args: Vec<String>,
     },
 }
 

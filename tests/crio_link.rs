@@ -92,3 +92,63 @@ fn lockstep_through_the_emulated_box_is_the_simulator_bit_for_bit() {
     }
     assert!(moved, "the pulse moves the accelerometer");
 }
+
+#[test]
+fn every_frame_the_box_drops_is_one_explicit_gap_in_the_log() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("beam.toml"), DEFAULT_BEAM_TOML).unwrap();
+    let rig = format!("c{}-drop", std::process::id());
+    let cfg = dir.path().join("rig.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "rig = \"{rig}\"\nbeam = \"beam.toml\"\nrate_hz = 10000.0\n[io]\n\
+             backend = {{ kind = \"crio\", address = \"127.0.0.1:{}\", emulator_args = [\"--drop\", \"0.005\", \"--seed\", \"3\", \"--lockstep-timeout-ms\", \"20\"] }}\n\
+             lockstep_timeout_ms = 2000\n",
+            free_port()
+        ),
+    )
+    .unwrap();
+    let log = dir.path().join("log");
+    let out = Command::new(bin("modalrt"))
+        .arg("up")
+        .arg(&cfg)
+        .args(["--lockstep", "--seconds", "0.4", "--log-dir"])
+        .arg(&log)
+        .arg("--latency-dir")
+        .arg(dir.path().join("lat"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    // the box's own count of frames it dropped on purpose
+    let dropped: u64 = err
+        .lines()
+        .find_map(|l| {
+            l.strip_prefix("modalrt-crio-emu: ")
+                .and_then(|l| l.split(" samples, ").nth(1))
+        })
+        .and_then(|l| l.split(" dropped").next())
+        .and_then(|n| n.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no emulator summary in: {err}"));
+    let v = modalrt::log::LogReader::open(&log).unwrap().verify();
+    let gap_samples: u64 = v.gaps.iter().map(|g| g.1).sum();
+    let range = v.last_seq.unwrap() + 1;
+    eprintln!(
+        "box dropped {dropped} frames; the log has {} gaps covering {gap_samples} samples",
+        v.gaps.len()
+    );
+    assert!(dropped >= 5, "{dropped} frames dropped: {err}");
+    assert_eq!(
+        v.samples + gap_samples,
+        range,
+        "logged + gaps = the box's seq range: {v:?}"
+    );
+    assert_eq!(v.samples, 4000, "io published its 4000 samples");
+    // frames dropped after the last one io saw cannot show up as gaps
+    assert!(
+        gap_samples <= dropped && dropped - gap_samples <= 2,
+        "{gap_samples} in gaps vs {dropped} dropped"
+    );
+    assert!(v.unaccounted.is_empty() && v.crc_errors == 0);
+}

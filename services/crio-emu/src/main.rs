@@ -50,6 +50,9 @@ struct Args {
     /// Seed of the fault draws.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Lockstep: wait this long for a command before counting a miss [ms].
+    #[arg(long, default_value_t = 2000)]
+    lockstep_timeout_ms: u64,
 }
 
 fn probability(name: &str, p: f64) -> Result<f64, String> {
@@ -63,8 +66,13 @@ fn probability(name: &str, p: f64) -> Result<f64, String> {
 fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     init_tracing_as("modalrt-crio-emu");
     let beam = BeamConfig::load(a.beam.as_deref())?;
-    if !(1..=16).contains(&a.ai_bits) || a.delay_us > 1_000_000 {
-        return Err("--ai-bits must be 1…16 and --delay-us ≤ 1000000".into());
+    if !(1..=16).contains(&a.ai_bits)
+        || a.delay_us > 1_000_000
+        || !(1..=60_000).contains(&a.lockstep_timeout_ms)
+    {
+        return Err(
+            "--ai-bits must be 1…16, --delay-us ≤ 1000000, --lockstep-timeout-ms 1…60000".into(),
+        );
     }
     let opts = EmulatorOptions {
         beam,
@@ -74,7 +82,7 @@ fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         },
         ao: Calibration::ao_16bit_10v(),
         watchdog: WatchdogSpec::default(),
-        lockstep_timeout: Duration::from_secs(2),
+        lockstep_timeout: Duration::from_millis(a.lockstep_timeout_ms),
         faults: Faults {
             drop: probability("drop", a.drop)?,
             duplicate: probability("duplicate", a.duplicate)?,

@@ -120,6 +120,7 @@ impl RigRun {
             address,
             emulator: true,
             ai_bits,
+            emulator_args,
             ..
         } = &self.cfg.io.backend
         else {
@@ -135,6 +136,7 @@ impl RigRun {
         if let Some(b) = &self.cfg.beam {
             a.extend(["--beam".into(), b.into()]);
         }
+        a.extend(emulator_args.iter().map(OsString::from));
         let program =
             service_binary("modalrt-crio-emu").map_err(|message| SupervisorError::Spawn {
                 name: "modalrt-crio-emu",

@@ -103,52 +103,20 @@ struct Ports<'a> {
 pub fn run(svc: &Service, opts: &IoOptions) -> Result<IoReport, IoError> {
     let cfg = &svc.cfg;
     let mut backend = backend::open(cfg, opts.lockstep)?;
-    let publisher = svc
-        .endpoints
-        .samples()
-        .and_then(|f| crate::ipc::Endpoints::publisher(&f))?;
-    let commands = svc
-        .endpoints
-        .commands()
-        .and_then(|f| crate::ipc::Endpoints::subscriber(&f, 64))?;
+    let (publisher, commands, notifier) = open_ports(svc, opts.lockstep)?;
     let budget = opts.seconds.map(|s| (s * cfg.rate_hz).round() as u64);
-    // at most 10 minutes in memory; the rest is counted and reported, never allocated
-    let ten_minutes = (600.0 * cfg.rate_hz) as u64;
     let mut recorder = opts
         .record
         .as_ref()
-        .map(|_| Recorder::new(budget.unwrap_or(ten_minutes).min(ten_minutes) as usize));
+        .map(|_| Recorder::new(record_capacity(budget, cfg.rate_hz)));
     let live = Arc::new(Live::default());
-    let (probe, mut collector) = latency::channel("io", &STAGES, 1 << 16);
-    collector.deadlines[1] = (1e9 / cfg.rate_hz) as u64;
-    let task = StatusTask {
-        rig: cfg.rig.clone(),
-        hz: cfg.status_hz,
-        lockstep: opts.lockstep,
-        live: Arc::clone(&live),
-        collector,
-        latency_dir: opts.latency_dir.clone(),
-    };
-    let status = std::thread::Builder::new()
-        .name("io-status".into())
-        .spawn(move || task.run())
-        .map_err(IoError::Thread)?;
+    let (probe, status) = spawn_status(svc, opts, &live)?;
     // lockstep keeps no clock: no SCHED_FIFO for a thread that polls
     svc.apply_rt(&if opts.lockstep {
         cfg.io.rt.without_priority()
     } else {
         cfg.io.rt.clone()
     });
-    // the loop's wake-up (real time only; in lockstep the loop polls)
-    let notifier = if opts.lockstep {
-        None
-    } else {
-        Some(
-            svc.endpoints
-                .sample_event()
-                .and_then(|f| crate::ipc::Endpoints::notifier(&f))?,
-        )
-    };
     let mut cycle = Cycle {
         svc,
         clock: TickSource::new(
@@ -173,9 +141,6 @@ pub fn run(svc: &Service, opts: &IoOptions) -> Result<IoReport, IoError> {
         commands: &commands,
         notifier: notifier.as_ref(),
     };
-    if let Some(n) = &notifier {
-        let _ = n.notify(); // the first notify connects to the loop's listener: not on tick 0
-    }
     let result = backend
         .start()
         .map_err(IoError::from)
@@ -195,18 +160,7 @@ pub fn run(svc: &Service, opts: &IoOptions) -> Result<IoReport, IoError> {
         dropped,
     };
     if let (Some(r), Some(path)) = (&recorder, &opts.record) {
-        let ch = cfg.channels();
-        r.write(path, ch.actuators, ch.sensors)
-            .map_err(|source| IoError::Record {
-                path: path.display().to_string(),
-                source,
-            })?;
-        if r.overflow > 0 {
-            tracing::warn!(
-                "the in-memory record kept the first 10 minutes; {} samples not recorded",
-                r.overflow
-            );
-        }
+        write_record(r, path, cfg.channels())?;
     }
     tracing::info!(
         "{} samples, {} misses, {} late commands, {} watchdog trips, {} latency records dropped",
@@ -219,6 +173,76 @@ pub fn run(svc: &Service, opts: &IoOptions) -> Result<IoReport, IoError> {
     result?;
     stopped?;
     Ok(report)
+}
+
+/// The sample publisher, the command subscriber and (real time) the loop's wake-up event,
+/// already notified once: the first notify connects to the listener, not on tick 0.
+fn open_ports(
+    svc: &Service,
+    lockstep: bool,
+) -> Result<(Pub, Sub, Option<Notifier<ipc::Service>>), IoError> {
+    use crate::ipc::Endpoints;
+    let ep = &svc.endpoints;
+    let publisher = ep.samples().and_then(|f| Endpoints::publisher(&f))?;
+    let commands = ep.commands().and_then(|f| Endpoints::subscriber(&f, 64))?;
+    let notifier = if lockstep {
+        None
+    } else {
+        Some(ep.sample_event().and_then(|f| Endpoints::notifier(&f))?)
+    };
+    if let Some(n) = &notifier {
+        let _ = n.notify();
+    }
+    Ok((publisher, commands, notifier))
+}
+
+/// At most 10 minutes of samples in memory; the rest is counted and reported, never allocated.
+fn record_capacity(budget: Option<u64>, rate_hz: f64) -> usize {
+    let ten_minutes = (600.0 * rate_hz) as u64;
+    budget.unwrap_or(ten_minutes).min(ten_minutes) as usize
+}
+
+/// The latency probe of the RT thread and the status thread that drains it.
+fn spawn_status(
+    svc: &Service,
+    opts: &IoOptions,
+    live: &Arc<Live>,
+) -> Result<(Probe, std::thread::JoinHandle<()>), IoError> {
+    let cfg = &svc.cfg;
+    let (probe, mut collector) = latency::channel("io", &STAGES, 1 << 16);
+    collector.deadlines[1] = (1e9 / cfg.rate_hz) as u64;
+    let task = StatusTask {
+        rig: cfg.rig.clone(),
+        hz: cfg.status_hz,
+        lockstep: opts.lockstep,
+        live: Arc::clone(live),
+        collector,
+        latency_dir: opts.latency_dir.clone(),
+    };
+    let t = std::thread::Builder::new()
+        .name("io-status".into())
+        .spawn(move || task.run())
+        .map_err(IoError::Thread)?;
+    Ok((probe, t))
+}
+
+fn write_record(
+    r: &Recorder,
+    path: &std::path::Path,
+    ch: crate::rig::Channels,
+) -> Result<(), IoError> {
+    r.write(path, ch.actuators, ch.sensors)
+        .map_err(|source| IoError::Record {
+            path: path.display().to_string(),
+            source,
+        })?;
+    if r.overflow > 0 {
+        tracing::warn!(
+            "the in-memory record kept the first 10 minutes; {} samples not recorded",
+            r.overflow
+        );
+    }
+    Ok(())
 }
 
 /// The RT cycle's state.

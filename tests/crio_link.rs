@@ -19,43 +19,62 @@ fn free_port() -> u16 {
         .port()
 }
 
-#[test]
-fn lockstep_through_the_emulated_box_is_the_simulator_bit_for_bit() {
+/// A rig over an emulated box on a free port: `backend` adds to the backend table, `io` to
+/// `[io]`; runs `up --lockstep` with `args` (`{dir}` is the temp dir) and returns (stderr, dir).
+fn up_over_the_link(
+    tag: &str,
+    backend: &str,
+    io: &str,
+    args: &[&str],
+) -> (String, tempfile::TempDir) {
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("beam.toml"), DEFAULT_BEAM_TOML).unwrap();
-    let rig = format!("c{}-link", std::process::id());
+    let rig = format!("c{}-{tag}", std::process::id());
     let cfg = dir.path().join("rig.toml");
-    // a 5-sample 5 V pulse on the stack (exact in 16-bit counts), then free decay, open loop
     std::fs::write(
         &cfg,
         format!(
             "rig = \"{rig}\"\nbeam = \"beam.toml\"\nrate_hz = 10000.0\n[io]\n\
-             backend = {{ kind = \"crio\", address = \"127.0.0.1:{}\" }}\nlockstep_timeout_ms = 2000\n\
-             disturbance = {{ kind = \"impulse\", amplitude = 5.0, period_s = 1000.0, width = 5 }}\n",
+             backend = {{ kind = \"crio\", address = \"127.0.0.1:{}\"{backend} }}\nlockstep_timeout_ms = 2000\n{io}\n",
             free_port()
         ),
     )
     .unwrap();
-    let rec = dir.path().join("io.csv");
+    let d = dir.path().to_str().unwrap().to_string();
     let out = Command::new(bin("modalrt"))
         .arg("up")
         .arg(&cfg)
-        .args(["--lockstep", "--seconds", "0.5", "--record"])
-        .arg(&rec)
+        .arg("--lockstep")
+        .args(args.iter().map(|a| a.replace("{dir}", &d)))
         .arg("--latency-dir")
         .arg(dir.path().join("lat"))
         .output()
         .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
     assert!(out.status.success(), "{err}");
-    assert!(
-        err.contains("0 lost, 0 stale, 0 duplicate, 0 malformed"),
-        "{err}"
-    );
     assert!(
         rig_pids(&rig).is_empty(),
         "the emulator stopped with the rig"
     );
+    (err, dir)
+}
+
+#[test]
+fn lockstep_through_the_emulated_box_is_the_simulator_bit_for_bit() {
+    // a 5-sample 5 V pulse on the stack (exact in 16-bit counts), then free decay, open loop
+    let pulse =
+        "disturbance = { kind = \"impulse\", amplitude = 5.0, period_s = 1000.0, width = 5 }";
+    let (err, dir) = up_over_the_link(
+        "link",
+        "",
+        pulse,
+        &["--seconds", "0.5", "--record", "{dir}/io.csv"],
+    );
+    assert!(
+        err.contains("0 lost, 0 stale, 0 duplicate, 0 malformed"),
+        "{err}"
+    );
+    let rec = dir.path().join("io.csv");
     let td = timedata::read(&rec).unwrap();
     assert_eq!(td.len(), 5000);
     // the box applies at sample k the command written after sample k − 1: the pulse is on
@@ -95,32 +114,14 @@ fn lockstep_through_the_emulated_box_is_the_simulator_bit_for_bit() {
 
 #[test]
 fn every_frame_the_box_drops_is_one_explicit_gap_in_the_log() {
-    let dir = tempfile::tempdir().unwrap();
-    std::fs::write(dir.path().join("beam.toml"), DEFAULT_BEAM_TOML).unwrap();
-    let rig = format!("c{}-drop", std::process::id());
-    let cfg = dir.path().join("rig.toml");
-    std::fs::write(
-        &cfg,
-        format!(
-            "rig = \"{rig}\"\nbeam = \"beam.toml\"\nrate_hz = 10000.0\n[io]\n\
-             backend = {{ kind = \"crio\", address = \"127.0.0.1:{}\", emulator_args = [\"--drop\", \"0.005\", \"--seed\", \"3\", \"--lockstep-timeout-ms\", \"20\"] }}\n\
-             lockstep_timeout_ms = 2000\n",
-            free_port()
-        ),
-    )
-    .unwrap();
+    let faults = ", emulator_args = [\"--drop\", \"0.005\", \"--seed\", \"3\", \"--lockstep-timeout-ms\", \"20\"]";
+    let (err, dir) = up_over_the_link(
+        "drop",
+        faults,
+        "",
+        &["--seconds", "0.4", "--log-dir", "{dir}/log"],
+    );
     let log = dir.path().join("log");
-    let out = Command::new(bin("modalrt"))
-        .arg("up")
-        .arg(&cfg)
-        .args(["--lockstep", "--seconds", "0.4", "--log-dir"])
-        .arg(&log)
-        .arg("--latency-dir")
-        .arg(dir.path().join("lat"))
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{err}");
     // the box's own count of frames it dropped on purpose
     let dropped: u64 = err
         .lines()

@@ -4,7 +4,7 @@
 //! in time, hold / zero and ramp exactly as with io's own clock. In lockstep the box waits for
 //! the answer, and io waits for it (for ever before the first one, then `lockstep_timeout_ms`).
 
-use super::{Cycle, IoError, Ports, publish};
+use super::{Cycle, IoError, Ports};
 use crate::ipc::{Command, MAX_CHANNELS, Sample};
 use crate::rt::clock::{poll_until, sleep_until};
 use crate::rt::latency::CycleTimes;
@@ -61,27 +61,9 @@ impl Cycle<'_> {
             };
             let t_c0 = now_ns();
             let acc = backend.read(&mut y[..ns])?;
-            let sample = Sample {
-                n_sensors: ns as u32,
-                n_actuators: na as u32,
-                flags: flags | if lockstep { Sample::LOCKSTEP } else { 0 },
-                seq: tick.seq,
-                t_sample_ns: tick.at_ns,
-                t_pub_ns: now_ns(),
-                sensors: y,
-                acc,
-                stack,
-                actuators: *self.outputs.values(),
-                applied_param_version: self.outputs.applied_version(),
-                ..Sample::zeroed()
-            };
-            publish(ports.publisher, sample)?;
-            if let Some(nt) = ports.notifier {
-                let _ = nt.notify();
-            }
-            if let Some(r) = self.recorder.as_mut() {
-                r.push(&sample);
-            }
+            let lock = if lockstep { Sample::LOCKSTEP } else { 0 };
+            let sample = self.sample(tick.seq, tick.at_ns, flags | lock, &y, acc, stack);
+            self.emit(ports, &sample)?;
             times[3] = (now_ns() - t_c0).max(1);
             self.probe.push(CycleTimes { values: times });
             prev = Some((tick.seq, tick.at_ns));

@@ -313,28 +313,9 @@ impl Cycle<'_> {
             backend.write(&self.outputs.values()[..na], stack)?;
             let acc = backend.read(&mut y[..ns])?;
             let t_pub = now_ns();
-            let sample = Sample {
-                n_sensors: ns as u32,
-                n_actuators: na as u32,
-                flags,
-                seq: k,
-                t_sample_ns: tick.at_ns,
-                t_pub_ns: t_pub,
-                sensors: y,
-                acc,
-                stack,
-                actuators: *self.outputs.values(),
-                applied_param_version: self.outputs.applied_version(),
-                ..Sample::zeroed()
-            };
-            publish(publisher, sample)?;
-            if let Some(n) = ports.notifier {
-                let _ = n.notify();
-            }
+            let sample = self.sample(k, tick.at_ns, flags, &y, acc, stack);
+            self.emit(ports, &sample)?;
             backend.settle();
-            if let Some(r) = self.recorder.as_mut() {
-                r.push(&sample);
-            }
             let jitter = match self.clock {
                 TickSource::Realtime { .. } => tick.at_ns.saturating_sub(tick.deadline_ns).max(1),
                 _ => 0, // no deadline of io's own
@@ -368,6 +349,49 @@ impl Cycle<'_> {
             WatchdogEvent::Released => l.watchdog.store(false, Ordering::Relaxed),
             WatchdogEvent::None => {}
         }
+    }
+}
+
+impl Cycle<'_> {
+    /// Sample `seq` as io publishes it: these inputs, with the outputs applied during it.
+    #[inline]
+    fn sample(
+        &self,
+        seq: u64,
+        t_sample_ns: u64,
+        flags: u32,
+        y: &[f64; MAX_CHANNELS],
+        acc: f64,
+        stack: f64,
+    ) -> Sample {
+        let ch = self.svc.cfg.channels();
+        Sample {
+            n_sensors: ch.sensors as u32,
+            n_actuators: ch.actuators as u32,
+            flags,
+            seq,
+            t_sample_ns,
+            t_pub_ns: now_ns(),
+            sensors: *y,
+            acc,
+            stack,
+            actuators: *self.outputs.values(),
+            applied_param_version: self.outputs.applied_version(),
+            ..Sample::zeroed()
+        }
+    }
+
+    /// Publishes a sample, wakes the loop, keeps it for `--record`.
+    #[inline]
+    fn emit(&mut self, ports: &Ports<'_>, sample: &Sample) -> Result<(), IoError> {
+        publish(ports.publisher, *sample)?;
+        if let Some(n) = ports.notifier {
+            let _ = n.notify();
+        }
+        if let Some(r) = self.recorder.as_mut() {
+            r.push(sample);
+        }
+        Ok(())
     }
 }
 

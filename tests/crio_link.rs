@@ -41,15 +41,27 @@ fn up_over_the_link(
     )
     .unwrap();
     let d = dir.path().to_str().unwrap().to_string();
-    let out = Command::new(bin("modalrt"))
+    let mut child = Command::new(bin("modalrt"))
         .arg("up")
         .arg(&cfg)
         .arg("--lockstep")
         .args(args.iter().map(|a| a.replace("{dir}", &d)))
         .arg("--latency-dir")
         .arg(dir.path().join("lat"))
-        .output()
+        .stderr(std::process::Stdio::piped())
+        .spawn()
         .unwrap();
+    // a hang fails here, with the rig's own account, instead of stalling the suite
+    let status = common::wait_for(120.0, || child.try_wait().ok().flatten());
+    if status.is_none() {
+        let _ = child.kill(); // SIGKILL: up's children die with it (PR_SET_PDEATHSIG)
+    }
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        status.is_some(),
+        "up did not finish within 120 s: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
     assert!(out.status.success(), "{err}");
     assert!(

@@ -88,7 +88,13 @@ impl Cycle<'_> {
         lockstep: bool,
     ) -> Option<(Command, u64)> {
         let mut answer = None;
+        let mut last_update = now_ns();
         let mut ready = || {
+            if now_ns() - last_update > 5_000_000 {
+                // a loop that subscribed late gets the history sample only after this
+                let _ = ports.publisher.update_connections();
+                last_update = now_ns();
+            }
             while let Ok(Some(c)) = ports.commands.receive() {
                 if c.seq == seq && answer.is_none() {
                     answer = Some((*c, now_ns()));

@@ -6,7 +6,7 @@
 
 use super::clock::{now_ns, sleep_until};
 use super::latency::{Stage, Summary};
-use super::setup::{set_timer_slack, spawn_idle_keeper};
+use super::setup::{pin_to, set_fifo, set_timer_slack, spawn_idle_keeper};
 use serde::{Deserialize, Serialize};
 
 /// Scheduling of the floor thread.
@@ -46,14 +46,6 @@ impl FloorStats {
     }
 }
 
-fn set_fifo(priority: u8) -> bool {
-    let p = libc::sched_param {
-        sched_priority: priority as i32,
-    };
-    // SAFETY: sched_setscheduler on the calling thread (pid 0) with a valid param.
-    unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) == 0 }
-}
-
 /// Runs the floor thread for `seconds` at `rate_hz` (blocking).
 pub fn measure(spec: FloorSpec, seconds: f64, rate_hz: f64) -> FloorStats {
     let period = (1e9 / rate_hz.clamp(1.0, 100_000.0)) as u64;
@@ -62,18 +54,13 @@ pub fn measure(spec: FloorSpec, seconds: f64, rate_hz: f64) -> FloorStats {
         s.spawn(move || {
             let mut _keeper = None;
             if let Some(c) = spec.core
-                && let Some(id) = core_affinity::get_core_ids()
-                    .unwrap_or_default()
-                    .into_iter()
-                    .find(|x| x.id == c)
+                && pin_to(c).is_ok()
+                && spec.idle_keeper
             {
-                core_affinity::set_for_current(id);
-                if spec.idle_keeper {
-                    _keeper = spawn_idle_keeper(c).ok();
-                }
+                _keeper = spawn_idle_keeper(c).ok();
             }
             set_timer_slack(1);
-            let fifo_granted = spec.priority > 0 && set_fifo(spec.priority);
+            let fifo_granted = spec.priority > 0 && set_fifo(spec.priority).is_ok();
             let mut stage = Stage::new("lateness");
             let (mut late50, mut late_p, mut run, mut longest) = (0u64, 0u64, 0u64, 0u64);
             let t0 = now_ns() + 1_000_000;

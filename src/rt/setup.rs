@@ -114,13 +114,7 @@ pub fn spawn_idle_keeper(core: usize) -> std::io::Result<IdleKeeper> {
     std::thread::Builder::new()
         .name(format!("idle-keeper-{core}"))
         .spawn(move || {
-            if let Some(id) = core_affinity::get_core_ids()
-                .unwrap_or_default()
-                .into_iter()
-                .find(|c| c.id == core)
-            {
-                core_affinity::set_for_current(id);
-            }
+            let _ = pin_to(core);
             let param = libc::sched_param { sched_priority: 0 };
             // SAFETY: sched_setscheduler on the calling thread (pid 0) with a valid param.
             unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) };
@@ -129,6 +123,33 @@ pub fn spawn_idle_keeper(core: usize) -> std::io::Result<IdleKeeper> {
             }
         })
         .map(|_| IdleKeeper(stop))
+}
+
+/// Pins the calling thread to `core`; the error says why not.
+pub fn pin_to(core: usize) -> Result<(), String> {
+    let ids = core_affinity::get_core_ids().unwrap_or_default();
+    match ids.into_iter().find(|c| c.id == core) {
+        Some(id) if core_affinity::set_for_current(id) => Ok(()),
+        Some(_) => Err(format!("could not pin to core {core}")),
+        None => Err(format!("core {core} does not exist; not pinned")),
+    }
+}
+
+/// Makes the calling thread SCHED_FIFO at `priority` (1…99).
+pub fn set_fifo(priority: u8) -> Result<(), String> {
+    use thread_priority::unix::{
+        RealtimeThreadSchedulePolicy, ThreadSchedulePolicy, set_thread_priority_and_policy,
+        thread_native_id,
+    };
+    let prio = thread_priority::ThreadPriority::Crossplatform(
+        priority.min(99).try_into().unwrap_or_default(),
+    );
+    set_thread_priority_and_policy(
+        thread_native_id(),
+        prio,
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    )
+    .map_err(|e| format!("{e:?}"))
 }
 
 /// Applies the settings to the calling thread; returns a warning per thing that failed.
@@ -148,35 +169,18 @@ pub fn apply(s: &RtSettings) -> Vec<String> {
             Err(e) => warnings.push(format!("no idle keeper on core {core}: {e}")),
         }
     }
-    if let Some(core) = s.core {
-        let ids = core_affinity::get_core_ids().unwrap_or_default();
-        match ids.into_iter().find(|c| c.id == core) {
-            Some(id) => {
-                if !core_affinity::set_for_current(id) {
-                    warnings.push(format!("could not pin to core {core}"));
-                }
-            }
-            None => warnings.push(format!("core {core} does not exist; not pinned")),
-        }
+    if let Some(core) = s.core
+        && let Err(w) = pin_to(core)
+    {
+        warnings.push(w);
     }
-    if s.priority > 0 {
-        use thread_priority::unix::{
-            RealtimeThreadSchedulePolicy, ThreadSchedulePolicy, set_thread_priority_and_policy,
-            thread_native_id,
-        };
-        let prio = thread_priority::ThreadPriority::Crossplatform(
-            s.priority.min(99).try_into().unwrap_or_default(),
-        );
-        if let Err(e) = set_thread_priority_and_policy(
-            thread_native_id(),
-            prio,
-            ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
-        ) {
-            warnings.push(format!(
-                "SCHED_FIFO priority {} not permitted ({e:?}); running SCHED_OTHER",
-                s.priority
-            ));
-        }
+    if s.priority > 0
+        && let Err(e) = set_fifo(s.priority)
+    {
+        warnings.push(format!(
+            "SCHED_FIFO priority {} not permitted ({e}); running SCHED_OTHER",
+            s.priority
+        ));
     }
     if s.lock_memory {
         // SAFETY: plain libc call with constant flags.

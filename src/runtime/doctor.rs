@@ -105,13 +105,10 @@ fn limits() -> Vec<Check> {
     };
     // SAFETY: geteuid has no preconditions.
     let root = unsafe { libc::geteuid() } == 0;
-    let fifo = std::thread::spawn(|| {
-        let p = libc::sched_param { sched_priority: 1 };
-        // SAFETY: sched_setscheduler on this short-lived thread (pid 0).
-        unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) == 0 }
-    })
-    .join()
-    .unwrap_or(false);
+    // on a short-lived thread of its own: the one asking stays as it is
+    let fifo = std::thread::spawn(|| crate::rt::setup::set_fifo(1).is_ok())
+        .join()
+        .unwrap_or(false);
     let buf = vec![0u8; 1 << 20];
     // SAFETY: locks and unlocks a live 1 MiB buffer.
     let locked = unsafe { libc::mlock(buf.as_ptr().cast(), buf.len()) == 0 };

@@ -4,14 +4,13 @@
 //! in time, hold / zero and ramp exactly as with io's own clock. In lockstep the box waits for
 //! the answer, and io waits for it (for ever before the first one, then `lockstep_timeout_ms`).
 
-use super::{Cycle, IoError, Ports};
+use super::{Cycle, IoError, Ports, take_answer};
 use crate::ipc::{Command, MAX_CHANNELS, Sample};
 use crate::rt::clock::{poll_until, sleep_until};
 use crate::rt::latency::CycleTimes;
 use crate::rt::now_ns;
 use crate::runtime::backend::Backend;
 use iceoryx2::port::update_connections::UpdateConnections;
-use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 impl Cycle<'_> {
@@ -25,7 +24,7 @@ impl Cycle<'_> {
         let _ = ports.publisher.update_connections();
         let cfg = &self.svc.cfg;
         let (na, ns) = (cfg.channels().actuators, cfg.channels().sensors);
-        let lockstep = self.clock.is_lockstep();
+        let lockstep = self.lockstep;
         let period = (1e9 / cfg.rate_hz) as u64;
         // the answer must reach the box before its next tick (10 µs for the way there)
         let within = if lockstep {
@@ -68,11 +67,6 @@ impl Cycle<'_> {
             self.probe.push(CycleTimes { values: times });
             prev = Some((tick.seq, tick.at_ns));
             n += 1;
-            self.live.cycles.store(n, Ordering::Relaxed);
-            self.live.last_seq.store(tick.seq, Ordering::Relaxed);
-            self.live
-                .applied_version
-                .store(self.outputs.applied_version(), Ordering::Relaxed);
         }
         Ok(())
     }
@@ -95,14 +89,7 @@ impl Cycle<'_> {
                 let _ = ports.publisher.update_connections();
                 last_update = now_ns();
             }
-            while let Ok(Some(c)) = ports.commands.receive() {
-                if c.seq == seq && answer.is_none() {
-                    answer = Some((*c, now_ns()));
-                } else {
-                    self.live.late.fetch_add(1, Ordering::Relaxed);
-                }
-            }
-            answer.is_some() || self.svc.stopping()
+            take_answer(ports.commands, Some(seq), self.live, &mut answer) || self.svc.stopping()
         };
         if lockstep {
             poll_until(ready, timeout_ns, 2000, 20);

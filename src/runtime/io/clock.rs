@@ -1,10 +1,9 @@
-//! Where io's ticks come from: its own real-time clock (absolute deadlines), lockstep (the
-//! next sample only once the command for the previous one arrived, or after a timeout), or
-//! the backend's hardware clock ([`Clocking::OwnsTick`]).
+//! io's own clock for a ticked backend: real time (absolute deadlines) or lockstep (the next
+//! sample only once the command for the previous one arrived, or after a timeout). A backend
+//! that owns the tick clocks io instead (`io::boxed`).
 
 use crate::rt::clock::{WaitStrategy, poll_until, wait_until};
 use crate::rt::now_ns;
-use crate::runtime::backend::{BackendError, Clocking};
 
 /// A tick: when it happened and when it was due (the same for lockstep and backend ticks).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -34,33 +33,22 @@ pub enum TickSource {
         /// Whether a command has arrived yet (before: wait for ever).
         started: bool,
     },
-    /// The backend clocks the rig (see the box-clocked cycle).
-    Backend {
-        /// Lockstep session.
-        lockstep: bool,
-    },
 }
 
 impl TickSource {
-    /// The source for a backend and mode: the backend's clock if it owns the tick.
-    pub fn new(
-        clocking: Clocking,
-        lockstep: bool,
-        rate_hz: f64,
-        wait: WaitStrategy,
-        lockstep_timeout_ms: u64,
-    ) -> Self {
-        match (clocking, lockstep) {
-            (Clocking::OwnsTick, lockstep) => TickSource::Backend { lockstep },
-            (Clocking::Ticked, true) => TickSource::Lockstep {
+    /// io's own clock for a ticked backend (a backend that owns the tick needs none).
+    pub fn new(lockstep: bool, rate_hz: f64, wait: WaitStrategy, lockstep_timeout_ms: u64) -> Self {
+        if lockstep {
+            TickSource::Lockstep {
                 timeout_ns: lockstep_timeout_ms.saturating_mul(1_000_000),
                 started: false,
-            },
-            (Clocking::Ticked, false) => TickSource::Realtime {
+            }
+        } else {
+            TickSource::Realtime {
                 t0: 0,
                 period: (1e9 / rate_hz).round() as u64,
                 wait,
-            },
+            }
         }
     }
 
@@ -72,14 +60,6 @@ impl TickSource {
         }
     }
 
-    /// Whether this is lockstep.
-    pub fn is_lockstep(&self) -> bool {
-        matches!(
-            self,
-            TickSource::Lockstep { .. } | TickSource::Backend { lockstep: true }
-        )
-    }
-
     /// Waits for tick `k`. `poll` receives commands and says whether the answer to sample
     /// k − 1 is in; `idle` runs every few ms of a lockstep wait (keep-alive work); `stopping`
     /// ends a lockstep wait (then `None`).
@@ -89,14 +69,14 @@ impl TickSource {
         poll: &mut dyn FnMut() -> bool,
         idle: &mut dyn FnMut(),
         stopping: &dyn Fn() -> bool,
-    ) -> Result<Option<Tick>, BackendError> {
+    ) -> Option<Tick> {
         match self {
             TickSource::Realtime { t0, period, wait } => {
                 let deadline_ns = *t0 + k * *period;
                 let at_ns = wait_until(deadline_ns, *wait, || {
                     poll();
                 });
-                Ok(Some(Tick { at_ns, deadline_ns }))
+                Some(Tick { at_ns, deadline_ns })
             }
             TickSource::Lockstep {
                 timeout_ns,
@@ -118,17 +98,16 @@ impl TickSource {
                         50,
                     );
                     if stopping() {
-                        return Ok(None);
+                        return None;
                     }
                     *started |= answered;
                 }
                 let at_ns = now_ns();
-                Ok(Some(Tick {
+                Some(Tick {
                     at_ns,
                     deadline_ns: at_ns,
-                }))
+                })
             }
-            TickSource::Backend { .. } => Err(BackendError::NotClocking), // see io::boxed
         }
     }
 }

@@ -119,8 +119,8 @@ pub fn run(svc: &Service, opts: &IoOptions) -> Result<IoReport, IoError> {
     });
     let mut cycle = Cycle {
         svc,
+        lockstep: opts.lockstep,
         clock: TickSource::new(
-            backend.clocking(),
             opts.lockstep,
             cfg.rate_hz,
             cfg.io.wait,
@@ -248,6 +248,7 @@ fn write_record(
 /// The RT cycle's state.
 struct Cycle<'a> {
     svc: &'a Service,
+    lockstep: bool,
     clock: TickSource,
     outputs: Outputs,
     dist: SignalStream,
@@ -278,28 +279,19 @@ impl Cycle<'_> {
 
             // every queued command is taken; the one answering sample k − 1 is applied, any
             // other (an older sample's, arriving late) is counted
-            let mut poll = || {
-                while let Ok(Some(c)) = commands.receive() {
-                    if k > 0 && c.seq == k - 1 && answer.is_none() {
-                        answer = Some((*c, now_ns()));
-                    } else {
-                        live.late.fetch_add(1, Ordering::Relaxed);
-                    }
-                }
-                answer.is_some()
-            };
+            let mut poll = || take_answer(commands, k.checked_sub(1), live, &mut answer);
             let mut idle = || {
                 // a late subscriber gets the history sample
                 let _ = publisher.update_connections();
             };
             let stopping = || self.svc.stopping();
-            let Some(tick) = self.clock.wait(k, &mut poll, &mut idle, &stopping)? else {
+            let Some(tick) = self.clock.wait(k, &mut poll, &mut idle, &stopping) else {
                 break;
             };
             poll(); // a sleeping clock does not poll while it waits
             let (mut flags, event) = self.outputs.tick(answer.as_ref().map(|a| &a.0));
             self.note(event, flags);
-            if self.clock.is_lockstep() {
+            if self.lockstep {
                 flags |= Sample::LOCKSTEP;
             }
             // e2e from the loop's own send stamp (same CLOCK_MONOTONIC): a sleeping io only
@@ -324,11 +316,6 @@ impl Cycle<'_> {
                 values: [jitter, e2e, transport, (t_pub - t_c0).max(1)],
             });
             prev_t_sample = tick.at_ns;
-            self.live.cycles.store(k + 1, Ordering::Relaxed);
-            self.live.last_seq.store(k, Ordering::Relaxed);
-            self.live
-                .applied_version
-                .store(self.outputs.applied_version(), Ordering::Relaxed);
             k += 1;
         }
         Ok(())
@@ -381,7 +368,7 @@ impl Cycle<'_> {
         }
     }
 
-    /// Publishes a sample, wakes the loop, keeps it for `--record`.
+    /// Publishes a sample, wakes the loop, keeps it for `--record`, counts it for status.
     #[inline]
     fn emit(&mut self, ports: &Ports<'_>, sample: &Sample) -> Result<(), IoError> {
         publish(ports.publisher, *sample)?;
@@ -391,9 +378,35 @@ impl Cycle<'_> {
         if let Some(r) = self.recorder.as_mut() {
             r.push(sample);
         }
+        let l = self.live;
+        l.cycles.fetch_add(1, Ordering::Relaxed);
+        l.last_seq.store(sample.seq, Ordering::Relaxed);
+        l.applied_version
+            .store(sample.applied_param_version, Ordering::Relaxed);
         Ok(())
     }
 }
+
+/// Takes every queued command: the one answering sample `expect` (the first one only) into
+/// `answer`, every other — an older sample's, arriving late — counted. Whether it is in.
+#[inline]
+fn take_answer(
+    commands: &Sub,
+    expect: Option<u64>,
+    live: &Live,
+    answer: &mut Option<(Command, u64)>,
+) -> bool {
+    while let Ok(Some(c)) = commands.receive() {
+        if Some(c.seq) == expect && answer.is_none() {
+            *answer = Some((*c, now_ns()));
+        } else {
+            live.late.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+    answer.is_some()
+}
+
+impl Cycle<'_> {}
 
 #[inline]
 fn publish(publisher: &Pub, sample: Sample) -> Result<(), IoError> {

@@ -4,8 +4,8 @@
 //! trips the box's watchdog. Loopback only; no timing is asserted.
 
 use modalrt::crio::calibration::Calibration;
-use modalrt::crio::control::{Control, Hello, layout_hash};
-use modalrt::crio::emulator::{self, EmulatorOptions, EmulatorReport, Faults, channel_map};
+use modalrt::crio::control::{Control, Hello, channel_map, layout_hash};
+use modalrt::crio::emulator::{self, EmulatorOptions, EmulatorReport, Faults};
 use modalrt::crio::frame::{CommandFrame, MAX_FRAME, SampleFrame, status};
 use modalrt::crio::session::SampleReceiver;
 use modalrt::crio::watchdog::WatchdogSpec;

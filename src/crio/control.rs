@@ -3,6 +3,7 @@
 //! Lengths are checked against the type before anything is allocated; a bad message ends the
 //! connection (a byte stream has no resync point).
 
+use super::calibration::Calibration;
 use super::crc::crc32c;
 use super::frame::MAX_IO;
 use std::io::{Read, Write};
@@ -105,6 +106,26 @@ pub fn layout_hash(entries: &[ChannelEntry]) -> u64 {
         }
     }
     h
+}
+
+/// The thesis rig's channel map for `patches` collocated pairs: `sensor1…`, `acc`; `act1…`,
+/// `stack` — what the box offers and a client must ask for.
+pub fn channel_map(patches: usize, ai: &Calibration, ao: &Calibration) -> Vec<ChannelEntry> {
+    let e = |name: String, kind, c: &Calibration| ChannelEntry {
+        name,
+        unit: "V".into(),
+        kind,
+        bits: c.bits,
+        lo: c.lo,
+        hi: c.hi,
+    };
+    let mut m: Vec<ChannelEntry> = (1..=patches)
+        .map(|i| e(format!("sensor{i}"), Kind::Input, ai))
+        .collect();
+    m.push(e("acc".into(), Kind::Input, ai));
+    m.extend((1..=patches).map(|i| e(format!("act{i}"), Kind::Output, ao)));
+    m.push(e("stack".into(), Kind::Output, ao));
+    m
 }
 
 /// `HELLO` (§ 3.1).

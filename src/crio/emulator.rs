@@ -7,7 +7,7 @@
 //! box listens for the next. The beam keeps its state across sessions, as a real one would.
 
 use super::calibration::Calibration;
-use super::control::{Accept, ChannelEntry, Control, Hello, Kind, layout_hash};
+use super::control::{Accept, ChannelEntry, Control, Hello, Kind, channel_map, layout_hash};
 use super::frame::{MAX_FRAME, SampleFrame, status};
 use super::session::CommandSelector;
 use super::watchdog::{BoxWatchdog, Trip, WatchdogSpec};
@@ -83,26 +83,6 @@ pub struct EmulatorReport {
     pub corrupted: u64,
     /// Watchdog trips.
     pub trips: u64,
-}
-
-/// The thesis rig's channel map for `patches` collocated pairs: `sensor1…`, `acc`; `act1…`,
-/// `stack` — what the box offers and a client must ask for.
-pub fn channel_map(patches: usize, ai: &Calibration, ao: &Calibration) -> Vec<ChannelEntry> {
-    let e = |name: String, kind, c: &Calibration| ChannelEntry {
-        name,
-        unit: "V".into(),
-        kind,
-        bits: c.bits,
-        lo: c.lo,
-        hi: c.hi,
-    };
-    let mut m: Vec<ChannelEntry> = (1..=patches)
-        .map(|i| e(format!("sensor{i}"), Kind::Input, ai))
-        .collect();
-    m.push(e("acc".into(), Kind::Input, ai));
-    m.extend((1..=patches).map(|i| e(format!("act{i}"), Kind::Output, ao)));
-    m.push(e("stack".into(), Kind::Output, ao));
-    m
 }
 
 /// Serves clients on `listener` until `stop` (or `max_sessions`).

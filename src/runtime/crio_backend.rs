@@ -5,8 +5,7 @@
 
 use super::backend::{Backend, BackendError, BoxTick, Clocking};
 use crate::crio::calibration::Calibration;
-use crate::crio::control::{Control, Hello, layout_hash};
-use crate::crio::emulator::channel_map;
+use crate::crio::control::{Control, Hello, channel_map, layout_hash};
 use crate::crio::frame::{CommandFrame, MAX_FRAME, SampleFrame};
 use crate::crio::session::{LinkStats, SampleReceiver, Verdict};
 use crate::rig::Channels;
@@ -41,6 +40,8 @@ struct Link {
     udp: UdpSocket,
     rx: SampleReceiver,
     cmd: CommandFrame,
+    /// The UDP read timeout in force (set again only when it changes: a syscall).
+    timeout: Option<Duration>,
 }
 
 /// The cRIO link as a [`Backend`].
@@ -161,6 +162,7 @@ impl CrioBackend {
             udp,
             rx: SampleReceiver::new(a.session, n),
             cmd: CommandFrame::new(a.session, self.ch.actuators + 1),
+            timeout: None,
         })
     }
 }
@@ -182,9 +184,11 @@ impl Backend for CrioBackend {
 
     fn poll_tick(&mut self, timeout: Duration) -> Result<Option<BoxTick>, BackendError> {
         let l = self.link.as_mut().ok_or(BackendError::NotStarted)?;
-        l.udp
-            .set_read_timeout(Some(timeout.max(Duration::from_micros(1))))
-            .map_err(hw)?;
+        let timeout = timeout.max(Duration::from_micros(1));
+        if l.timeout != Some(timeout) {
+            l.udp.set_read_timeout(Some(timeout)).map_err(hw)?;
+            l.timeout = Some(timeout);
+        }
         let end = now_ns() + timeout.as_nanos() as u64;
         loop {
             match l.udp.recv(&mut self.buf) {

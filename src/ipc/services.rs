@@ -121,11 +121,7 @@ impl Endpoints {
         publishers: usize,
         subscribers: usize,
     ) -> Result<Factory<T>, IpcError> {
-        let name = service_name(&self.rig, kind);
-        let sn: ServiceName = name
-            .as_str()
-            .try_into()
-            .map_err(|_| IpcError::Name(name.clone()))?;
+        let (name, sn) = self.name(kind)?;
         self.node
             .service_builder(&sn)
             .publish_subscribe::<T>()
@@ -159,13 +155,19 @@ impl Endpoints {
         self.open(ServiceKind::Status, 4, 64, 8, 8)
     }
 
-    /// `…/sample_event`: io notifies, the loop listens.
-    pub fn sample_event(&self) -> Result<EventFactory, IpcError> {
-        let name = service_name(&self.rig, ServiceKind::SampleEvent);
-        let sn: ServiceName = name
+    /// `modalrt/<rig>/<kind>` as text and as an iceoryx2 service name.
+    fn name(&self, kind: ServiceKind) -> Result<(String, ServiceName), IpcError> {
+        let name = service_name(&self.rig, kind);
+        let sn = name
             .as_str()
             .try_into()
             .map_err(|_| IpcError::Name(name.clone()))?;
+        Ok((name, sn))
+    }
+
+    /// `…/sample_event`: io notifies, the loop listens.
+    pub fn sample_event(&self) -> Result<EventFactory, IpcError> {
+        let (name, sn) = self.name(ServiceKind::SampleEvent)?;
         self.node
             .service_builder(&sn)
             .event()

@@ -392,7 +392,7 @@ fn spawn(name: &str, r: &Rig, extra: &[&str]) -> Child {
 fn watchdog_zeroes_outputs_after_a_sigkill_and_a_restarted_loop_resumes() {
     let r = rig(
         "watchdog",
-        "disturbance = { kind = \"random\", rms = 0.2, f_min = 1.0, f_max = 1000.0, seed = 5 }\nlockstep_timeout_ms = 20\nwatchdog_misses = 10\nwatchdog_ramp_samples = 20",
+        "disturbance = { kind = \"random\", rms = 0.2, f_min = 1.0, f_max = 1000.0, seed = 5 }\nlockstep_timeout_ms = 40\nwatchdog_misses = 10\nwatchdog_ramp_samples = 20",
     );
     let (params, _) = designed(&[2], 1);
     let p = r.dir.path().join("p.toml");
@@ -407,9 +407,9 @@ fn watchdog_zeroes_outputs_after_a_sigkill_and_a_restarted_loop_resumes() {
     std::thread::sleep(Duration::from_millis(600));
     lp.kill().unwrap(); // SIGKILL
     lp.wait().unwrap();
-    // ≥ 10 misses + 20 ramp samples at 20 ms each (a 20 ms timeout: a loop merely starved by
-    // parallel tests does not miss)
-    std::thread::sleep(Duration::from_millis(1000));
+    // ≥ 10 misses + 20 ramp samples at 40 ms each (a 40 ms timeout: a loop merely starved by
+    // parallel tests, before the kill or after the restart, does not read as a miss)
+    std::thread::sleep(Duration::from_millis(2000));
     let lp2 = common::Reap(spawn(
         "modalrt-loop",
         &r,

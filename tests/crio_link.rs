@@ -9,6 +9,7 @@ use modalrt::crio::calibration::Calibration;
 use modalrt::frf::timedata;
 use modalrt::model::config::DEFAULT_BEAM_TOML;
 use modalrt::model::{BeamConfig, Simulator};
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn free_port() -> u16 {
@@ -20,13 +21,8 @@ fn free_port() -> u16 {
 }
 
 /// A rig over an emulated box on a free port: `backend` adds to the backend table, `io` to
-/// `[io]`; runs `up --lockstep` with `args` (`{dir}` is the temp dir) and returns (stderr, dir).
-fn up_over_the_link(
-    tag: &str,
-    backend: &str,
-    io: &str,
-    args: &[&str],
-) -> (String, tempfile::TempDir) {
+/// `[io]`. Returns (rig name, config file, temp dir).
+fn rig_over_the_link(tag: &str, backend: &str, io: &str) -> (String, PathBuf, tempfile::TempDir) {
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("beam.toml"), DEFAULT_BEAM_TOML).unwrap();
     let rig = format!("c{}-{tag}", std::process::id());
@@ -40,35 +36,64 @@ fn up_over_the_link(
         ),
     )
     .unwrap();
-    let d = dir.path().to_str().unwrap().to_string();
-    let mut child = Command::new(bin("modalrt"))
+    (rig, cfg, dir)
+}
+
+/// `modalrt up` on `cfg` with `args` (`{dir}` is `dir`), stderr piped.
+fn spawn_up(cfg: &Path, dir: &Path, args: &[&str]) -> std::process::Child {
+    let d = dir.to_str().unwrap().to_string();
+    Command::new(bin("modalrt"))
         .arg("up")
-        .arg(&cfg)
-        .arg("--lockstep")
+        .arg(cfg)
         .args(args.iter().map(|a| a.replace("{dir}", &d)))
         .arg("--latency-dir")
-        .arg(dir.path().join("lat"))
+        .arg(dir.join("lat"))
         .stderr(std::process::Stdio::piped())
         .spawn()
-        .unwrap();
-    // a hang fails here, with the rig's own account, instead of stalling the suite
+        .unwrap()
+}
+
+/// Waits for `up` (at most 120 s: a hang fails here with the rig's own account); its exit
+/// status and stderr. Checks that no process of the rig survives it.
+fn finish(rig: &str, mut child: std::process::Child) -> (std::process::ExitStatus, String) {
     let status = common::wait_for(120.0, || child.try_wait().ok().flatten());
     if status.is_none() {
         let _ = child.kill(); // SIGKILL: up's children die with it (PR_SET_PDEATHSIG)
     }
     let out = child.wait_with_output().unwrap();
-    assert!(
-        status.is_some(),
-        "up did not finish within 120 s: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(out.status.success(), "{err}");
+    assert!(status.is_some(), "up did not finish within 120 s: {err}");
     assert!(
-        rig_pids(&rig).is_empty(),
+        rig_pids(rig).is_empty(),
         "the emulator stopped with the rig"
     );
+    (out.status, err)
+}
+
+/// A lockstep `up` over the link that must succeed: (stderr, dir).
+fn up_over_the_link(
+    tag: &str,
+    backend: &str,
+    io: &str,
+    args: &[&str],
+) -> (String, tempfile::TempDir) {
+    let (rig, cfg, dir) = rig_over_the_link(tag, backend, io);
+    let mut all = vec!["--lockstep"];
+    all.extend_from_slice(args);
+    let (status, err) = finish(&rig, spawn_up(&cfg, dir.path(), &all));
+    assert!(status.success(), "{err}");
     (err, dir)
+}
+
+/// The number before `what` in the line of `process`'s summary that has it.
+fn count_in(err: &str, process: &str, what: &str) -> u64 {
+    err.lines()
+        .filter(|l| l.starts_with(process))
+        .find_map(|l| {
+            let (before, _) = l.split_once(what)?;
+            before.rsplit([' ', '(']).next()?.parse().ok()
+        })
+        .unwrap_or_else(|| panic!("no '{what}' from {process} in: {err}"))
 }
 
 #[test]
@@ -83,7 +108,7 @@ fn lockstep_through_the_emulated_box_is_the_simulator_bit_for_bit() {
         &["--seconds", "0.5", "--record", "{dir}/io.csv"],
     );
     assert!(
-        err.contains("0 lost, 0 stale, 0 duplicate, 0 malformed"),
+        err.contains("1 sessions, 5000 samples, 0 lost, 0 skipped for outages, 0 stale, 0 duplicate, 0 malformed"),
         "{err}"
     );
     let rec = dir.path().join("io.csv");
@@ -125,8 +150,8 @@ fn lockstep_through_the_emulated_box_is_the_simulator_bit_for_bit() {
 }
 
 #[test]
-fn every_frame_the_box_drops_is_one_explicit_gap_in_the_log() {
-    let faults = ", emulator_args = [\"--drop\", \"0.005\", \"--seed\", \"3\", \"--lockstep-timeout-ms\", \"20\"]";
+fn every_frame_the_box_drops_or_corrupts_is_one_explicit_gap_in_the_log() {
+    let faults = ", emulator_args = [\"--drop\", \"0.005\", \"--corrupt\", \"0.005\", \"--seed\", \"3\", \"--lockstep-timeout-ms\", \"20\"]";
     let (err, dir) = up_over_the_link(
         "drop",
         faults,
@@ -134,34 +159,84 @@ fn every_frame_the_box_drops_is_one_explicit_gap_in_the_log() {
         &["--seconds", "0.4", "--log-dir", "{dir}/log"],
     );
     let log = dir.path().join("log");
-    // the box's own count of frames it dropped on purpose
-    let dropped: u64 = err
-        .lines()
-        .find_map(|l| {
-            l.strip_prefix("modalrt-crio-emu: ")
-                .and_then(|l| l.split(" samples, ").nth(1))
-        })
-        .and_then(|l| l.split(" dropped").next())
-        .and_then(|n| n.trim().parse().ok())
-        .unwrap_or_else(|| panic!("no emulator summary in: {err}"));
+    // the box's own count of frames it dropped or corrupted on purpose
+    let dropped = count_in(&err, "modalrt-crio-emu: ", " dropped");
+    let corrupted = count_in(&err, "modalrt-crio-emu: ", " corrupted on purpose");
+    // io's: every corrupted frame failed its CRC
+    assert_eq!(count_in(&err, "modalrt-io: ", " CRC)"), corrupted, "{err}");
     let v = modalrt::log::LogReader::open(&log).unwrap().verify();
     let gap_samples: u64 = v.gaps.iter().map(|g| g.1).sum();
     let range = v.last_seq.unwrap() + 1;
     eprintln!(
-        "box dropped {dropped} frames; the log has {} gaps covering {gap_samples} samples",
+        "box dropped {dropped} and corrupted {corrupted} frames; the log has {} gaps covering {gap_samples} samples",
         v.gaps.len()
     );
-    assert!(dropped >= 5, "{dropped} frames dropped: {err}");
+    assert!(dropped >= 5 && corrupted >= 5, "{err}");
     assert_eq!(
         v.samples + gap_samples,
         range,
         "logged + gaps = the box's seq range: {v:?}"
     );
     assert_eq!(v.samples, 4000, "io published its 4000 samples");
-    // frames dropped after the last one io saw cannot show up as gaps
+    // frames lost after the last one io saw cannot show up as gaps
+    let lost = dropped + corrupted;
     assert!(
-        gap_samples <= dropped && dropped - gap_samples <= 2,
-        "{gap_samples} in gaps vs {dropped} dropped"
+        gap_samples <= lost && lost - gap_samples <= 2,
+        "{gap_samples} in gaps vs {lost} dropped or corrupted"
     );
     assert!(v.unaccounted.is_empty() && v.crc_errors == 0);
+}
+
+#[test]
+fn a_lost_link_is_one_gap_and_one_event_and_io_reconnects() {
+    let (err, dir) = up_over_the_link(
+        "disc",
+        ", emulator_args = [\"--disconnect-at\", \"2000\"]",
+        "",
+        &["--seconds", "0.5", "--log-dir", "{dir}/log"],
+    );
+    assert!(
+        err.contains(
+            "modalrt-io: cRIO link: 2 sessions, 5000 samples, 0 lost, 1 skipped for outages"
+        ),
+        "{err}"
+    );
+    let log = dir.path().join("log");
+    let v = modalrt::log::LogReader::open(&log).unwrap().verify();
+    // lockstep: the box's clock stood still, so the outage is the one seq that marks it
+    assert_eq!(v.gaps, vec![(2000, 1)], "{v:?}");
+    assert_eq!((v.samples, v.last_seq), (5000, Some(5000)));
+    let ev = common::events(&log);
+    let reconnects: Vec<_> = ev.iter().filter(|e| e.contains("reconnected")).collect();
+    assert_eq!(reconnects.len(), 1, "{ev:?}");
+    assert!(reconnects[0].contains("session 2"), "{ev:?}");
+}
+
+#[test]
+fn killing_io_lets_the_box_watchdog_ramp_the_outputs_to_zero() {
+    // real time: the box's clock runs on without commands
+    let (rig, cfg, dir) = rig_over_the_link("kill", "", "");
+    let up = spawn_up(&cfg, dir.path(), &["--seconds", "60"]);
+    let io = common::wait_for(30.0, || common::rig_pid(&rig, "modalrt-io")).expect("io runs");
+    // until the box has served a second of the session
+    std::thread::sleep(std::time::Duration::from_secs(1));
+    common::kill9(io);
+    let (status, err) = finish(&rig, up);
+    assert!(!status.success(), "io died: up reports it: {err}");
+    let ended = err
+        .lines()
+        .filter(|l| l.starts_with("modalrt-crio-emu: ") && l.contains("ended at its sample"))
+        .last()
+        .unwrap_or_else(|| panic!("no session end in: {err}"));
+    assert!(
+        ended.contains("the watchdog had ramped the outputs to zero"),
+        "{ended}\n{err}"
+    );
+    // consecutive misses, or (on a loaded machine, first) too many late ones in the window
+    assert!(
+        err.lines().any(|l| l.starts_with("modalrt-crio-emu: ")
+            && l.contains(": watchdog: ")
+            && l.contains("outputs ramped to zero")),
+        "{err}"
+    );
 }

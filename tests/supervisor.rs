@@ -8,7 +8,6 @@ mod common;
 use common::{bin, kill9, rig_pid, rig_pids, wait_for};
 use modalrt::frf::timedata;
 use modalrt::log::LogReader;
-use modalrt::log::reader::Item;
 use modalrt::model::config::DEFAULT_BEAM_TOML;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -82,18 +81,6 @@ fn kill_and_await_restart(rig: &str, name: &str) -> u32 {
     kill9(old);
     wait_for(20.0, || rig_pid(rig, name).filter(|p| *p != old))
         .unwrap_or_else(|| panic!("{name} was restarted"))
-}
-
-fn events(log: &Path) -> Vec<String> {
-    LogReader::open(log)
-        .unwrap()
-        .items
-        .iter()
-        .filter_map(|i| match i {
-            Item::Event { text, .. } => Some(text.clone()),
-            _ => None,
-        })
-        .collect()
 }
 
 #[test]
@@ -183,7 +170,7 @@ fn a_killed_logger_and_loop_come_back_with_one_gap_and_the_same_parameter_set() 
     );
 
     // the restarts are events in the log and in io's summary
-    let ev = events(&log);
+    let ev = common::events(&log);
     assert!(ev.iter().any(|e| e.starts_with("up: 1 restarts")), "{ev:?}");
     assert!(ev.iter().any(|e| e.starts_with("up: 2 restarts")), "{ev:?}");
     assert!(

@@ -151,6 +151,21 @@ fn print_status(s: &Status) {
             us(x.max_ns)
         );
     }
+    let l = &s.link;
+    if l.sessions > 0 {
+        println!(
+            "       link: {} sessions  {} frames  {} lost  {} skipped for outages  {} stale  {} duplicate  {} malformed ({} CRC)  {} of another session",
+            l.sessions,
+            l.accepted,
+            l.lost,
+            l.outage,
+            l.stale,
+            l.duplicate,
+            l.malformed,
+            l.bad_crc,
+            l.wrong_session
+        );
+    }
     let m = s.message();
     if !m.is_empty() {
         println!("       {m}");

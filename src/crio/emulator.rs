@@ -31,7 +31,8 @@ pub struct Faults {
     pub reorder: f64,
     /// Delay before sending each frame [µs].
     pub delay_us: u64,
-    /// Close the control connection at this sample seq (a link loss).
+    /// Close the control connection once, after this many samples since the box started (a
+    /// link loss; the box then serves the next session).
     pub disconnect_at: Option<u64>,
     /// Seed of the fault draws.
     pub seed: u64,
@@ -125,6 +126,8 @@ struct Session {
     n_ai: usize,
     n_ao: usize,
     commands: CommandSelector,
+    /// Box clock when the pending command arrived.
+    pending_at: u64,
     watchdog: BoxWatchdog,
 }
 
@@ -219,6 +222,7 @@ impl Session {
             n_ai,
             n_ao,
             commands: CommandSelector::new(id, n_ao),
+            pending_at: 0,
             watchdog: BoxWatchdog::new(opts.watchdog),
         }))
     }
@@ -238,10 +242,16 @@ impl Session {
         let mut held: Option<[u8; MAX_FRAME]> = None;
         let mut applied_ack = u64::MAX;
         let t0 = now_ns() + 1_000_000;
-        let mut k: u64 = 0;
-        while !stop.load(Ordering::Relaxed) && !self.ended(k, opts) {
+        let (mut k, mut last_tick, mut waited_out) = (0u64, 0u64, false);
+        let end = loop {
+            if stop.load(Ordering::Relaxed) {
+                break "stopped";
+            }
+            if let Some(why) = self.ended(k, report.samples, waited_out, opts) {
+                break why;
+            }
             if self.lockstep {
-                self.wait_for_answer(k, opts.lockstep_timeout);
+                waited_out = !self.wait_for_answer(k, opts.lockstep_timeout, stop);
             } else {
                 sleep_until(t0 + k * self.period_ns);
             }
@@ -267,7 +277,14 @@ impl Session {
             f.seq = k;
             f.box_time_ns = now_ns();
             f.applied_ack = applied_ack;
-            f.late_ns = if ok { 0 } else { u32::MAX };
+            f.reply_ns = match cmd {
+                Some(_) if ok && k > 0 => self
+                    .pending_at
+                    .saturating_sub(last_tick)
+                    .min(u32::MAX as u64 - 1) as u32,
+                _ => u32::MAX,
+            };
+            last_tick = f.box_time_ns;
             f.status = if self.watchdog.tripped().is_some() {
                 status::WATCHDOG
             } else {
@@ -282,67 +299,98 @@ impl Session {
             sim.advance();
             report.samples += 1;
             k += 1;
-        }
+        };
+        tracing::info!(
+            "session {:016x} ended at its sample {k} ({end}); {}",
+            self.id,
+            if self.watchdog.tripped().is_some() {
+                "the watchdog had ramped the outputs to zero"
+            } else {
+                "outputs to zero"
+            }
+        );
         if let Some(h) = held {
             let _ = self.udp.send(&h[..super::frame::sample_len(self.n_ai)]); // never keep one back for ever
         }
         Ok(())
     }
 
-    /// Whether the session is over: STOP, a closed connection, or the injected disconnect.
-    fn ended(&mut self, k: u64, opts: &EmulatorOptions) -> bool {
-        if opts.faults.disconnect_at == Some(k) {
-            return true;
+    /// Why the session is over, if it is: STOP, a closed connection, or the injected
+    /// disconnect (once, at the box's `total`-th sample since it started). The connection is
+    /// looked at every 1024 ticks (0.1 s; the watchdog, at 20 ticks, is the fast path) and
+    /// after a lockstep wait that timed out.
+    fn ended(
+        &mut self,
+        k: u64,
+        total: u64,
+        waited_out: bool,
+        opts: &EmulatorOptions,
+    ) -> Option<&'static str> {
+        if k > 0 && opts.faults.disconnect_at == Some(total) {
+            return Some("injected disconnect");
         }
-        if !k.is_multiple_of(64) {
-            return false;
+        if !k.is_multiple_of(1024) && !waited_out {
+            return None;
         }
         let mut b = [0u8; 1];
         match self.tcp.peek(&mut b) {
-            Ok(0) => true, // closed
+            Ok(0) => Some("connection closed"),
             Ok(_) => {
                 let _ = self.tcp.set_nonblocking(false);
                 let m = Control::read(&mut self.tcp);
                 let _ = self.tcp.set_nonblocking(true);
                 match m {
-                    Ok(Control::Stop(_)) | Err(_) => true,
+                    Ok(Control::Stop(_)) => Some("STOP"),
+                    Err(_) => Some("protocol error"),
                     Ok(Control::Start(s, _)) if s == self.id => {
                         self.watchdog.reset();
-                        false
+                        None
                     }
-                    Ok(_) => false,
+                    Ok(_) => None,
                 }
             }
-            Err(e) => e.kind() != std::io::ErrorKind::WouldBlock,
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => None,
+            Err(_) => Some("connection broken"),
         }
     }
 
     fn drain(&mut self) {
         let mut b = [0u8; MAX_FRAME];
         while let Ok(n) = self.udp.recv(&mut b) {
-            self.commands.receive(&b[..n]);
+            self.offer(&b[..n]);
         }
     }
 
-    /// Lockstep: wait until a command answering sample k − 1 is pending (or the timeout).
-    fn wait_for_answer(&mut self, k: u64, timeout: Duration) {
+    /// One datagram to the command selector, its arrival time kept when it is taken.
+    fn offer(&mut self, bytes: &[u8]) -> super::session::Verdict {
+        let v = self.commands.receive(bytes);
+        if let super::session::Verdict::Accepted { .. } = v {
+            self.pending_at = now_ns();
+        }
+        v
+    }
+
+    /// Lockstep: wait until a command answering sample k − 1 is pending (or the timeout, or
+    /// `stop`: it is looked at every 20 ms); whether it is.
+    fn wait_for_answer(&mut self, k: u64, timeout: Duration, stop: &AtomicBool) -> bool {
         if k == 0 {
-            return;
+            return true;
         }
         let end = now_ns() + timeout.as_nanos() as u64;
         let mut b = [0u8; MAX_FRAME];
         let _ = self.udp.set_nonblocking(false);
-        while now_ns() < end {
-            let left = Duration::from_nanos(end.saturating_sub(now_ns()).max(1_000));
+        while now_ns() < end && !stop.load(Ordering::Relaxed) {
+            let left = Duration::from_nanos(end.saturating_sub(now_ns()).clamp(1_000, 20_000_000));
             let _ = self.udp.set_read_timeout(Some(left));
             if let Ok(n) = self.udp.recv(&mut b)
-                && let super::session::Verdict::Accepted { .. } = self.commands.receive(&b[..n])
+                && let super::session::Verdict::Accepted { .. } = self.offer(&b[..n])
                 && self.commands.peek_ack() == Some(k - 1)
             {
                 break;
             }
         }
         let _ = self.udp.set_nonblocking(true);
+        self.commands.peek_ack() == Some(k - 1)
     }
 
     fn fault(&mut self, trip: Trip, seq: u64) {
@@ -356,6 +404,7 @@ impl Session {
                 "watchdog: too many late commands in the window; outputs ramped to zero",
             ),
         };
+        tracing::warn!("session {:016x}, sample {seq}: {text}", self.id);
         let _ = self.tcp.set_nonblocking(false);
         let _ = Control::Fault(self.id, code, seq, text.into()).write(&mut self.tcp);
         let _ = self.tcp.set_nonblocking(true);

@@ -127,8 +127,10 @@ pub struct SampleFrame {
     pub box_time_ns: u64,
     /// [`status`] bits.
     pub status: u32,
-    /// Lateness of the command applied at this tick [ns] (`u32::MAX`: none arrived).
-    pub late_ns: u32,
+    /// The box's view of the loop: from the tick of the sample answered by the command
+    /// applied now to that command's arrival at the box [ns] (`u32::MAX`: no command
+    /// answering the previous sample arrived in time).
+    pub reply_ns: u32,
     /// `ack_seq` of the command applied (`u64::MAX`: none yet).
     pub applied_ack: u64,
     /// Inputs used in `counts`.
@@ -145,7 +147,7 @@ impl SampleFrame {
             seq: 0,
             box_time_ns: 0,
             status: 0,
-            late_ns: u32::MAX,
+            reply_ns: u32::MAX,
             applied_ack: u64::MAX,
             n: n.min(MAX_IO) as u16,
             counts: [0; MAX_IO],
@@ -166,7 +168,7 @@ impl SampleFrame {
         out[16..24].copy_from_slice(&self.seq.to_le_bytes());
         out[24..32].copy_from_slice(&self.box_time_ns.to_le_bytes());
         out[32..36].copy_from_slice(&self.status.to_le_bytes());
-        out[36..40].copy_from_slice(&self.late_ns.to_le_bytes());
+        out[36..40].copy_from_slice(&self.reply_ns.to_le_bytes());
         out[40..48].copy_from_slice(&self.applied_ack.to_le_bytes());
         put_counts(out, 48, &self.counts[..n]);
         seal(out, len)
@@ -179,7 +181,7 @@ impl SampleFrame {
         f.seq = u64_at(b, 16);
         f.box_time_ns = u64_at(b, 24);
         f.status = u32_at(b, 32);
-        f.late_ns = u32_at(b, 36);
+        f.reply_ns = u32_at(b, 36);
         f.applied_ack = u64_at(b, 40);
         get_counts(b, 48, n, &mut f.counts);
         Ok(f)
@@ -255,7 +257,7 @@ mod tests {
         f.seq = 42;
         f.box_time_ns = 123_456_789;
         f.status = status::SATURATION | status::LOCKSTEP;
-        f.late_ns = 7;
+        f.reply_ns = 7;
         f.applied_ack = 41;
         for (i, c) in f.counts.iter_mut().enumerate().take(n) {
             *c = (i as i16 - 3) * 1000;

@@ -7,6 +7,7 @@
 //! - [`control`] — the TCP control messages and the channel-layout hash.
 //! - [`session`] — frame ordering and counters, the box's command choice, the client states.
 //! - [`watchdog`] — the box's command watchdog.
+//! - [`timing`] — the link's latency legs and the clock-offset filter.
 //! - [`calibration`] — counts ↔ volts.
 //! - [`emulator`] — the box, emulated (`modalrt-crio-emu`).
 
@@ -16,4 +17,5 @@ pub mod crc;
 pub mod emulator;
 pub mod frame;
 pub mod session;
+pub mod timing;
 pub mod watchdog;

@@ -43,6 +43,52 @@ impl LinkStats {
     pub fn malformed(&self) -> u64 {
         self.truncated + self.bad_magic + self.bad_version + self.wrong_kind + self.bad_crc
     }
+
+    /// These counters plus `o`'s (a closed session's added to the totals).
+    pub fn plus(&self, o: &LinkStats) -> LinkStats {
+        LinkStats {
+            accepted: self.accepted + o.accepted,
+            lost: self.lost + o.lost,
+            duplicate: self.duplicate + o.duplicate,
+            stale: self.stale + o.stale,
+            wrong_session: self.wrong_session + o.wrong_session,
+            truncated: self.truncated + o.truncated,
+            bad_magic: self.bad_magic + o.bad_magic,
+            bad_version: self.bad_version + o.bad_version,
+            wrong_kind: self.wrong_kind + o.wrong_kind,
+            bad_crc: self.bad_crc + o.bad_crc,
+        }
+    }
+}
+
+/// Maps each session's sample seq (from 0) onto the client's one continuing sequence (§ 8):
+/// the first session as it is; each later one after the last seq taken, `skip` seqs on, so
+/// that the outage between sessions is one gap of that length downstream.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SeqMap {
+    base: u64,
+    last: Option<u64>,
+    /// Seqs skipped at reconnects so far.
+    pub outage: u64,
+}
+
+impl SeqMap {
+    /// A new session begins; the outage before it cost `skip` samples (at least 1, so every
+    /// session change is a gap).
+    pub fn new_session(&mut self, skip: u64) {
+        let skip = skip.max(1);
+        if let Some(l) = self.last {
+            self.base = l.saturating_add(1).saturating_add(skip);
+            self.outage += skip;
+        }
+    }
+
+    /// The client's seq of this session's `seq` (never below one already returned).
+    pub fn map(&mut self, seq: u64) -> u64 {
+        let s = self.base.saturating_add(seq);
+        self.last = Some(self.last.map_or(s, |l| l.max(s)));
+        s
+    }
 }
 
 /// What became of one received frame.
@@ -344,6 +390,23 @@ mod tests {
         offer(&mut sel, 3, 13);
         assert_eq!(sel.take().map(|c| c.counts[0]), Some(13));
         assert_eq!(sel.stats.accepted, 3);
+    }
+
+    #[test]
+    fn sessions_continue_one_sequence_with_each_outage_one_gap() {
+        let mut m = SeqMap::default();
+        m.new_session(500); // the first session: no outage before it
+        assert_eq!((m.map(0), m.map(1), m.map(7)), (0, 1, 7));
+        m.new_session(300);
+        assert_eq!(m.map(0), 7 + 1 + 300, "seqs 8 … 307 are the outage");
+        assert_eq!(
+            m.map(2),
+            310,
+            "a frame lost in the new session is a gap of its own"
+        );
+        m.new_session(0);
+        assert_eq!(m.map(0), 312, "even an instant reconnect leaves one seq");
+        assert_eq!(m.outage, 301);
     }
 
     #[test]

@@ -325,7 +325,7 @@ pub const MAX_STAGES: usize = 4;
 
 /// Health of one process, published at ~10 Hz on `…/status` (non-RT consumers).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("modalrt::Status_v2")]
+#[type_name("modalrt::Status_v3")]
 #[repr(C)]
 pub struct Status {
     /// [`LAYOUT_VERSION`].
@@ -363,6 +363,33 @@ pub struct Status {
     pub stages: [StageStats; MAX_STAGES],
     /// Last rejection reason (or event), UTF-8, zero padded.
     pub message: [u8; 160],
+    /// io with a hardware link (the cRIO): its counters; all zero otherwise.
+    pub link: LinkCounters,
+}
+
+/// The counters of io's hardware link (`docs/crio-protocol.md` § 5.3), as status carries them.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("modalrt::LinkCounters_v1")]
+#[repr(C)]
+pub struct LinkCounters {
+    /// Sessions opened (1 + reconnects).
+    pub sessions: u64,
+    /// Sample frames taken.
+    pub accepted: u64,
+    /// Sample frames never received (seq jumps within sessions).
+    pub lost: u64,
+    /// Samples the outages between sessions cost (seq skipped at each reconnect).
+    pub outage: u64,
+    /// Frames arriving after a newer one.
+    pub stale: u64,
+    /// Frames received twice.
+    pub duplicate: u64,
+    /// Frames refused for their bytes (size, magic, version, kind, CRC).
+    pub malformed: u64,
+    /// Of those, CRC mismatches.
+    pub bad_crc: u64,
+    /// Frames of another session.
+    pub wrong_session: u64,
 }
 
 impl Status {
@@ -401,6 +428,7 @@ impl Status {
             stage_names: [0; 64],
             stages: [StageStats::default(); MAX_STAGES],
             message: [0; 160],
+            link: LinkCounters::default(),
         }
     }
 

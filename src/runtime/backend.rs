@@ -5,10 +5,11 @@
 //! fail. It either is **ticked** (io's clock, real time or lockstep, decides when a sample is
 //! taken: the simulated beam; io writes the outputs answering the previous sample, then reads
 //! this one) or **owns the tick** (the hardware's own timer clocks the rig, as the cRIO's FPGA
-//! loop does): then io waits in [`Backend::wait_tick`] for the box's sample, reads it, and
+//! loop does): then io waits in [`Backend::poll_tick`] for the box's sample, reads it, and
 //! writes the answer before the box's next tick. The backend is chosen by the rig config's
 //! tagged [`BackendConfig`].
 
+use crate::ipc::LinkCounters;
 use crate::model::{BeamConfig, Simulator};
 use crate::rig::{BackendConfig, Channels, RigConfig};
 
@@ -17,7 +18,7 @@ use crate::rig::{BackendConfig, Channels, RigConfig};
 pub enum Clocking {
     /// io's clock (real time or lockstep) ticks the backend.
     Ticked,
-    /// The backend's hardware clocks the rig: io waits in [`Backend::wait_tick`].
+    /// The backend's hardware clocks the rig: io waits in [`Backend::poll_tick`].
     OwnsTick,
 }
 
@@ -28,6 +29,19 @@ pub struct BoxTick {
     pub at_ns: u64,
     /// The sample's seq (continuing across box sessions).
     pub seq: u64,
+    /// The link's latencies this sample completes [ns], 0 where not measured.
+    pub link: LinkTimes,
+}
+
+/// The latency legs of a hardware link ([`crate::crio::timing`]), 0 = not measured.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LinkTimes {
+    /// The sample's way box → io.
+    pub box_to_io: u64,
+    /// The way io → box of the command the box applied at this sample's tick.
+    pub io_to_box: u64,
+    /// The box's own view: from a tick to the arrival of the command answering it.
+    pub box_reply: u64,
 }
 
 /// Why a backend step failed.
@@ -47,7 +61,7 @@ pub enum BackendError {
     /// A step was called in the wrong lifecycle state.
     #[error("backend not started")]
     NotStarted,
-    /// [`Backend::wait_tick`] on a backend that does not own the tick.
+    /// [`Backend::poll_tick`] on a backend that does not own the tick.
     #[error("this backend does not own the sample clock")]
     NotClocking,
     /// The hardware failed (link lost, fault latched, …).
@@ -79,6 +93,10 @@ pub trait Backend: Send {
     fn read(&mut self, sensors: &mut [f64]) -> Result<f64, BackendError>;
     /// Work that may wait until the sample is published (the simulator's state update).
     fn settle(&mut self) {}
+    /// The counters of a hardware link (none for a backend without one).
+    fn link(&self) -> Option<LinkCounters> {
+        None
+    }
     /// Outputs to their safe state and the hardware released.
     fn stop(&mut self) -> Result<(), BackendError>;
 }

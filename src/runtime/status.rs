@@ -177,6 +177,12 @@ pub fn status_json(s: &Status) -> serde_json::Value {
         "gaps": s.gaps, "restarts": s.restarts,
         "watchdog": s.flags & Status::WATCHDOG != 0, "lockstep": s.flags & Status::LOCKSTEP != 0,
         "message": s.message(), "stages": stages,
+        "link": (s.link.sessions > 0).then(|| serde_json::json!({
+            "sessions": s.link.sessions, "accepted": s.link.accepted, "lost": s.link.lost,
+            "outage": s.link.outage, "stale": s.link.stale, "duplicate": s.link.duplicate,
+            "malformed": s.link.malformed, "bad_crc": s.link.bad_crc,
+            "wrong_session": s.link.wrong_session,
+        })),
     })
 }
 

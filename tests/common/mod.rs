@@ -148,3 +148,17 @@ pub fn kill9(pid: u32) {
     // SAFETY: kill(2) with a pid found in /proc for this test's own rig
     unsafe { libc::kill(pid as i32, libc::SIGKILL) };
 }
+
+/// The texts of the events in the log at `log`.
+pub fn events(log: &std::path::Path) -> Vec<String> {
+    use modalrt::log::reader::Item;
+    modalrt::log::LogReader::open(log)
+        .unwrap()
+        .items
+        .iter()
+        .filter_map(|i| match i {
+            Item::Event { text, .. } => Some(text.clone()),
+            _ => None,
+        })
+        .collect()
+}

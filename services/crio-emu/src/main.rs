@@ -44,7 +44,8 @@ struct Args {
     /// Delay before each frame [µs].
     #[arg(long, default_value_t = 0)]
     delay_us: u64,
-    /// Close the control connection at this sample (a link loss).
+    /// Close the control connection once, after this many samples since the box started (a
+    /// link loss; the box then serves the next session).
     #[arg(long)]
     disconnect_at: Option<u64>,
     /// Seed of the fault draws.

@@ -3,6 +3,10 @@
 //! next tick, so the delay is one sample as with the simulator — or, when it has not arrived
 //! in time, hold / zero and ramp exactly as with io's own clock. In lockstep the box waits for
 //! the answer, and io waits for it (for ever before the first one, then `lockstep_timeout_ms`).
+//!
+//! Its latency stages are the link's legs around the loop ([`super::status::LINK_STAGES`]):
+//! box → io, io → loop → io (e2e), io → box, and the box's own reply time; the link's
+//! counters go to status every 1024 samples and at every seq jump.
 
 use super::{Cycle, IoError, Ports, take_answer};
 use crate::ipc::{Command, MAX_CHANNELS, Sample};
@@ -50,20 +54,24 @@ impl Cycle<'_> {
                 flags = f;
                 stack = self.dist.sample();
                 backend.write(&self.outputs.values()[..na], stack)?;
-                if let Some((c, t_rx)) = answer {
+                if let Some((c, _)) = answer {
                     times[1] = c.t_tx_ns.saturating_sub(t_sample).max(1);
-                    times[2] = t_rx.saturating_sub(c.t_tx_ns).max(1);
                 }
             }
             let Some(tick) = self.next_box_sample(backend)? else {
                 break;
             };
-            let t_c0 = now_ns();
+            let link = tick.link;
+            (times[0], times[2], times[3]) = (link.box_to_io, link.io_to_box, link.box_reply);
+            if n.is_multiple_of(1024) || tick.seq != prev.map_or(0, |p| p.0 + 1) {
+                if let Some(c) = backend.link() {
+                    self.live.link.store(&c); // the status thread reports the gap
+                }
+            }
             let acc = backend.read(&mut y[..ns])?;
             let lock = if lockstep { Sample::LOCKSTEP } else { 0 };
             let sample = self.sample(tick.seq, tick.at_ns, flags | lock, &y, acc, stack);
             self.emit(ports, &sample)?;
-            times[3] = (now_ns() - t_c0).max(1);
             self.probe.push(CycleTimes { values: times });
             prev = Some((tick.seq, tick.at_ns));
             n += 1;

@@ -26,7 +26,7 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::ipc;
 use output::Outputs;
 use record::Recorder;
-use status::{Live, STAGES, StatusTask};
+use status::{LINK_STAGES, Live, STAGES, StatusTask};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
@@ -110,7 +110,11 @@ pub fn run(svc: &Service, opts: &IoOptions) -> Result<IoReport, IoError> {
         .as_ref()
         .map(|_| Recorder::new(record_capacity(budget, cfg.rate_hz)));
     let live = Arc::new(Live::default());
-    let (probe, status) = spawn_status(svc, opts, &live)?;
+    let stages = match backend.clocking() {
+        Clocking::Ticked => STAGES,
+        Clocking::OwnsTick => LINK_STAGES,
+    };
+    let (probe, status) = spawn_status(svc, opts, &live, stages)?;
     // lockstep keeps no clock: no SCHED_FIFO for a thread that polls
     svc.apply_rt(&if opts.lockstep {
         cfg.io.rt.without_priority()
@@ -148,6 +152,9 @@ pub fn run(svc: &Service, opts: &IoOptions) -> Result<IoReport, IoError> {
             Clocking::Ticked => cycle.run(backend.as_mut(), &ports, budget),
             Clocking::OwnsTick => cycle.run_boxed(backend.as_mut(), &ports, budget),
         });
+    if let Some(c) = backend.link() {
+        live.link.store(&c);
+    }
     let stopped = backend.stop();
     let dropped = cycle.probe.dropped;
     live.done.store(true, Ordering::Relaxed);
@@ -207,14 +214,20 @@ fn spawn_status(
     svc: &Service,
     opts: &IoOptions,
     live: &Arc<Live>,
+    stages: [&'static str; 4],
 ) -> Result<(Probe, std::thread::JoinHandle<()>), IoError> {
     let cfg = &svc.cfg;
-    let (probe, mut collector) = latency::channel("io", &STAGES, 1 << 16);
-    collector.deadlines[1] = (1e9 / cfg.rate_hz) as u64;
+    let (probe, mut collector) = latency::channel("io", &stages, 1 << 16);
+    let period = (1e9 / cfg.rate_hz) as u64;
+    collector.deadlines[1] = period;
+    if stages == LINK_STAGES {
+        collector.deadlines[3] = period; // the box applies a reply only before its next tick
+    }
     let task = StatusTask {
         rig: cfg.rig.clone(),
         hz: cfg.status_hz,
         lockstep: opts.lockstep,
+        stages,
         live: Arc::clone(live),
         collector,
         latency_dir: opts.latency_dir.clone(),

@@ -2,8 +2,8 @@
 //! `status_hz`, reports watchdog trips and releases (the RT thread never prints), and writes
 //! the latency files on exit.
 
-use crate::ipc::Status;
 use crate::ipc::payload::StageStats;
+use crate::ipc::{LinkCounters, Status};
 use crate::rt::latency::Collector;
 use crate::runtime::service::write_latency;
 use crate::runtime::status::StatusPublisher;
@@ -11,8 +11,52 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
-/// Stage names of io, in probe order.
+/// Stage names of io on its own clock, in probe order.
 pub const STAGES: [&str; 4] = ["tick_jitter", "e2e", "cmd_transport", "io_compute"];
+/// Stage names of io when the box owns the tick: the link's legs around the loop's e2e.
+pub const LINK_STAGES: [&str; 4] = ["box_to_io", "e2e", "io_to_box", "box_reply"];
+
+/// The counters of a hardware link, as the RT thread leaves them for status.
+#[derive(Debug, Default)]
+pub struct LiveLink {
+    fields: [AtomicU64; 9],
+}
+
+impl LiveLink {
+    /// Stores `c` (relaxed).
+    pub fn store(&self, c: &LinkCounters) {
+        let v = [
+            c.sessions,
+            c.accepted,
+            c.lost,
+            c.outage,
+            c.stale,
+            c.duplicate,
+            c.malformed,
+            c.bad_crc,
+            c.wrong_session,
+        ];
+        for (a, x) in self.fields.iter().zip(v) {
+            a.store(x, Ordering::Relaxed);
+        }
+    }
+
+    /// What was stored last.
+    pub fn load(&self) -> LinkCounters {
+        let v: [u64; 9] = std::array::from_fn(|i| self.fields[i].load(Ordering::Relaxed));
+        LinkCounters {
+            sessions: v[0],
+            accepted: v[1],
+            lost: v[2],
+            outage: v[3],
+            stale: v[4],
+            duplicate: v[5],
+            malformed: v[6],
+            bad_crc: v[7],
+            wrong_session: v[8],
+        }
+    }
+}
 
 /// Counters the RT thread shares with the status thread (relaxed atomics only).
 #[derive(Debug, Default)]
@@ -33,6 +77,8 @@ pub struct Live {
     pub late: AtomicU64,
     /// Set by the RT thread when it ends.
     pub done: AtomicBool,
+    /// The hardware link's counters (all zero without one).
+    pub link: LiveLink,
 }
 
 /// What the status thread needs.
@@ -43,6 +89,8 @@ pub struct StatusTask {
     pub hz: f64,
     /// Lockstep flag for the status.
     pub lockstep: bool,
+    /// Stage names, in probe order.
+    pub stages: [&'static str; 4],
     /// Shared counters.
     pub live: Arc<Live>,
     /// Latency histograms.
@@ -61,7 +109,7 @@ impl StatusTask {
                 None
             }
         };
-        let mut watchdog = false;
+        let (mut watchdog, mut sessions) = (false, 0);
         loop {
             let done = self.live.done.load(Ordering::Relaxed);
             self.collector.drain();
@@ -78,6 +126,13 @@ impl StatusTask {
                 }
                 if let Some(p) = publisher.as_mut() {
                     p.hurry();
+                }
+            }
+            let now_sessions = self.live.link.load().sessions;
+            if now_sessions != sessions {
+                sessions = now_sessions;
+                if let Some(p) = publisher.as_mut() {
+                    p.hurry(); // the logger records a reconnect as an event
                 }
             }
             if let Some(p) = publisher.as_mut()
@@ -108,7 +163,8 @@ impl StatusTask {
         let watchdog = l.watchdog.load(Ordering::Relaxed);
         st.flags = if watchdog { Status::WATCHDOG } else { 0 }
             | if self.lockstep { Status::LOCKSTEP } else { 0 };
-        st.set_stage_names(&STAGES);
+        st.link = l.link.load();
+        st.set_stage_names(&self.stages);
         for (i, s) in self.collector.set.stages.iter().enumerate().take(4) {
             st.stages[i] = StageStats::from(&s.summary());
         }

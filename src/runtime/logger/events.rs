@@ -1,5 +1,6 @@
 //! What the logger records besides samples: parameter sets as they are published, and changes
-//! seen on status — the loop's active version, io's watchdog, the supervisor's restarts.
+//! seen on status — the loop's active version, io's watchdog and link sessions, the
+//! supervisor's restarts.
 //! Pure: status in, event texts out.
 
 use crate::ipc::{ParamsMsg, Status};
@@ -17,6 +18,7 @@ pub fn params_event(m: &ParamsMsg) -> String {
 pub struct StatusEvents {
     loop_versions: Option<(u64, u64)>,
     watchdog: bool,
+    sessions: u64,
     restarts: Option<u64>,
 }
 
@@ -41,15 +43,21 @@ impl StatusEvents {
                 ))
             }
             Status::IO => {
+                let mut said = Vec::new();
                 let on = st.flags & Status::WATCHDOG != 0;
-                if on == self.watchdog {
-                    return None;
+                if on != self.watchdog {
+                    self.watchdog = on;
+                    said.push(format!("io: watchdog {}", if on { "on" } else { "off" }));
                 }
-                self.watchdog = on;
-                Some((
-                    st.last_seq,
-                    format!("io: watchdog {}", if on { "on" } else { "off" }),
-                ))
+                let l = &st.link;
+                if l.sessions > self.sessions.max(1) {
+                    said.push(format!(
+                        "io: cRIO link reconnected (session {}); {} samples skipped for outages, {} frames lost so far",
+                        l.sessions, l.outage, l.lost
+                    ));
+                }
+                self.sessions = self.sessions.max(l.sessions);
+                (!said.is_empty()).then(|| (st.last_seq, said.join("; ")))
             }
             Status::SUPERVISOR => {
                 let before = self.restarts.replace(st.restarts);
@@ -84,6 +92,16 @@ mod tests {
         assert_eq!(e.on_status(&io).unwrap().1, "io: watchdog on");
         io.flags = 0;
         assert_eq!(e.on_status(&io).unwrap().1, "io: watchdog off");
+        io.link.sessions = 1;
+        assert_eq!(e.on_status(&io), None, "the first session is no event");
+        io.link.sessions = 2;
+        io.link.outage = 1234;
+        let (_, text) = e.on_status(&io).unwrap();
+        assert!(
+            text.contains("reconnected (session 2); 1234 samples"),
+            "{text}"
+        );
+        assert_eq!(e.on_status(&io), None);
         let mut up = Status::new(Status::SUPERVISOR);
         assert_eq!(e.on_status(&up), None);
         up.restarts = 1;

@@ -98,6 +98,8 @@ pub fn run(
     let map = channel_map(beam.patches.len(), &opts.ai, &opts.ao);
     let mut report = EmulatorReport::default();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(opts.faults.seed);
+    // ticks and command stamps to the µs, not to SCHED_OTHER's default 50 µs slack
+    crate::rt::setup::set_timer_slack(1);
     listener.set_nonblocking(true)?;
     while !stop.load(Ordering::Relaxed) && opts.max_sessions.is_none_or(|m| report.sessions < m) {
         let stream = match listener.accept() {
@@ -253,7 +255,7 @@ impl Session {
             if self.lockstep {
                 waited_out = !self.wait_for_answer(k, opts.lockstep_timeout, stop);
             } else {
-                sleep_until(t0 + k * self.period_ns);
+                self.listen_until(t0 + k * self.period_ns);
             }
             self.drain();
             let cmd = self.commands.take();
@@ -358,6 +360,35 @@ impl Session {
         let mut b = [0u8; MAX_FRAME];
         while let Ok(n) = self.udp.recv(&mut b) {
             self.offer(&b[..n]);
+        }
+    }
+
+    /// Real time: takes commands as they arrive (stamping their arrival, as the box's FPGA
+    /// would) until the next tick at `deadline` on CLOCK_MONOTONIC.
+    fn listen_until(&mut self, deadline: u64) {
+        use std::os::fd::AsRawFd;
+        loop {
+            let left = deadline.saturating_sub(now_ns());
+            if left == 0 {
+                return;
+            }
+            let ts = libc::timespec {
+                tv_sec: (left / 1_000_000_000) as libc::time_t,
+                tv_nsec: (left % 1_000_000_000) as libc::c_long,
+            };
+            let mut fd = libc::pollfd {
+                fd: self.udp.as_raw_fd(),
+                events: libc::POLLIN,
+                revents: 0,
+            };
+            // SAFETY: one valid pollfd and timespec for the duration of the call.
+            let r = unsafe { libc::ppoll(&mut fd, 1, &ts, std::ptr::null()) };
+            if r > 0 {
+                self.drain();
+            } else if r < 0 {
+                sleep_until(deadline); // EINTR or worse: keep the tick
+                return;
+            }
         }
     }
 

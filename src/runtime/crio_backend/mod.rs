@@ -373,6 +373,11 @@ impl Backend for CrioBackend {
             s.bad_crc,
             s.wrong_session
         );
+        if let Some(th) = self.sync.offset() {
+            tracing::info!(
+                "cRIO link: clock offset io − box {th} ns (the fastest exchange of the last window)"
+            );
+        }
         if let Some(mut l) = self.link.take() {
             let _ = l.tcp.set_nonblocking(false);
             let _ = crate::crio::control::Control::Stop(l.cmd.session).write(&mut l.tcp);

@@ -225,8 +225,7 @@ fn killing_io_lets_the_box_watchdog_ramp_the_outputs_to_zero() {
     assert!(!status.success(), "io died: up reports it: {err}");
     let ended = err
         .lines()
-        .filter(|l| l.starts_with("modalrt-crio-emu: ") && l.contains("ended at its sample"))
-        .last()
+        .rfind(|l| l.starts_with("modalrt-crio-emu: ") && l.contains("ended at its sample"))
         .unwrap_or_else(|| panic!("no session end in: {err}"));
     assert!(
         ended.contains("the watchdog had ramped the outputs to zero"),

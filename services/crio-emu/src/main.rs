@@ -51,6 +51,12 @@ struct Args {
     /// Seed of the fault draws.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Pin the box's thread to this CPU.
+    #[arg(long)]
+    cpu: Option<usize>,
+    /// SCHED_FIFO priority of the box's thread (0: SCHED_OTHER).
+    #[arg(long, default_value_t = 0)]
+    priority: u8,
     /// Lockstep: wait this long for a command before counting a miss [ms].
     #[arg(long, default_value_t = 2000)]
     lockstep_timeout_ms: u64,
@@ -70,9 +76,10 @@ fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     if !(1..=16).contains(&a.ai_bits)
         || a.delay_us > 1_000_000
         || !(1..=60_000).contains(&a.lockstep_timeout_ms)
+        || a.priority > 99
     {
         return Err(
-            "--ai-bits must be 1…16, --delay-us ≤ 1000000, --lockstep-timeout-ms 1…60000".into(),
+            "--ai-bits must be 1…16, --delay-us ≤ 1000000, --lockstep-timeout-ms 1…60000, --priority 0…99".into(),
         );
     }
     let opts = EmulatorOptions {
@@ -95,6 +102,16 @@ fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         },
         max_sessions: None,
     };
+    if let Some(c) = a.cpu
+        && let Err(e) = modalrt::rt::setup::pin_to(c)
+    {
+        tracing::warn!("--cpu {c}: {e}");
+    }
+    if a.priority > 0
+        && let Err(e) = modalrt::rt::setup::set_fifo(a.priority)
+    {
+        tracing::warn!("--priority {}: {e}", a.priority);
+    }
     let listener = std::net::TcpListener::bind(&a.listen)
         .map_err(|e| format!("cannot listen on {}: {e}", a.listen))?;
     tracing::info!("listening on {}", listener.local_addr()?);

@@ -63,10 +63,10 @@ impl Cycle<'_> {
             };
             let link = tick.link;
             (times[0], times[2], times[3]) = (link.box_to_io, link.io_to_box, link.box_reply);
-            if n.is_multiple_of(1024) || tick.seq != prev.map_or(0, |p| p.0 + 1) {
-                if let Some(c) = backend.link() {
-                    self.live.link.store(&c); // the status thread reports the gap
-                }
+            if (n.is_multiple_of(1024) || tick.seq != prev.map_or(0, |p| p.0 + 1))
+                && let Some(c) = backend.link()
+            {
+                self.live.link.store(&c); // the status thread reports the gap
             }
             let acc = backend.read(&mut y[..ns])?;
             let lock = if lockstep { Sample::LOCKSTEP } else { 0 };

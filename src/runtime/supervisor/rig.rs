@@ -114,7 +114,8 @@ impl RigRun {
         )
     }
 
-    /// The box emulator, when the rig's backend is an emulated cRIO.
+    /// The box emulator, when the rig's backend is an emulated cRIO (real time: SCHED_FIFO 60
+    /// on a CPU other than io's, as the box would be hardware of its own).
     fn emulator_spec(&self) -> Result<Option<ChildSpec>, SupervisorError> {
         let BackendConfig::Crio {
             address,
@@ -135,6 +136,13 @@ impl RigRun {
         a.extend(["--ai-bits".into(), ai_bits.to_string().into()]);
         if let Some(b) = &self.cfg.beam {
             a.extend(["--beam".into(), b.into()]);
+        }
+        if !self.lockstep {
+            // the box is hardware of its own: off io's CPU, above SCHED_OTHER, below io
+            if let Some(cpu) = emulator_cpu(self.cfg.io.rt.core) {
+                a.extend(["--cpu".into(), cpu.to_string().into()]);
+            }
+            a.extend(["--priority".into(), "60".into()]);
         }
         a.extend(emulator_args.iter().map(OsString::from));
         let program =
@@ -250,4 +258,9 @@ fn wait_for_logger(sup: &Supervisor, rig: &str) {
     if !sup.stopping() {
         tracing::warn!("no status from the logger yet; starting anyway");
     }
+}
+
+/// The CPU for the emulated box: the highest one below io's (none on one CPU or unpinned io).
+fn emulator_cpu(io_core: Option<usize>) -> Option<usize> {
+    io_core.and_then(|c| c.checked_sub(1))
 }

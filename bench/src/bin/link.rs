@@ -1,0 +1,243 @@
+//! The cRIO link against the in-process simulator, side by side in one run: the thesis rig
+//! in real time at 10 kHz, once with the `sim` backend and once through the link to
+//! `modalrt-crio-emu` on loopback, alternating, `--rounds` times each. Reports misses, e2e
+//! (io → loop → io, the same stage in both), the link's legs (box → io, io → box, the box's
+//! reply time), frames per second and the CPU of io, the loop and the emulator (from
+//! /proc/<pid>/stat over the middle of each run; io's includes its SCHED_IDLE keeper), the
+//! machine's floor (a bare SCHED_FIFO 10 kHz timer) after each run, and the ratios link / sim.
+//!
+//! `cargo run --release -p modalrt-bench --bin link -- [--seconds 10] [--rounds 2] [--json]`
+
+use modalrt::rig::service_binary;
+use modalrt::rt::floor::{self, FloorSpec};
+use modalrt_bench::machine;
+use serde_json::{Value, json};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// The rig file of one run: the thesis rig, random disturbance, `backend` as given.
+fn rig_file(dir: &Path, rig: &str, backend: &str) -> PathBuf {
+    let beam = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/beam.toml");
+    let text = format!(
+        "rig = \"{rig}\"\nbeam = \"{}\"\nrate_hz = 10000.0\n[io]\nbackend = {backend}\n\
+         disturbance = {{ kind = \"random\", rms = 0.2, f_min = 1.0, f_max = 1000.0, seed = 7 }}\n",
+        beam.display()
+    );
+    let p = dir.join(format!("{rig}.toml"));
+    std::fs::write(&p, text).expect("write the rig file");
+    p
+}
+
+/// Pids of the rig's processes by program name (their command line carries the rig name).
+fn rig_processes(rig: &str) -> Vec<(String, u32)> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
+            continue;
+        };
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        let args: Vec<&[u8]> = cmd.split(|b| *b == 0).collect();
+        if args.contains(&rig.as_bytes()) {
+            let prog = String::from_utf8_lossy(args[0]);
+            let name = prog.rsplit('/').next().unwrap_or("").to_string();
+            if name.starts_with("modalrt-") {
+                out.push((name, pid));
+            }
+        }
+    }
+    out
+}
+
+/// utime + stime of `pid` [clock ticks].
+fn cpu_ticks(pid: u32) -> Option<u64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let rest = &s[s.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    Some(f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?)
+}
+
+/// CPU share of each rig process over `window` (1.0 = one core).
+fn cpu_over(rig: &str, window: Duration) -> Value {
+    let procs = rig_processes(rig);
+    let before: Vec<_> = procs.iter().map(|(_, p)| cpu_ticks(*p)).collect();
+    std::thread::sleep(window);
+    // SAFETY: sysconf has no preconditions
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as f64;
+    let mut m = serde_json::Map::new();
+    for ((name, pid), b) in procs.iter().zip(before) {
+        if let (Some(b), Some(a)) = (b, cpu_ticks(*pid)) {
+            m.insert(
+                name.clone(),
+                json!((a - b) as f64 / hz / window.as_secs_f64()),
+            );
+        }
+    }
+    Value::Object(m)
+}
+
+fn stage(summary: &Value, name: &str) -> Value {
+    summary["stages"]
+        .as_array()
+        .and_then(|a| a.iter().find(|s| s[0] == name))
+        .map(|s| s[1].clone())
+        .unwrap_or(Value::Null)
+}
+
+/// One real-time run of `seconds` with this backend.
+fn run_one(modalrt: &Path, dir: &Path, kind: &str, seconds: f64, i: usize) -> Value {
+    let rig = format!("link{}-{i}", std::process::id());
+    let backend = match kind {
+        "sim" => "{ kind = \"sim\" }".to_string(),
+        _ => {
+            let port = std::net::TcpListener::bind("127.0.0.1:0")
+                .and_then(|l| l.local_addr())
+                .map(|a| a.port())
+                .expect("a free port");
+            format!("{{ kind = \"crio\", address = \"127.0.0.1:{port}\", emulator = true }}")
+        }
+    };
+    let cfg = rig_file(dir, &rig, &backend);
+    let lat = dir.join(format!("lat{i}"));
+    let t0 = Instant::now();
+    let mut child = Command::new(modalrt)
+        .arg("up")
+        .arg(&cfg)
+        .args(["--seconds", &seconds.to_string()])
+        .arg("--latency-dir")
+        .arg(&lat)
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("run modalrt up");
+    // CPU over the middle of the run (start-up and the latency dump excluded)
+    std::thread::sleep(Duration::from_secs_f64(1.0_f64.min(seconds / 4.0)));
+    let cpu = cpu_over(&rig, Duration::from_secs_f64(seconds / 2.0));
+    let ok = child.wait().is_ok_and(|s| s.success());
+    let wall = t0.elapsed().as_secs_f64();
+    // the machine's own floor right after, under the same conditions
+    let fl = floor::measure(
+        FloorSpec {
+            priority: 80,
+            core: None,
+            idle_keeper: false,
+        },
+        seconds / 2.0,
+        10_000.0,
+    );
+    let summary: Value = std::fs::read_to_string(lat.join("io_summary.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or(Value::Null);
+    let cycles = summary["cycles"].as_u64().unwrap_or(0);
+    let misses = summary["misses"].as_u64().unwrap_or(0);
+    let mut r = json!({
+        "backend": kind, "ok": ok, "cycles": cycles, "misses": misses,
+        "miss_rate": misses as f64 / cycles.max(1) as f64,
+        "watchdog_trips": summary["watchdog_trips"],
+        "frames_per_s": cycles as f64 / seconds, "wall_s": wall,
+        "e2e": stage(&summary, "e2e"), "cpu": cpu,
+        "floor_miss_rate": fl.miss_fraction(),
+    });
+    if kind == "crio" {
+        for s in ["box_to_io", "io_to_box", "box_reply"] {
+            r[s] = stage(&summary, s);
+        }
+    }
+    r
+}
+
+fn arg<'a>(args: &'a [String], key: &str) -> Option<&'a str> {
+    args.iter()
+        .position(|a| a == key)
+        .and_then(|i| args.get(i + 1))
+        .map(String::as_str)
+}
+
+fn us(v: &Value) -> f64 {
+    v.as_f64().unwrap_or(0.0) / 1e3
+}
+
+fn print_row(r: &Value) {
+    let cpu = |n: &str| {
+        r["cpu"][n]
+            .as_f64()
+            .map_or("-".into(), |c| format!("{:.0} %", c * 100.0))
+    };
+    eprintln!(
+        "{:<5} misses {:>6} / {:>7} ({:.2e}, floor {:.1e})  e2e p50 {:>6.1} p99 {:>7.1} µs  frames/s {:>7.0}  cpu io {} loop {} emu {}",
+        r["backend"].as_str().unwrap_or(""),
+        r["misses"],
+        r["cycles"],
+        r["miss_rate"].as_f64().unwrap_or(0.0),
+        r["floor_miss_rate"].as_f64().unwrap_or(0.0),
+        us(&r["e2e"]["p50_ns"]),
+        us(&r["e2e"]["p99_ns"]),
+        r["frames_per_s"].as_f64().unwrap_or(0.0),
+        cpu("modalrt-io"),
+        cpu("modalrt-loop"),
+        cpu("modalrt-crio-emu"),
+    );
+    if r["backend"] == "crio" {
+        for s in ["box_to_io", "io_to_box", "box_reply"] {
+            eprintln!(
+                "      {s:<10} p50 {:>6.1} p99 {:>7.1} p99.9 {:>8.1} µs",
+                us(&r[s]["p50_ns"]),
+                us(&r[s]["p99_ns"]),
+                us(&r[s]["p999_ns"])
+            );
+        }
+    }
+}
+
+/// Median over the runs of `backend` of the number at `path`.
+fn median(rows: &[Value], backend: &str, path: &[&str]) -> f64 {
+    let mut v: Vec<f64> = rows
+        .iter()
+        .filter(|r| r["backend"] == backend)
+        .filter_map(|r| path.iter().fold(r, |x, k| &x[*k]).as_f64())
+        .collect();
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let seconds: f64 = arg(&args, "--seconds")
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(10.0f64)
+        .clamp(2.0, 3600.0);
+    let rounds: usize = arg(&args, "--rounds")
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(2usize)
+        .clamp(1, 100);
+    let modalrt = service_binary("modalrt")
+        .expect("build the workspace first: cargo build --release --workspace");
+    let dir = std::env::temp_dir().join(format!("modalrt-link-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let mut rows = Vec::new();
+    for _ in 0..rounds {
+        for kind in ["sim", "crio"] {
+            let r = run_one(&modalrt, &dir, kind, seconds, rows.len());
+            print_row(&r);
+            rows.push(r);
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    let ratio = |p: &[&str]| median(&rows, "crio", p) / median(&rows, "sim", p);
+    let ratios = json!({
+        "e2e_p50_link_over_sim": ratio(&["e2e", "p50_ns"]),
+        "e2e_p99_link_over_sim": ratio(&["e2e", "p99_ns"]),
+        "misses_link_over_sim": ratio(&["miss_rate"]),
+        "io_cpu_link_over_sim": ratio(&["cpu", "modalrt-io"]),
+        "box_reply_p50_over_sim_e2e_p50":
+            median(&rows, "crio", &["box_reply", "p50_ns"]) / median(&rows, "sim", &["e2e", "p50_ns"]),
+    });
+    eprintln!("ratios (medians of {rounds} rounds): {ratios}");
+    let out = json!({"machine": machine::describe(), "seconds": seconds, "rate_hz": 10000,
+                     "runs": rows, "ratios": ratios});
+    if args.iter().any(|a| a == "--json") {
+        println!("{}", serde_json::to_string_pretty(&out).unwrap_or_default());
+    }
+}

@@ -55,9 +55,12 @@ fn text<const N: usize>(s: &str) -> [u8; N] {
     b
 }
 
-fn untext(b: &[u8]) -> String {
+/// A zero-padded UTF-8 text field; invalid UTF-8 makes the message malformed (a lossy
+/// decoding would not survive being written back into the same field).
+fn untext(b: &[u8]) -> Result<String, ControlError> {
     let end = b.iter().position(|c| *c == 0).unwrap_or(b.len());
-    String::from_utf8_lossy(&b[..end]).into_owned()
+    String::from_utf8(b[..end].to_vec())
+        .map_err(|_| ControlError::Invalid("a text field is not UTF-8".into()))
 }
 
 impl ChannelEntry {
@@ -76,8 +79,8 @@ impl ChannelEntry {
     fn decode(b: &[u8]) -> Result<Self, ControlError> {
         let f = |o: usize| f64::from_le_bytes(b[o..o + 8].try_into().unwrap_or([0; 8]));
         let e = ChannelEntry {
-            name: untext(&b[0..16]),
-            unit: untext(&b[16..24]),
+            name: untext(&b[0..16])?,
+            unit: untext(&b[16..24])?,
             kind: match b[24] {
                 0 => Kind::Input,
                 1 => Kind::Output,
@@ -368,13 +371,13 @@ impl Control {
                 n_ao: le16(p, 10),
                 udp_port: le16(p, 12),
                 layout_hash: le64(p, 16),
-                client: untext(&p[24..56]),
+                client: untext(&p[24..56])?,
             }),
             2 => parse_accept(p)?,
-            3 => Control::Reject(le16(p, 0), untext(&p[4..132])),
+            3 => Control::Reject(le16(p, 0), untext(&p[4..132])?),
             4 => Control::Start(le64(p, 0), p[8] & 1 != 0),
             5 => Control::Stop(le64(p, 0)),
-            _ => Control::Fault(le64(p, 0), le16(p, 8), le64(p, 16), untext(&p[24..136])),
+            _ => Control::Fault(le64(p, 0), le16(p, 8), le64(p, 16), untext(&p[24..136])?),
         })
     }
 }

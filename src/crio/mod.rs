@@ -10,8 +10,10 @@
 //! - [`timing`] — the link's latency legs and the clock-offset filter.
 //! - [`calibration`] — counts ↔ volts.
 //! - [`emulator`] — the box, emulated (`modalrt-crio-emu`).
+//! - [`checks`] — the properties the fuzz targets check (replayed by the tests).
 
 pub mod calibration;
+pub mod checks;
 pub mod control;
 pub mod crc;
 pub mod emulator;

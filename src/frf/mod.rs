@@ -1,7 +1,8 @@
 //! FRD toolkit: the [`Frd`] type, its file formats ([`csv_io`], [`uff58`]), excitation signals
-//! ([`excite`]), H1 estimation with Welch averaging ([`estimate`]) and resonance detection
-//! ([`peaks`]).
+//! ([`excite`]), H1 estimation with Welch averaging ([`estimate`]), identification through a
+//! closed loop from its excitation ([`closed_loop`]) and resonance detection ([`peaks`]).
 
+pub mod closed_loop;
 pub mod csv_io;
 pub mod estimate;
 pub mod excite;

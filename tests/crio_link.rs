@@ -165,7 +165,8 @@ fn every_frame_the_box_drops_or_corrupts_is_one_explicit_gap_in_the_log() {
     // io's: every corrupted frame failed its CRC
     assert_eq!(count_in(&err, "modalrt-io: ", " CRC)"), corrupted, "{err}");
     let v = modalrt::log::LogReader::open(&log).unwrap().verify();
-    let gap_samples: u64 = v.gaps.iter().map(|g| g.1).sum();
+    // frames lost before the first one io took move the log's start
+    let gap_samples: u64 = v.gaps.iter().map(|g| g.1).sum::<u64>() + v.first_seq.unwrap();
     let range = v.last_seq.unwrap() + 1;
     eprintln!(
         "box dropped {dropped} and corrupted {corrupted} frames; the log has {} gaps covering {gap_samples} samples",

@@ -203,14 +203,17 @@ fn the_link_over_a_lossy_delayed_hop_accounts_for_every_lost_frame() {
         v.gaps.len()
     );
     assert_eq!(v.samples, 3000, "io published its 3000 samples: {err}");
-    assert_eq!(v.samples + gap_samples, v.last_seq.unwrap() + 1, "{v:?}");
+    // a frame lost before the first one io took shifts the log's start, not a gap
+    let unseen_at_start = v.first_seq.unwrap();
+    let lost = gap_samples + unseen_at_start;
+    assert_eq!(v.samples + lost, v.last_seq.unwrap() + 1, "{v:?}");
     // io's own count of frames lost on the wire is the log's gaps, one by one
     let io_line = err
         .lines()
         .find(|l| l.starts_with("modalrt-io: cRIO link: 1 sessions"))
         .unwrap_or_else(|| panic!("no link summary: {err}"));
     assert!(
-        io_line.contains(&format!("3000 samples, {gap_samples} lost, 0 skipped")),
+        io_line.contains(&format!("3000 samples, {lost} lost, 0 skipped")),
         "{io_line}"
     );
     assert!(io_line.contains("0 malformed"), "{io_line}");
@@ -219,11 +222,11 @@ fn the_link_over_a_lossy_delayed_hop_accounts_for_every_lost_frame() {
     let (to_io, to_box) = hop.dropped();
     eprintln!("the hop dropped {to_io} frames to io and {to_box} to the box");
     assert!(
-        gap_samples >= 5 && to_box >= 5,
+        lost >= 5 && to_box >= 5,
         "1 % loss on 3000 frames loses some each way: {io_line}"
     );
     assert!(
-        (gap_samples..=gap_samples + 3).contains(&to_io),
-        "{to_io} dropped on the wire vs {gap_samples} lost"
+        (lost..=lost + 3).contains(&to_io),
+        "{to_io} dropped on the wire vs {lost} lost"
     );
 }

@@ -54,8 +54,8 @@ fn run(rig: &mut Rig, r: Vec<Vec<f64>>, noise_v: f64, seed: u64) -> Record {
     let (mut u, mut y) = (vec![0.0; 5], vec![0.0; 5]);
     let mut rec = Record {
         r: Vec::new(),
-        u: vec![Vec::with_capacity(n); 4],
-        y: vec![Vec::with_capacity(n); 5],
+        u: (0..4).map(|_| Vec::with_capacity(n)).collect(),
+        y: (0..5).map(|_| Vec::with_capacity(n)).collect(),
     };
     let mut cmd = [0.0; 4];
     for k in 0..n {

@@ -8,7 +8,7 @@ use common::{bin, rig_pids};
 use modalrt::crio::calibration::Calibration;
 use modalrt::frf::timedata;
 use modalrt::model::config::DEFAULT_BEAM_TOML;
-use modalrt::model::{BeamConfig, Simulator};
+use modalrt::model::{BeamConfig, ModalModel, Simulator};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -23,16 +23,33 @@ fn free_port() -> u16 {
 /// A rig over an emulated box on a free port: `backend` adds to the backend table, `io` to
 /// `[io]`. Returns (rig name, config file, temp dir).
 fn rig_over_the_link(tag: &str, backend: &str, io: &str) -> (String, PathBuf, tempfile::TempDir) {
+    rig_file(
+        tag,
+        DEFAULT_BEAM_TOML,
+        "kind = \"crio\", address = \"127.0.0.1:PORT\"",
+        backend,
+        io,
+    )
+}
+
+/// A rig of beam `beam` and backend `{ kind … extra }` (PORT: a free port).
+fn rig_file(
+    tag: &str,
+    beam: &str,
+    kind: &str,
+    extra: &str,
+    io: &str,
+) -> (String, PathBuf, tempfile::TempDir) {
     let dir = tempfile::tempdir().unwrap();
-    std::fs::write(dir.path().join("beam.toml"), DEFAULT_BEAM_TOML).unwrap();
+    std::fs::write(dir.path().join("beam.toml"), beam).unwrap();
     let rig = format!("c{}-{tag}", std::process::id());
     let cfg = dir.path().join("rig.toml");
     std::fs::write(
         &cfg,
         format!(
             "rig = \"{rig}\"\nbeam = \"beam.toml\"\nrate_hz = 10000.0\n[io]\n\
-             backend = {{ kind = \"crio\", address = \"127.0.0.1:{}\"{backend} }}\nlockstep_timeout_ms = 2000\n{io}\n",
-            free_port()
+             backend = {{ {}{extra} }}\nlockstep_timeout_ms = 2000\n{io}\n[loop]\nenable_ramp_ms = 0.0\n",
+            kind.replace("PORT", &free_port().to_string())
         ),
     )
     .unwrap();
@@ -238,5 +255,65 @@ fn killing_io_lets_the_box_watchdog_ramp_the_outputs_to_zero() {
             && l.contains(": watchdog: ")
             && l.contains("outputs ramped to zero")),
         "{err}"
+    );
+}
+
+#[test]
+fn the_closed_loop_through_the_link_damps_mode_3_as_the_simulator_does() {
+    let pulse =
+        "disturbance = { kind = \"impulse\", amplitude = 5.0, period_s = 1000.0, width = 5 }";
+    // the same noise-free beam and 16-bit inputs on both sides (open loop: bit for bit); the
+    // box's 16-bit outputs are all that differs
+    let beam = DEFAULT_BEAM_TOML
+        .replace("sensor_noise_std = 0.0005", "sensor_noise_std = 0.0")
+        .replace("acc_noise_std = 0.0005", "acc_noise_std = 0.0");
+    let (params, ty) = common::decay::designed(&[2], 1);
+    let mut records = Vec::new();
+    for (tag, kind) in [
+        ("cl-link", "kind = \"crio\", address = \"127.0.0.1:PORT\""),
+        ("cl-sim", "kind = \"sim\""),
+    ] {
+        let (rig, cfg, dir) = rig_file(tag, &beam, kind, "", pulse);
+        let p = dir.path().join("p.toml");
+        std::fs::write(&p, params.to_toml()).unwrap();
+        let rec = dir.path().join("io.csv");
+        let mut all: Vec<&str> = vec!["--lockstep", "--seconds", "4", "--params"];
+        all.extend([p.to_str().unwrap(), "--record", rec.to_str().unwrap()]);
+        let (status, err) = finish(&rig, spawn_up(&cfg, dir.path(), &all));
+        assert!(status.success(), "{err}");
+        records.push((rec, dir));
+    }
+    let freqs = ModalModel::from_config(&common::decay::noise_free_beam())
+        .unwrap()
+        .frequencies_hz();
+    let link = common::decay::mode_taus(&records[0].0, &ty, &freqs);
+    let sim = common::decay::mode_taus(&records[1].0, &ty, &freqs);
+    eprintln!("free-decay τ through the link {link:.4?} s, in-process {sim:.4?} s");
+    for k in 0..4 {
+        assert!(
+            (link[k] / sim[k] - 1.0).abs() < 0.02,
+            "mode {}: τ {:.4} s through the link vs {:.4} s",
+            k + 1,
+            link[k],
+            sim[k]
+        );
+    }
+    // and it is damped: open loop τ = 1/(ζω), ζ₃ = 0.006
+    let open3 = 1.0 / (0.006 * 2.0 * std::f64::consts::PI * freqs[2]);
+    assert!(
+        link[2] * 3.0 <= open3,
+        "mode 3 τ {:.4} s vs open {open3:.4} s",
+        link[2]
+    );
+    // stack → acc: the accelerometer's ringing at mode 3 decays alike
+    let acc_tau = |rec: &Path| {
+        let td = timedata::read(rec).unwrap();
+        let bp = common::decay::bandpass(td.column("acc").unwrap(), freqs[2], 10_000.0);
+        common::decay::decay_tau(&bp, 200, 10_000.0)
+    };
+    let (a_link, a_sim) = (acc_tau(&records[0].0), acc_tau(&records[1].0));
+    assert!(
+        (a_link / a_sim - 1.0).abs() < 0.02,
+        "acc at mode 3: τ {a_link:.4} s vs {a_sim:.4} s"
     );
 }

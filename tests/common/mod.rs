@@ -1,6 +1,8 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
+pub mod decay;
+
 use num_complex::Complex64;
 
 /// Steady-state complex amplitude of `y` at frequency `f` (Hz), by least squares over the

@@ -4,6 +4,9 @@
 use modalrt::control::params::{ModalChannel, PARAMS_FORMAT, ParamSet};
 use modalrt::control::{Biquad, Kernel, Prepared};
 
+/// No excitation.
+const NONE: [f64; 8] = [0.0; 8];
+
 fn channel(name: &str, tu: [f64; 4], ty: [f64; 4], b: [f64; 3]) -> ModalChannel {
     let n = |v: [f64; 4]| {
         let s = v.iter().map(|x| x * x).sum::<f64>().sqrt();
@@ -58,7 +61,7 @@ fn kernel_computes_the_blended_law_exactly() {
         for (s, v) in y.iter_mut().take(4).enumerate() {
             *v = ((n * (s + 1)) as f64 * 0.37).sin();
         }
-        k.step(&y, 0.0, &mut u, &mut my, &mut mu);
+        k.step(&y, &NONE, &mut u, &mut my, &mut mu);
         let ym = |c: &ModalChannel| c.ty.iter().zip(&y).map(|(t, v)| t * v).sum::<f64>();
         let (y1, y2) = (ym(&c1), ym(&c2));
         let (u1, u2) = (f1.process(y1), f2.process(y2));
@@ -81,12 +84,12 @@ fn saturation_ramp_and_excitation() {
     let mut k = Kernel::new(set(1, vec![c.clone()], 10.0), 4);
     let (mut u, mut my, mut mu) = ([0.0; 8], [0.0; 8], [0.0; 8]);
     let y = [0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
-    k.step(&y, 0.0, &mut u, &mut my, &mut mu);
+    k.step(&y, &NONE, &mut u, &mut my, &mut mu);
     assert_eq!(u[0], 0.0, "disabled: no output");
     k.set_enabled(true);
     let mut outs = Vec::new();
     for _ in 0..6 {
-        k.step(&y, 0.0, &mut u, &mut my, &mut mu);
+        k.step(&y, &NONE, &mut u, &mut my, &mut mu);
         outs.push(u[0] / mu[0]);
     }
     assert_eq!(
@@ -97,13 +100,18 @@ fn saturation_ramp_and_excitation() {
     let mut k = Kernel::new(set(1, vec![c], 0.5), 0);
     k.set_enabled(true);
     let big = [10.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
-    k.step(&big, 0.0, &mut u, &mut my, &mut mu);
+    k.step(&big, &NONE, &mut u, &mut my, &mut mu);
     assert_eq!(u[0], 0.5, "saturated at the set's limit");
-    k.set_excitation_actuator(Some(2));
-    k.step(&[0.0; 8], 0.3, &mut u, &mut my, &mut mu);
-    assert_eq!(u[2], 0.3);
-    k.step(&[0.0; 8], 2.0, &mut u, &mut my, &mut mu);
-    assert_eq!(u[2], 0.5, "the excitation is saturated too");
+    let mut exc = NONE;
+    exc[2] = 0.3;
+    k.step(&[0.0; 8], &exc, &mut u, &mut my, &mut mu);
+    assert_eq!(u[2], 0.3, "added after the controllers");
+    exc[2] = -2.0;
+    k.step(&[0.0; 8], &exc, &mut u, &mut my, &mut mu);
+    assert_eq!(u[2], -0.5, "the excitation is saturated too");
+    exc[5] = 1.0; // beyond the set's actuators: never reaches an output
+    k.step(&[0.0; 8], &exc, &mut u, &mut my, &mut mu);
+    assert_eq!(u[5], 0.0);
 }
 
 #[test]
@@ -125,7 +133,7 @@ fn swap_keeps_the_state_of_unchanged_channels_only() {
     let (mut u, mut my, mut mu) = ([0.0; 8], [0.0; 8], [0.0; 8]);
     let y = [1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
     for _ in 0..10 {
-        k.step(&y, 0.0, &mut u, &mut my, &mut mu);
+        k.step(&y, &NONE, &mut u, &mut my, &mut mu);
     }
     let state_a = k.active().channels[0].filter.state();
     assert!(state_a != [0.0, 0.0]);
@@ -146,6 +154,6 @@ fn swap_keeps_the_state_of_unchanged_channels_only() {
     );
     // the open loop outputs zero
     k.swap(&Prepared::open_loop(4, 4, 10.0));
-    k.step(&y, 0.0, &mut u, &mut my, &mut mu);
+    k.step(&y, &NONE, &mut u, &mut my, &mut mu);
     assert!(u.iter().all(|v| *v == 0.0));
 }

@@ -1,6 +1,6 @@
 //! The 10 kHz kernel: for each active modal channel i, y_i = T_y,iᵀ y, u_i = K_i(z) y_i
-//! (biquad, TDF-II, f64); U = Σ T_u,i u_i scaled by the enable ramp, plus an optional excitation
-//! on one actuator, saturated per actuator. No allocation, lock or system call in [`Kernel::step`].
+//! (biquad, TDF-II, f64); U = Σ T_u,i u_i scaled by the enable ramp, plus the excitation per
+//! actuator (identification through the loop), saturated per actuator. No allocation, lock or system call in [`Kernel::step`].
 //!
 //! Parameter sets are validated and turned into a fixed-size [`Prepared`] off the hot path; the
 //! cycle swaps it in with [`Kernel::swap`] at a cycle boundary. Filter states of channels that did
@@ -106,7 +106,6 @@ pub struct Kernel {
     enable: f64,
     target: f64,
     ramp_step: f64,
-    excitation_actuator: Option<usize>,
 }
 
 impl Kernel {
@@ -121,7 +120,6 @@ impl Kernel {
             } else {
                 1.0 / ramp_cycles as f64
             },
-            excitation_actuator: None,
         }
     }
 
@@ -138,12 +136,6 @@ impl Kernel {
     /// Current enable factor in [0, 1].
     pub fn enable_factor(&self) -> f64 {
         self.enable
-    }
-
-    /// Adds the excitation passed to [`Kernel::step`] to this actuator (for identification
-    /// through the loop); `None` ignores it.
-    pub fn set_excitation_actuator(&mut self, a: Option<usize>) {
-        self.excitation_actuator = a.filter(|&a| a < MAX_CHANNELS);
     }
 
     /// Swaps in `next` at a cycle boundary, carrying over the filter state of unchanged channels.
@@ -166,12 +158,14 @@ impl Kernel {
         }
     }
 
-    /// One cycle: reads `y` (sensors), writes the actuator commands and the modal signals.
+    /// One cycle: reads `y` (sensors), writes the actuator commands and the modal signals;
+    /// `excitation` (per actuator, identification through the loop) is added after the
+    /// controllers and saturated with them.
     #[inline]
     pub fn step(
         &mut self,
         y: &[f64; MAX_CHANNELS],
-        excitation: f64,
+        excitation: &[f64; MAX_CHANNELS],
         u: &mut [f64; MAX_CHANNELS],
         modal_y: &mut [f64; MAX_MODAL],
         modal_u: &mut [f64; MAX_MODAL],
@@ -199,12 +193,9 @@ impl Kernel {
                 u[a] += ch.tu[a] * g;
             }
         }
-        if let Some(a) = self.excitation_actuator {
-            u[a] += excitation;
-        }
         let lim = p.limit_v;
-        for v in u[..na].iter_mut() {
-            *v = v.clamp(-lim, lim);
+        for (v, e) in u[..na].iter_mut().zip(excitation) {
+            *v = (*v + e).clamp(-lim, lim);
         }
     }
 }

@@ -5,5 +5,7 @@
 pub mod payload;
 pub mod services;
 
-pub use payload::{Command, LinkCounters, MAX_CHANNELS, MAX_MODAL, ParamsMsg, Sample, Status};
+pub use payload::{
+    Command, Excite, LinkCounters, MAX_CHANNELS, MAX_MODAL, ParamsMsg, Sample, Status,
+};
 pub use services::{Endpoints, IpcError, ServiceKind, cleanup_dead_nodes, service_name};

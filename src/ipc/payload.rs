@@ -70,7 +70,7 @@ impl Sample {
 
 /// The loop's answer to one sample.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("modalrt::Command_v1")]
+#[type_name("modalrt::Command_v2")]
 #[repr(C)]
 pub struct Command {
     /// [`LAYOUT_VERSION`].
@@ -95,6 +95,11 @@ pub struct Command {
     pub modal_u: [f64; MAX_MODAL],
     /// Active parameter-set version (0: open loop, no set).
     pub param_version: u64,
+    /// The excitation added after the controllers, before saturation [V] (the reference r of
+    /// identification through the loop).
+    pub excitation: [f64; MAX_CHANNELS],
+    /// The excitation request it belongs to (0: none running).
+    pub excitation_id: u64,
 }
 
 impl Command {
@@ -112,6 +117,8 @@ impl Command {
             modal_y: [0.0; MAX_MODAL],
             modal_u: [0.0; MAX_MODAL],
             param_version: 0,
+            excitation: [0.0; MAX_CHANNELS],
+            excitation_id: 0,
         }
     }
 }
@@ -470,5 +477,65 @@ impl Status {
             .filter(|s| !s.is_empty())
             .map(str::to_string)
             .collect()
+    }
+}
+
+/// An excitation request for identification through the running loop, designer → loop on
+/// `…/excite` (history 1). The loop adds the signals after its controllers (saturated with
+/// them) for at most `lease_samples` samples after it received the request; sending the same
+/// `id` again renews the lease, a new `id` replaces the running excitation, and
+/// [`Excite::STOP`] ends it. A designer that disappears stops renewing: the excitation ends
+/// by itself.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("modalrt::Excite_v1")]
+#[repr(C)]
+pub struct Excite {
+    /// [`LAYOUT_VERSION`].
+    pub layout: u32,
+    /// [`Excite::STOP`], [`Excite::RANDOM`] or [`Excite::SWEEP`].
+    pub kind: u32,
+    /// Entries of `amplitude_v` in use (the rig's actuator count).
+    pub n_actuators: u32,
+    /// Reserved.
+    pub reserved: u32,
+    /// Request id (≠ 0).
+    pub id: u64,
+    /// Samples the loop goes on exciting after receiving this request (1 … one second).
+    pub lease_samples: u64,
+    /// Per actuator: RMS (random) or peak (sweep) [V]; 0 leaves the actuator alone.
+    pub amplitude_v: [f64; MAX_CHANNELS],
+    /// Band (random) or sweep range [Hz].
+    pub f_min_hz: f64,
+    /// Band (random) or sweep range [Hz].
+    pub f_max_hz: f64,
+    /// Sweep length [s] (sweep).
+    pub duration_s: f64,
+    /// Seed (random); actuator a draws from `seed + a`, so the signals are uncorrelated.
+    pub seed: u64,
+}
+
+impl Excite {
+    /// End the running excitation.
+    pub const STOP: u32 = 0;
+    /// Band-limited random noise per actuator, mutually uncorrelated.
+    pub const RANDOM: u32 = 1;
+    /// A repeated logarithmic sweep on every actuator given.
+    pub const SWEEP: u32 = 2;
+
+    /// A request of `kind` with everything else zero.
+    pub fn new(kind: u32, id: u64) -> Self {
+        Excite {
+            layout: LAYOUT_VERSION,
+            kind,
+            n_actuators: 0,
+            reserved: 0,
+            id,
+            lease_samples: 0,
+            amplitude_v: [0.0; MAX_CHANNELS],
+            f_min_hz: 0.0,
+            f_max_hz: 0.0,
+            duration_s: 0.0,
+            seed: 0,
+        }
     }
 }

@@ -7,7 +7,7 @@
 //! a SIGKILL: upstream issue #2008); a publisher calls `update_connections()` so that a late
 //! subscriber still gets the last set.
 
-use super::payload::{Command, ParamsMsg, Sample, Status};
+use super::payload::{Command, Excite, ParamsMsg, Sample, Status};
 use iceoryx2::node::NodeListFailure;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -17,7 +17,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::PortFactory as _;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
-/// The four services of a rig.
+/// The services of a rig.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ServiceKind {
     /// io → loop, logger: every sample.
@@ -30,6 +30,8 @@ pub enum ServiceKind {
     Status,
     /// io → loop: an iceoryx2 event after each sample is published (the loop's wake-up).
     SampleEvent,
+    /// designer → loop: excitation requests with a lease (history 1).
+    Excite,
 }
 
 impl ServiceKind {
@@ -40,6 +42,7 @@ impl ServiceKind {
             ServiceKind::Params => "params",
             ServiceKind::Status => "status",
             ServiceKind::SampleEvent => "sample_event",
+            ServiceKind::Excite => "excite",
         }
     }
 }
@@ -148,6 +151,11 @@ impl Endpoints {
     /// `…/params`.
     pub fn params(&self) -> Result<Factory<ParamsMsg>, IpcError> {
         self.open(ServiceKind::Params, 1, 4, 4, 4)
+    }
+
+    /// `…/excite`.
+    pub fn excite(&self) -> Result<Factory<Excite>, IpcError> {
+        self.open(ServiceKind::Excite, 1, 16, 4, 4)
     }
 
     /// `…/status`.

@@ -113,7 +113,7 @@ fn kernel_4x4_four_channels() -> Timing {
     time(7, n, || {
         for i in 0..n {
             y[0] = if i & 64 == 0 { 0.01 } else { -0.01 };
-            k.step(black_box(&y), 0.0, &mut u, &mut my, &mut mu);
+            k.step(black_box(&y), &[0.0; 8], &mut u, &mut my, &mut mu);
         }
         black_box(&u);
     })

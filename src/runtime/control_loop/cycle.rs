@@ -5,7 +5,6 @@
 
 use super::manager::Live;
 use crate::control::{Kernel, Prepared};
-use crate::frf::excite::SignalStream;
 use crate::ipc::{Command, MAX_CHANNELS, MAX_MODAL, Sample};
 use crate::rig::LoopWait;
 use crate::rt::latency::{CycleTimes, Probe};
@@ -24,7 +23,7 @@ type SampleSub = Subscriber<ipc::Service, Sample, ()>;
 pub(super) struct Cycle<'a> {
     pub svc: &'a Service,
     pub kernel: Kernel,
-    pub excitation: Option<SignalStream>,
+    pub excitation: super::excite::Runner,
     pub from_manager: rtrb::Consumer<Prepared>,
     pub activated: rtrb::Producer<(u64, u64)>,
     pub probe: Probe,
@@ -51,6 +50,7 @@ impl Cycle<'_> {
         let (na, ns) = (ch.actuators, ch.sensors);
         let mut pending: Option<Prepared> = None;
         let (mut y, mut u) = ([0.0f64; MAX_CHANNELS], [0.0f64; MAX_CHANNELS]);
+        let mut exc = [0.0f64; MAX_CHANNELS];
         let (mut my, mut mu) = ([0.0f64; MAX_MODAL], [0.0f64; MAX_MODAL]);
         let mut last_seq: Option<u64> = None;
         let mut cycles = 0u64;
@@ -73,8 +73,8 @@ impl Cycle<'_> {
             last_seq = Some(s.seq);
             self.boundary(&mut pending, s.seq);
             y[..ns].copy_from_slice(&s.sensors[..ns]);
-            let exc = self.excitation.as_mut().map_or(0.0, |e| e.sample());
-            self.kernel.step(&y, exc, &mut u, &mut my, &mut mu);
+            let exc_id = self.excitation.sample(s.seq, &mut exc);
+            self.kernel.step(&y, &exc, &mut u, &mut my, &mut mu);
             let active = self.kernel.active();
             let cmd = Command {
                 n_actuators: na as u32,
@@ -86,6 +86,8 @@ impl Cycle<'_> {
                 modal_y: my,
                 modal_u: mu,
                 param_version: active.version,
+                excitation: exc,
+                excitation_id: exc_id,
                 ..Command::zeroed()
             };
             publisher.send_copy(cmd).map_err(|e| {

@@ -1,5 +1,6 @@
 //! The loop's manager thread (SCHED_OTHER, ros2_control's *controller manager*): receives
-//! parameter sets on `…/params`, validates and prepares them off the hot path, hands them to
+//! parameter sets on `…/params` and excitation requests on `…/excite`, validates and prepares
+//! them off the hot path, hands them to
 //! the cycle thread through a wait-free ring (the swap happens at a cycle boundary), records
 //! each activation in the active-set file, and publishes status.
 
@@ -35,6 +36,8 @@ pub struct Live {
 
 /// Everything the manager owns.
 pub struct Manager {
+    /// Excitation requests and their lease.
+    pub excite: super::excite::Keeper,
     /// Rig.
     pub cfg: RigConfig,
     /// Hand-over ring to the cycle thread.
@@ -76,6 +79,14 @@ impl Manager {
         if let Err(e) = &params_sub {
             tracing::warn!("no parameter subscriber ({e}); sets cannot be changed at run time");
         }
+        let excite_sub = ep.as_ref().map_err(|e| e.to_string()).and_then(|ep| {
+            ep.excite()
+                .and_then(|f| crate::ipc::Endpoints::subscriber(&f, 16))
+                .map_err(|e| e.to_string())
+        });
+        if let Err(e) = &excite_sub {
+            tracing::warn!("no excitation subscriber ({e}); no identification through the loop");
+        }
         let mut status =
             StatusPublisher::new(&self.cfg.rig, "modalrt-loop-status", self.cfg.status_hz)
                 .map_err(|e| tracing::warn!("no status publisher: {e}"))
@@ -113,6 +124,9 @@ impl Manager {
                 if let Some(s) = status.as_mut() {
                     s.hurry();
                 }
+            }
+            if let Ok(sub) = &excite_sub {
+                self.excite.poll(sub, &self.live.last_seq);
             }
             self.collector.drain();
             if let Some(s) = status.as_mut()

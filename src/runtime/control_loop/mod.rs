@@ -1,12 +1,13 @@
 //! The loop process as a library type (ros2_control's *controller*): a cycle thread that
-//! waits for each sample, runs the modal [`Kernel`] (y_m = T_yᵀ y, u = Σ T_u K(z) y_m,
-//! saturation) and publishes the command; and a [`manager`] thread for parameter sets and
-//! status. The cycle thread allocates nothing, takes no lock and prints nothing.
+//! waits for each sample, runs the modal [`Kernel`] (y_m = T_yᵀ y, u = Σ T_u K(z) y_m, plus
+//! the [`excite`]ment of a running identification, saturation) and publishes the command;
+//! and a [`manager`] thread for parameter sets, excitation requests and status. The cycle thread allocates nothing, takes no lock and prints nothing.
 //!
 //! The set it starts with is, in order: the active-set file of a previous run of this loop (a
 //! restart by the supervisor), the `--params` file, or the open loop (zero output).
 
 mod cycle;
+pub mod excite;
 pub mod manager;
 
 use crate::control::params::{ParamError, ParamSet};
@@ -129,7 +130,17 @@ pub fn run(svc: &Service, opts: &LoopOptions) -> Result<LoopReport, LoopError> {
     let (to_cycle, from_manager) = rtrb::RingBuffer::<Prepared>::new(4);
     let (activated_tx, activated) = rtrb::RingBuffer::<(u64, u64)>::new(16);
     let (probe, collector) = latency::channel("loop", &STAGES, 1 << 16);
+    let (keeper, mut runner) = excite::channel(
+        ch.actuators,
+        cfg.rate_hz,
+        cfg.control.limits.max_actuator_limit_v,
+    );
+    runner.fixed = cfg
+        .control
+        .excitation
+        .map(|e| (e.actuator - 1, SignalStream::new(e.signal, cfg.rate_hz)));
     let manager = Manager {
+        excite: keeper,
         cfg: cfg.clone(),
         to_cycle,
         activated,
@@ -162,14 +173,10 @@ pub fn run(svc: &Service, opts: &LoopOptions) -> Result<LoopReport, LoopError> {
     let ramp = (cfg.control.enable_ramp_ms * 1e-3 * cfg.rate_hz).round() as u32;
     let mut kernel = Kernel::new(start, ramp);
     kernel.set_enabled(true);
-    let excitation = cfg.control.excitation.map(|e| {
-        kernel.set_excitation_actuator(Some(e.actuator - 1));
-        SignalStream::new(e.signal, cfg.rate_hz)
-    });
     let mut c = cycle::Cycle {
         svc,
         kernel,
-        excitation,
+        excitation: runner,
         from_manager,
         activated: activated_tx,
         probe,

@@ -192,7 +192,9 @@ fn a_sigkilled_logger_restarts_with_exactly_one_gap_of_the_right_length() {
         published,
         "gap = samples io published while the logger was down"
     );
-    assert!(gfirst > 0 && glen > 100, "gap {gfirst} + {glen}");
+    // how long the gap is depends on how fast lockstep ran meanwhile (87 samples in one CI
+    // run with the other tests beside it); that it is exact is asserted above
+    assert!(gfirst > 0 && glen > 0, "gap {gfirst} + {glen}");
     // the gap record sits exactly between the two runs' rows
     let pos = log
         .items

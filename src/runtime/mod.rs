@@ -9,6 +9,7 @@
 //! - [`watchdog`], [`joiner`], [`status`]: pure state machines and the status plumbing.
 //! - [`params_client`]: publish a parameter set and wait for the loop's verdict.
 //! - [`supervisor`]: spawn, watch, restart and stop the processes (`modalrt up`).
+//! - [`crio_backend`]: the cRIO link as a backend; [`designer`]: the designer process's parts.
 //!
 //! Above `design`, `log`, `ipc`, `control` and `rt`; the RT cycles use only `control`, `rt`
 //! and `ipc`.
@@ -16,6 +17,7 @@
 pub mod backend;
 pub mod control_loop;
 pub mod crio_backend;
+pub mod designer;
 pub mod doctor;
 pub mod io;
 pub mod joiner;

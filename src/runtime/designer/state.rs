@@ -1,0 +1,315 @@
+//! The designer's state directory: what a restarted designer needs to go on — the versions it
+//! published (for rollback), the last identified FRD, the running job and its progress, and
+//! the counters that must never go backwards (parameter versions; excitation ids, since the
+//! loop never restarts a lapsed one).
+//!
+//! `state.toml` is written atomically (a temporary file, fsync, rename, fsync of the
+//! directory), so a kill -9 leaves the old state or the new one, never half of either. A file
+//! that cannot be read (damaged, too large, from another format) is moved aside to
+//! `state.toml.corrupt` and the designer starts afresh with a one-line warning; the version
+//! floor then comes from the loop (its active version), so versions still never go backwards.
+
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// The format written in `state.toml`.
+pub const STATE_FORMAT: u32 = 1;
+/// Largest state file read [bytes].
+pub const MAX_STATE_BYTES: u64 = 1 << 20;
+/// Most published versions remembered (the oldest are forgotten first).
+pub const MAX_PUBLISHED: usize = 256;
+
+/// What the designer is doing, for a restart to pick up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum JobKind {
+    /// Identifying through the running loop, segment by segment.
+    Identify,
+    /// Publishing a design and waiting for the loop's verdict.
+    Apply,
+    /// Measuring the result of an applied design.
+    Verify,
+}
+
+/// The running job.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Job {
+    /// What it is.
+    pub kind: JobKind,
+    /// The request it serves (the CLI's id).
+    pub request: u64,
+    /// Segments complete (identification: one per excited actuator).
+    pub segments_done: u32,
+    /// Segments in all.
+    pub segments: u32,
+}
+
+/// A parameter set the designer published.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Published {
+    /// Its version.
+    pub version: u64,
+    /// Its file in the state directory.
+    pub file: String,
+    /// Predicted stack → acc peak change per target mode [dB].
+    pub predicted_db: Vec<f64>,
+    /// Measured change after verification [dB] (empty: not verified).
+    pub measured_db: Vec<f64>,
+}
+
+/// The designer's state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DesignerState {
+    /// [`STATE_FORMAT`].
+    pub format: u32,
+    /// Highest parameter version published (the next is higher).
+    pub last_version: u64,
+    /// Highest excitation id used (the next is higher).
+    pub last_excite_id: u64,
+    /// The last identified FRD, a file in the state directory.
+    pub last_frd: Option<String>,
+    /// Published sets, oldest first.
+    pub published: Vec<Published>,
+    /// The running job.
+    pub job: Option<Job>,
+}
+
+impl Default for DesignerState {
+    fn default() -> Self {
+        DesignerState {
+            format: STATE_FORMAT,
+            last_version: 0,
+            last_excite_id: 0,
+            last_frd: None,
+            published: Vec::new(),
+            job: None,
+        }
+    }
+}
+
+/// Why the state could not be saved.
+#[derive(Debug, thiserror::Error)]
+#[error("{path}: {source}")]
+pub struct SaveError {
+    /// The file.
+    pub path: String,
+    /// Why.
+    pub source: std::io::Error,
+}
+
+fn file(dir: &Path) -> PathBuf {
+    dir.join("state.toml")
+}
+
+impl DesignerState {
+    /// The state in `dir` (a fresh one if there is none); a second value says why an
+    /// unreadable file was set aside.
+    pub fn load(dir: &Path) -> (DesignerState, Option<String>) {
+        let path = file(dir);
+        match read(&path) {
+            Ok(None) => (DesignerState::default(), None),
+            Ok(Some(s)) => (s, None),
+            Err(why) => {
+                let aside = dir.join("state.toml.corrupt");
+                let _ = std::fs::rename(&path, &aside);
+                let msg = format!(
+                    "{}: {why}; starting with a fresh state (the old file is {})",
+                    path.display(),
+                    aside.display()
+                );
+                (DesignerState::default(), Some(msg))
+            }
+        }
+    }
+
+    /// Writes the state atomically into `dir` (created if missing).
+    pub fn save(&self, dir: &Path) -> Result<(), SaveError> {
+        let path = file(dir);
+        let err = |source| SaveError {
+            path: path.display().to_string(),
+            source,
+        };
+        std::fs::create_dir_all(dir).map_err(err)?;
+        let text = toml::to_string(self).map_err(|e| err(std::io::Error::other(e)))?;
+        let tmp = dir.join("state.toml.tmp");
+        let mut f = std::fs::File::create(&tmp).map_err(err)?;
+        f.write_all(text.as_bytes()).map_err(err)?;
+        f.sync_all().map_err(err)?;
+        std::fs::rename(&tmp, &path).map_err(err)?;
+        std::fs::File::open(dir)
+            .and_then(|d| d.sync_all())
+            .map_err(err)?;
+        Ok(())
+    }
+
+    /// The version for the next set: above every version this designer published and above
+    /// `loop_version` (the loop's active or last seen version, the floor after a fresh start).
+    pub fn next_version(&mut self, loop_version: u64) -> u64 {
+        self.last_version = self.last_version.max(loop_version).saturating_add(1);
+        self.last_version
+    }
+
+    /// A new excitation id (never one used before).
+    pub fn next_excite_id(&mut self) -> u64 {
+        self.last_excite_id = self.last_excite_id.saturating_add(1);
+        self.last_excite_id
+    }
+
+    /// Remembers a published set (at most [`MAX_PUBLISHED`]).
+    pub fn record(&mut self, p: Published) {
+        self.last_version = self.last_version.max(p.version);
+        self.published.push(p);
+        let extra = self.published.len().saturating_sub(MAX_PUBLISHED);
+        self.published.drain(..extra);
+    }
+
+    /// The set before the newest one (what a rollback restores).
+    pub fn previous(&self) -> Option<&Published> {
+        self.published.iter().rev().nth(1)
+    }
+}
+
+/// The state file, if there is one; why it cannot be used otherwise.
+fn read(path: &Path) -> Result<Option<DesignerState>, String> {
+    let meta = match std::fs::metadata(path) {
+        Ok(m) => m,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(e.to_string()),
+    };
+    if meta.len() > MAX_STATE_BYTES {
+        return Err(format!(
+            "{} bytes, more than a state file holds ({MAX_STATE_BYTES})",
+            meta.len()
+        ));
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| e.to_string())?;
+    let s: DesignerState = toml::from_str(&text).map_err(|e| {
+        let msg = e.message().to_string();
+        match e.span() {
+            Some(sp) => format!("line {}: {msg}", text[..sp.start].lines().count().max(1)),
+            None => msg,
+        }
+    })?;
+    if s.format != STATE_FORMAT {
+        return Err(format!(
+            "format {} (this designer writes {STATE_FORMAT})",
+            s.format
+        ));
+    }
+    if s.published.len() > MAX_PUBLISHED {
+        return Err(format!(
+            "{} published sets (at most {MAX_PUBLISHED})",
+            s.published.len()
+        ));
+    }
+    Ok(Some(s))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn published(v: u64) -> Published {
+        Published {
+            version: v,
+            file: format!("set-{v}.toml"),
+            predicted_db: vec![-26.1],
+            measured_db: vec![],
+        }
+    }
+
+    #[test]
+    fn state_round_trips_and_a_restart_goes_on() {
+        let d = tempfile::tempdir().unwrap();
+        let (mut s, warn) = DesignerState::load(d.path());
+        assert_eq!((s.clone(), warn), (DesignerState::default(), None));
+        assert_eq!(s.next_version(0), 1);
+        s.record(published(1));
+        assert_eq!(s.next_version(0), 2);
+        s.record(published(2));
+        assert_eq!(s.next_excite_id(), 1);
+        s.job = Some(Job {
+            kind: JobKind::Identify,
+            request: 9,
+            segments_done: 2,
+            segments: 4,
+        });
+        s.last_frd = Some("frd-1.csv".into());
+        s.save(d.path()).unwrap();
+        assert!(
+            !d.path().join("state.toml.tmp").exists(),
+            "renamed into place"
+        );
+        let (mut again, warn) = DesignerState::load(d.path());
+        assert_eq!((&again, warn), (&s, None));
+        assert_eq!(
+            again.previous().map(|p| p.version),
+            Some(1),
+            "rollback target"
+        );
+        assert_eq!(again.next_version(0), 3, "never backwards");
+        assert_eq!(again.next_excite_id(), 2, "excitation ids never reused");
+    }
+
+    #[test]
+    fn a_corrupt_state_is_set_aside_with_one_line_and_versions_still_go_up() {
+        let d = tempfile::tempdir().unwrap();
+        std::fs::write(
+            d.path().join("state.toml"),
+            "format = 1\nlast_version = \"x\"\n",
+        )
+        .unwrap();
+        let (mut s, warn) = DesignerState::load(d.path());
+        let warn = warn.expect("a warning");
+        assert!(
+            warn.contains("state.toml: line 2:")
+                && warn.contains("fresh state")
+                && !warn.contains('\n'),
+            "{warn}"
+        );
+        assert!(
+            d.path().join("state.toml.corrupt").exists(),
+            "kept for a look"
+        );
+        assert_eq!(s, DesignerState::default());
+        assert_eq!(s.next_version(17), 18, "the loop's version is the floor");
+        // other damage: wrong format, oversized, binary
+        for bad in [
+            b"format = 2\nlast_version = 1\nlast_excite_id = 0\npublished = []\n".to_vec(),
+            vec![b'#'; MAX_STATE_BYTES as usize + 1],
+            vec![0xff, 0xfe, 0x00, 0x01],
+        ] {
+            std::fs::write(d.path().join("state.toml"), bad).unwrap();
+            let (s, warn) = DesignerState::load(d.path());
+            assert!(warn.is_some() && s == DesignerState::default());
+        }
+    }
+
+    #[test]
+    fn a_leftover_temporary_file_is_not_the_state() {
+        let d = tempfile::tempdir().unwrap();
+        let mut s = DesignerState::default();
+        s.next_version(4);
+        s.save(d.path()).unwrap();
+        // a kill -9 between writing the temporary file and the rename
+        std::fs::write(
+            d.path().join("state.toml.tmp"),
+            "format = 1\nlast_version = 99",
+        )
+        .unwrap();
+        let (again, warn) = DesignerState::load(d.path());
+        assert_eq!((again.last_version, warn), (5, None));
+    }
+
+    #[test]
+    fn only_the_newest_published_sets_are_kept() {
+        let mut s = DesignerState::default();
+        for v in 1..=(MAX_PUBLISHED as u64 + 10) {
+            s.record(published(v));
+        }
+        assert_eq!(s.published.len(), MAX_PUBLISHED);
+        assert_eq!(s.published[0].version, 11);
+        assert_eq!(s.last_version, MAX_PUBLISHED as u64 + 10);
+    }
+}

@@ -1,6 +1,7 @@
 //! Shared helpers of the modalrt benchmarks: timing loops and the machine description.
 
 pub mod machine;
+pub mod rig_run;
 
 use std::time::Instant;
 

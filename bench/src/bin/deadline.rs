@@ -10,8 +10,8 @@ use modalrt::frf::Channel;
 use modalrt::frf::estimate::{self, Signal, WelchOptions, Window};
 use modalrt::ipc::Endpoints;
 use modalrt::rig::service_binary;
-use modalrt::rt::floor::{self, FloorSpec};
 use modalrt_bench::machine;
+use modalrt_bench::rig_run::{arg, cycles_and_misses, floor_for, io_summary, stage, us};
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -201,14 +201,6 @@ fn rig_file(dir: &Path, rig: &str, s: &Strategy) -> PathBuf {
     p
 }
 
-fn stage(summary: &Value, name: &str) -> Value {
-    summary["stages"]
-        .as_array()
-        .and_then(|a| a.iter().find(|s| s[0] == name))
-        .map(|s| s[1].clone())
-        .unwrap_or(Value::Null)
-}
-
 /// One rig run under a load, then the floor under the same load.
 fn run_one(modalrt: &Path, dir: &Path, s: &Strategy, load: &str, seconds: f64, i: usize) -> Value {
     let rig = format!("deadline{}-{i}", std::process::id());
@@ -228,21 +220,9 @@ fn run_one(modalrt: &Path, dir: &Path, s: &Strategy, load: &str, seconds: f64, i
         .stderr(Stdio::piped())
         .output()
         .expect("run modalrt up");
-    let fl = floor::measure(
-        FloorSpec {
-            priority: 80,
-            core: None,
-            idle_keeper: false,
-        },
-        seconds / 2.0,
-        10_000.0,
-    );
-    let summary: Value = std::fs::read_to_string(lat.join("io_summary.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .unwrap_or(Value::Null);
-    let cycles = summary["cycles"].as_u64().unwrap_or(0);
-    let misses = summary["misses"].as_u64().unwrap_or(0);
+    let fl = floor_for(seconds / 2.0);
+    let summary = io_summary(&lat);
+    let (cycles, misses) = cycles_and_misses(&summary);
     let rate = misses as f64 / cycles.max(1) as f64;
     let floor_rate = fl.miss_fraction();
     let _ = std::fs::remove_dir_all(&log);
@@ -256,13 +236,6 @@ fn run_one(modalrt: &Path, dir: &Path, s: &Strategy, load: &str, seconds: f64, i
                   "p999_ns": fl.lateness.p999_ns, "max_ns": fl.lateness.max_ns},
         "misses_over_floor": if fl.late_period > 0 { json!(rate / floor_rate) } else { json!(null) },
     })
-}
-
-fn arg<'a>(args: &'a [String], key: &str) -> Option<&'a str> {
-    args.iter()
-        .position(|a| a == key)
-        .and_then(|i| args.get(i + 1))
-        .map(String::as_str)
 }
 
 fn main() {
@@ -343,10 +316,6 @@ fn pingpong() -> Value {
         })
         .and_then(|o| serde_json::from_slice(&o.stdout).ok())
         .unwrap_or(Value::Null)
-}
-
-fn us(v: &Value) -> f64 {
-    v.as_f64().unwrap_or(0.0) / 1e3
 }
 
 fn tempfile_dir() -> PathBuf {

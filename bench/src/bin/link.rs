@@ -9,8 +9,8 @@
 //! `cargo run --release -p modalrt-bench --bin link -- [--seconds 10] [--rounds 2] [--json]`
 
 use modalrt::rig::service_binary;
-use modalrt::rt::floor::{self, FloorSpec};
 use modalrt_bench::machine;
+use modalrt_bench::rig_run::{arg, cycles_and_misses, floor_for, io_summary, stage, us};
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -78,14 +78,6 @@ fn cpu_over(rig: &str, window: Duration) -> Value {
     Value::Object(m)
 }
 
-fn stage(summary: &Value, name: &str) -> Value {
-    summary["stages"]
-        .as_array()
-        .and_then(|a| a.iter().find(|s| s[0] == name))
-        .map(|s| s[1].clone())
-        .unwrap_or(Value::Null)
-}
-
 /// One real-time run of `seconds` with this backend.
 fn run_one(modalrt: &Path, dir: &Path, kind: &str, seconds: f64, i: usize) -> Value {
     let rig = format!("link{}-{i}", std::process::id());
@@ -117,21 +109,9 @@ fn run_one(modalrt: &Path, dir: &Path, kind: &str, seconds: f64, i: usize) -> Va
     let ok = child.wait().is_ok_and(|s| s.success());
     let wall = t0.elapsed().as_secs_f64();
     // the machine's own floor right after, under the same conditions
-    let fl = floor::measure(
-        FloorSpec {
-            priority: 80,
-            core: None,
-            idle_keeper: false,
-        },
-        seconds / 2.0,
-        10_000.0,
-    );
-    let summary: Value = std::fs::read_to_string(lat.join("io_summary.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .unwrap_or(Value::Null);
-    let cycles = summary["cycles"].as_u64().unwrap_or(0);
-    let misses = summary["misses"].as_u64().unwrap_or(0);
+    let fl = floor_for(seconds / 2.0);
+    let summary = io_summary(&lat);
+    let (cycles, misses) = cycles_and_misses(&summary);
     let mut r = json!({
         "backend": kind, "ok": ok, "cycles": cycles, "misses": misses,
         "miss_rate": misses as f64 / cycles.max(1) as f64,
@@ -146,17 +126,6 @@ fn run_one(modalrt: &Path, dir: &Path, kind: &str, seconds: f64, i: usize) -> Va
         }
     }
     r
-}
-
-fn arg<'a>(args: &'a [String], key: &str) -> Option<&'a str> {
-    args.iter()
-        .position(|a| a == key)
-        .and_then(|i| args.get(i + 1))
-        .map(String::as_str)
-}
-
-fn us(v: &Value) -> f64 {
-    v.as_f64().unwrap_or(0.0) / 1e3
 }
 
 fn print_row(r: &Value) {

@@ -73,13 +73,18 @@ impl Excitation {
     ) -> Result<Self, ExciteError> {
         check(m, n_actuators, fs, limit_v)
             .map_err(|what| ExciteError::Invalid { id: m.id, what })?;
+        Ok(Self::build(m, n_actuators, fs))
+    }
+
+    /// The generators of a request already checked.
+    fn build(m: &Excite, n_actuators: usize, fs: f64) -> Self {
         let streams = m.amplitude_v[..n_actuators]
             .iter()
             .enumerate()
             .filter(|(_, a)| **a > 0.0)
             .map(|(i, a)| (i, SignalStream::new(spec(m, i, *a), fs)))
             .collect();
-        Ok(Excitation { id: m.id, streams })
+        Excitation { id: m.id, streams }
     }
 
     /// Adds this sample's excitation to `out` (no allocation).
@@ -216,10 +221,7 @@ impl Keeper {
                 .grant(m.id, seq().saturating_add(m.lease_samples)); // a renewal
             return;
         }
-        let e = match Excitation::prepare(m, na, fs, limit) {
-            Ok(e) => e,
-            Err(e) => return tracing::warn!("{e}; refused"),
-        };
+        let e = Excitation::build(m, na, fs); // checked above
         let excited: Vec<usize> = e.streams.iter().map(|s| s.0 + 1).collect();
         let from = seq();
         self.lease.grant(m.id, from.saturating_add(m.lease_samples));

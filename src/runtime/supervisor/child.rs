@@ -1,6 +1,8 @@
 //! One supervised child process: spawned with `PR_SET_PDEATHSIG` (it gets SIGTERM if `up`
 //! dies, even by SIGKILL), stopped with SIGTERM and, after a grace period, SIGKILL, and
-//! always reaped.
+//! always reaped. A child starts with SIGINT/SIGTERM blocked and unblocks them once its
+//! handler is installed ([`termination_flag`](crate::rt::signals::termination_flag)), so a stop
+//! that arrives during its start-up is held, not fatal: it still stops cleanly and reports.
 
 use std::ffi::OsString;
 use std::os::unix::process::CommandExt;
@@ -24,13 +26,20 @@ pub struct ChildSpec {
 impl ChildSpec {
     /// Spawns it; the child is sent SIGTERM when this thread's process dies.
     pub fn spawn(&self) -> std::io::Result<Child> {
+        self.command().spawn()
+    }
+
+    /// The command [`ChildSpec::spawn`] runs.
+    fn command(&self) -> Command {
         let mut cmd = Command::new(&self.program);
         cmd.args(&self.args);
         // SAFETY: getpid is async-signal-safe; called before the fork.
         let parent = unsafe { libc::getpid() };
-        // SAFETY: only async-signal-safe calls (prctl, getppid) run between fork and exec.
+        // SAFETY: only async-signal-safe calls (sigprocmask, prctl, getppid) run between fork
+        // and exec.
         unsafe {
             cmd.pre_exec(move || {
+                block_termination()?;
                 if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
                     return Err(std::io::Error::last_os_error());
                 }
@@ -41,8 +50,27 @@ impl ChildSpec {
                 Ok(())
             });
         }
-        cmd.spawn()
+        cmd
     }
+}
+
+/// Blocks SIGINT and SIGTERM in the calling (forked, single-threaded) process; the mask
+/// survives `exec`.
+///
+/// # Safety
+/// Only between fork and exec: it changes the whole process's mask.
+unsafe fn block_termination() -> std::io::Result<()> {
+    // SAFETY: sigset operations on a local set; sigprocmask is async-signal-safe.
+    unsafe {
+        let mut set: libc::sigset_t = std::mem::zeroed();
+        libc::sigemptyset(&mut set);
+        libc::sigaddset(&mut set, libc::SIGINT);
+        libc::sigaddset(&mut set, libc::SIGTERM);
+        if libc::sigprocmask(libc::SIG_BLOCK, &set, std::ptr::null_mut()) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+    }
+    Ok(())
 }
 
 /// Sends SIGTERM to a running child.
@@ -74,5 +102,34 @@ pub fn describe(s: &ExitStatus) -> String {
         (None, Some(15)) => "signal 15, SIGTERM".into(),
         (None, Some(n)) => format!("signal {n}"),
         _ => s.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The `SigBlk` mask in a /proc/<pid>/status text.
+    fn blocked_of(status: &[u8]) -> u64 {
+        let text = String::from_utf8_lossy(status);
+        let line = text.lines().find(|l| l.starts_with("SigBlk:")).unwrap();
+        u64::from_str_radix(line["SigBlk:".len()..].trim(), 16).unwrap()
+    }
+
+    #[test]
+    fn a_child_starts_with_sigint_and_sigterm_blocked_and_nothing_else() {
+        let spec = ChildSpec {
+            name: "cat",
+            program: "cat".into(),
+            args: vec!["/proc/self/status".into()],
+            grace: Duration::from_secs(1),
+        };
+        let out = spec.command().output().unwrap();
+        assert!(out.status.success());
+        let bit = |sig: i32| 1u64 << (sig - 1);
+        assert_eq!(
+            blocked_of(&out.stdout),
+            bit(libc::SIGINT) | bit(libc::SIGTERM)
+        );
     }
 }

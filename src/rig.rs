@@ -10,6 +10,9 @@ use std::path::{Path, PathBuf};
 
 /// Disturbance driven into the stack by the simulated backend (seeded where random).
 pub use crate::frf::excite::StreamSpec as Disturbance;
+pub use designer::{DesignerConfig, IdentSignal};
+
+mod designer;
 
 /// An excitation the loop adds to one actuator (identification through the loop).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -55,6 +58,12 @@ pub fn disturbance_kind(kind: &str) -> Result<Disturbance, String> {
             duration_s: 20.0,
             amplitude: 0.5,
         },
+        "multisine" => Disturbance::Multisine {
+            rms: 0.2,
+            f_min: 1.0,
+            f_max: 1000.0,
+            period_s: 3.2768,
+        },
         "impulse" => Disturbance::Impulse {
             amplitude: 5.0,
             period_s: 2.0,
@@ -62,7 +71,7 @@ pub fn disturbance_kind(kind: &str) -> Result<Disturbance, String> {
         },
         other => {
             return Err(format!(
-                "unknown disturbance '{other}' (none, random, sweep, impulse)"
+                "unknown disturbance '{other}' (none, random, multisine, sweep, impulse)"
             ));
         }
     })
@@ -226,6 +235,8 @@ pub struct SuperviseConfig {
     pub control: RestartPolicy,
     /// The logger: `restart` (default) appends to the same log, with one explicit gap.
     pub logger: RestartPolicy,
+    /// The designer: `restart` (default) goes on from its state directory.
+    pub designer: RestartPolicy,
     /// Restarts allowed per process in one run; one more stops the rig with an error.
     pub max_restarts: u32,
     /// Back-off before the first restart [ms]; doubles with each restart of the same process.
@@ -240,6 +251,7 @@ impl Default for SuperviseConfig {
             io: RestartPolicy::Stop,
             control: RestartPolicy::Restart,
             logger: RestartPolicy::Restart,
+            designer: RestartPolicy::Restart,
             max_restarts: 5,
             backoff_ms: 100,
             max_backoff_ms: 2000,
@@ -363,6 +375,9 @@ pub struct RigConfig {
     /// Where io and the loop run unless their `rt.core` says otherwise.
     #[serde(default)]
     pub placement: Placement,
+    /// The designer process (`modalrt up` starts it when present).
+    #[serde(default)]
+    pub designer: Option<DesignerConfig>,
 }
 
 fn default_status_hz() -> f64 {
@@ -385,6 +400,11 @@ impl RigConfig {
             && b.is_relative()
         {
             c.beam = Some(path.parent().unwrap_or(Path::new(".")).join(b));
+        }
+        if let Some(d) = c.designer.as_mut()
+            && let Some(s) = d.state_dir.as_ref().filter(|s| s.is_relative())
+        {
+            d.state_dir = Some(path.parent().unwrap_or(Path::new(".")).join(s));
         }
         c.resolve_channels()?;
         c.resolve_placement(last_cpu());
@@ -508,8 +528,21 @@ impl RigConfig {
                 (1e6 / self.rate_hz) as u64
             ));
         }
+        self.io
+            .disturbance
+            .validate(self.rate_hz)
+            .map_err(|e| ConfigError::Invalid(format!("io.disturbance {e}")))?;
+        if let Some(e) = &self.control.excitation {
+            e.signal
+                .validate(self.rate_hz)
+                .map_err(|e| ConfigError::Invalid(format!("loop.excitation {e}")))?;
+        }
         if self.io.watchdog_misses == 0 {
             return bad("io.watchdog_misses must be ≥ 1".into());
+        }
+        if let Some(d) = &self.designer {
+            d.validate(self.rate_hz, self.control.limits.max_actuator_limit_v)
+                .map_err(ConfigError::Invalid)?;
         }
         Ok(())
     }

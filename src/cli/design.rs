@@ -5,9 +5,7 @@ use modalrt::design::plot::{Curve, bode_svg};
 use modalrt::design::ppf::{Ppf, labview_order};
 use modalrt::design::predict::blended_channel;
 use modalrt::design::shapes::ShapeMethod;
-use modalrt::design::{
-    DEFAULT_KAPPA, DesignOptions, DesignOutput, Gain, PpfSpec, default_channels, design,
-};
+use modalrt::design::{DesignOptions, DesignOutput, default_channels, design, parse_ppf};
 use modalrt::frf;
 use nalgebra::DVector;
 use plotters::style::RGBColor;
@@ -84,46 +82,6 @@ pub struct DesignArgs {
     /// Print one JSON object instead of the report.
     #[arg(long)]
     json: bool,
-}
-
-fn parse_ppf(s: &str) -> Result<PpfSpec, String> {
-    let s = s.trim();
-    if s == "auto" {
-        return Ok(PpfSpec::Auto {
-            kappa: DEFAULT_KAPPA,
-        });
-    }
-    if let Some(rest) = s.strip_prefix("auto:") {
-        let k = rest
-            .strip_prefix("kappa=")
-            .and_then(|v| v.parse::<f64>().ok())
-            .ok_or_else(|| format!("--ppf '{s}': expected auto:kappa=K"))?;
-        return Ok(PpfSpec::Auto { kappa: k });
-    }
-    let (mut gain, mut zeta, mut wf) = (None, None, None);
-    for kv in s.split(',') {
-        let (k, v) = kv
-            .split_once('=')
-            .ok_or_else(|| format!("--ppf: '{kv}' is not key=value"))?;
-        let num = || {
-            v.trim()
-                .parse::<f64>()
-                .map_err(|_| format!("--ppf: '{v}' is not a number"))
-        };
-        match k.trim() {
-            "g" => gain = Some(Gain::Absolute(num()?)),
-            "kappa" => gain = Some(Gain::Kappa(num()?)),
-            "zeta" => zeta = Some(num()?),
-            "wf" if v.trim() == "auto" => wf = Some(None),
-            "wf" => wf = Some(Some(num()?)),
-            other => return Err(format!("--ppf: unknown key '{other}' (g, kappa, zeta, wf)")),
-        }
-    }
-    Ok(PpfSpec::Manual {
-        gain: gain.ok_or("--ppf needs g= or kappa=")?,
-        zeta: zeta.ok_or("--ppf needs zeta=")?,
-        wf_hz: wf.unwrap_or(None),
-    })
 }
 
 fn one_based(v: &[usize], what: &str) -> Result<Vec<usize>, String> {

@@ -1,7 +1,9 @@
 //! Command-line interface: argument types and dispatch.
 
 mod beam;
+mod demo;
 mod design;
+mod designer;
 mod frd;
 mod logcmd;
 mod runtime;
@@ -46,6 +48,12 @@ enum Command {
     /// Latency reports.
     #[command(subcommand)]
     Latency(runtime::LatencyCmd),
+    /// The whole cycle on the simulated rig in real time: identify through the running loop,
+    /// design, switch on, verify; a table and a Bode plot (the README's main job).
+    Demo(demo::DemoArgs),
+    /// Talk to a rig's running designer: identify through the loop, apply, status, rollback.
+    #[command(subcommand)]
+    Designer(designer::DesignerCmd),
     /// Logs: verify, export (CSV, .npy), FRD from a logged run.
     #[command(subcommand)]
     Log(logcmd::LogCmd),
@@ -86,6 +94,8 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Params(c) => runtime::run_params(c),
         Command::Latency(c) => runtime::run_latency(c),
         Command::Log(c) => logcmd::run(c),
+        Command::Designer(c) => designer::run(c),
+        Command::Demo(a) => demo::run(a),
         Command::Doctor { seconds, json } => runtime::run_doctor(seconds, json),
     }
 }

@@ -30,7 +30,7 @@ pub struct UpArgs {
     /// Parameter set the loop starts with (default: open loop).
     #[arg(long)]
     params: Option<PathBuf>,
-    /// Stack disturbance: none, random, sweep, impulse (default: the config's).
+    /// Stack disturbance: none, random, multisine, sweep, impulse (default: the config's).
     #[arg(long)]
     disturbance: Option<String>,
     /// io writes every sample to this CSV on exit.

@@ -12,6 +12,8 @@ pub mod nullspace;
 pub mod optim;
 pub mod plot;
 pub mod ppf;
+mod ppf_spec;
+pub use ppf_spec::parse_ppf;
 pub mod predict;
 pub mod shapes;
 

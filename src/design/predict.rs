@@ -125,7 +125,8 @@ pub fn window(modes_hz: &[f64], k: usize) -> (f64, f64) {
     (f * (1.0 - delta), f * (1.0 + delta))
 }
 
-fn peak_db(freqs: &[f64], v: &[Complex64], lo: f64, hi: f64) -> f64 {
+/// Largest |v| over the frequencies in [lo, hi] [dB].
+pub fn peak_db(freqs: &[f64], v: &[Complex64], lo: f64, hi: f64) -> f64 {
     let m = freqs
         .iter()
         .zip(v)

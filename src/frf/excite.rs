@@ -180,6 +180,18 @@ pub enum StreamSpec {
         /// Peak amplitude.
         amplitude: f64,
     },
+    /// A Schroeder multisine of period `period_s` (lines on its frequency grid in the band),
+    /// repeated: leakage-free for a Welch segment of one period.
+    Multisine {
+        /// RMS.
+        rms: f64,
+        /// Band [Hz].
+        f_min: f64,
+        /// Band [Hz].
+        f_max: f64,
+        /// Period [s].
+        period_s: f64,
+    },
     /// Rectangular pulses: `width` samples of `amplitude` every `period_s`.
     Impulse {
         /// Amplitude.
@@ -189,6 +201,29 @@ pub enum StreamSpec {
         /// Pulse width [samples].
         width: u32,
     },
+}
+
+impl StreamSpec {
+    /// Every number finite and in range for sample rate `fs` (a config file is untrusted).
+    pub fn validate(&self, fs: f64) -> Result<(), String> {
+        let band = |lo: f64, hi: f64| lo.is_finite() && hi.is_finite() && 0.0 <= lo && lo < hi;
+        let amp = |a: f64| a.is_finite() && (0.0..=1000.0).contains(&a);
+        let period = |p: f64| p.is_finite() && p * fs >= 2.0 && p <= 3600.0;
+        let ok = match *self {
+            StreamSpec::None => true,
+            StreamSpec::Random { rms, f_min, f_max, .. } => amp(rms) && band(f_min, f_max),
+            StreamSpec::Multisine { rms, f_min, f_max, period_s } => {
+                amp(rms) && band(f_min, f_max) && period(period_s) && period_s * fs <= (1 << 22) as f64
+            }
+            StreamSpec::Sweep { f_start, f_stop, duration_s, amplitude } => {
+                amp(amplitude) && band(f_start.min(f_stop), f_start.max(f_stop)) && f_start > 0.0 && period(duration_s)
+            }
+            StreamSpec::Impulse { amplitude, period_s, width } => {
+                amp(amplitude) && period(period_s) && (width as f64) < period_s * fs
+            }
+        };
+        ok.then_some(()).ok_or_else(|| format!("{self:?}: a value is not finite or out of range"))
+    }
 }
 
 /// The running generator of a [`StreamSpec`]; [`SignalStream::sample`] allocates nothing.
@@ -210,6 +245,15 @@ impl SignalStream {
                 f_max,
                 seed,
             } => band_limited_random(f_min, f_max.min(fs / 2.0), 1 << 20, fs, rms, seed),
+            StreamSpec::Multisine {
+                rms,
+                f_min,
+                f_max,
+                period_s,
+            } => {
+                let n = (period_s * fs).round().clamp(2.0, (1u64 << 22) as f64) as usize;
+                schroeder_multisine(f_min, f_max.min(fs / 2.0), n, fs, rms)
+            }
             _ => Vec::new(),
         };
         SignalStream {
@@ -227,7 +271,9 @@ impl SignalStream {
         self.k += 1;
         match self.spec {
             StreamSpec::None => 0.0,
-            StreamSpec::Random { .. } => self.table[(k as usize) % self.table.len()],
+            StreamSpec::Random { .. } | StreamSpec::Multisine { .. } => {
+                self.table[(k as usize) % self.table.len()]
+            }
             StreamSpec::Sweep {
                 f_start,
                 f_stop,

@@ -2,9 +2,11 @@
 //! the port settings every process agrees on ([`services`]). Only the runtime layers import this;
 //! the numerics never do.
 
+pub mod designer_msg;
 pub mod payload;
 pub mod services;
 
+pub use designer_msg::{DesignerReply, DesignerRequest};
 pub use payload::{
     Command, Excite, LinkCounters, MAX_CHANNELS, MAX_MODAL, ParamsMsg, Sample, Status,
 };

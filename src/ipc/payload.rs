@@ -492,7 +492,7 @@ impl Status {
 pub struct Excite {
     /// [`LAYOUT_VERSION`].
     pub layout: u32,
-    /// [`Excite::STOP`], [`Excite::RANDOM`] or [`Excite::SWEEP`].
+    /// [`Excite::STOP`], [`Excite::RANDOM`], [`Excite::SWEEP`] or [`Excite::MULTISINE`].
     pub kind: u32,
     /// Entries of `amplitude_v` in use (the rig's actuator count).
     pub n_actuators: u32,
@@ -502,13 +502,13 @@ pub struct Excite {
     pub id: u64,
     /// Samples the loop goes on exciting after receiving this request (1 … one second).
     pub lease_samples: u64,
-    /// Per actuator: RMS (random) or peak (sweep) [V]; 0 leaves the actuator alone.
+    /// Per actuator: RMS (random, multisine) or peak (sweep) [V]; 0 leaves it alone.
     pub amplitude_v: [f64; MAX_CHANNELS],
     /// Band (random) or sweep range [Hz].
     pub f_min_hz: f64,
     /// Band (random) or sweep range [Hz].
     pub f_max_hz: f64,
-    /// Sweep length [s] (sweep).
+    /// Sweep length or multisine period [s].
     pub duration_s: f64,
     /// Seed (random); actuator a draws from `seed + a`, so the signals are uncorrelated.
     pub seed: u64,
@@ -521,6 +521,8 @@ impl Excite {
     pub const RANDOM: u32 = 1;
     /// A repeated logarithmic sweep on every actuator given.
     pub const SWEEP: u32 = 2;
+    /// A Schroeder multisine of period `duration_s`, repeated, on every actuator given.
+    pub const MULTISINE: u32 = 3;
 
     /// A request of `kind` with everything else zero.
     pub fn new(kind: u32, id: u64) -> Self {

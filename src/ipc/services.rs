@@ -7,6 +7,7 @@
 //! a SIGKILL: upstream issue #2008); a publisher calls `update_connections()` so that a late
 //! subscriber still gets the last set.
 
+use super::designer_msg::{DesignerReply, DesignerRequest};
 use super::payload::{Command, Excite, ParamsMsg, Sample, Status};
 use iceoryx2::node::NodeListFailure;
 use iceoryx2::port::listener::Listener;
@@ -32,6 +33,10 @@ pub enum ServiceKind {
     SampleEvent,
     /// designer → loop: excitation requests with a lease (history 1).
     Excite,
+    /// CLI → designer: requests with ids (history 1).
+    DesignerRequests,
+    /// designer → CLI: progress and results by request id.
+    DesignerReplies,
 }
 
 impl ServiceKind {
@@ -43,6 +48,8 @@ impl ServiceKind {
             ServiceKind::Status => "status",
             ServiceKind::SampleEvent => "sample_event",
             ServiceKind::Excite => "excite",
+            ServiceKind::DesignerRequests => "designer_requests",
+            ServiceKind::DesignerReplies => "designer_replies",
         }
     }
 }
@@ -156,6 +163,16 @@ impl Endpoints {
     /// `…/excite`.
     pub fn excite(&self) -> Result<Factory<Excite>, IpcError> {
         self.open(ServiceKind::Excite, 1, 16, 4, 4)
+    }
+
+    /// `…/designer_requests`.
+    pub fn designer_requests(&self) -> Result<Factory<DesignerRequest>, IpcError> {
+        self.open(ServiceKind::DesignerRequests, 1, 16, 8, 4)
+    }
+
+    /// `…/designer_replies`.
+    pub fn designer_replies(&self) -> Result<Factory<DesignerReply>, IpcError> {
+        self.open(ServiceKind::DesignerReplies, 4, 64, 4, 8)
     }
 
     /// `…/status`.

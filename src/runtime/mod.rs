@@ -16,6 +16,7 @@
 
 pub mod backend;
 pub mod control_loop;
+pub mod demo;
 pub mod crio_backend;
 pub mod designer;
 pub mod doctor;

@@ -52,6 +52,8 @@ pub fn bin(name: &str) -> std::path::PathBuf {
                 "modalrt-logger",
                 "-p",
                 "modalrt-crio-emu",
+                "-p",
+                "modalrt-designer",
             ]);
             if release {
                 cmd.arg("--release");

@@ -249,6 +249,12 @@ fn spec(m: &Excite, actuator: usize, amplitude: f64) -> StreamSpec {
             duration_s: m.duration_s,
             amplitude,
         },
+        Excite::MULTISINE => StreamSpec::Multisine {
+            rms: amplitude,
+            f_min: m.f_min_hz,
+            f_max: m.f_max_hz,
+            period_s: m.duration_s,
+        },
         _ => StreamSpec::Random {
             rms: amplitude,
             f_min: m.f_min_hz,
@@ -263,9 +269,9 @@ fn check(m: &Excite, n_actuators: usize, fs: f64, limit_v: f64) -> Result<(), St
     if m.id == 0 {
         return Err("id 0 is reserved".into());
     }
-    if m.kind != Excite::RANDOM && m.kind != Excite::SWEEP {
+    if ![Excite::RANDOM, Excite::SWEEP, Excite::MULTISINE].contains(&m.kind) {
         return Err(format!(
-            "kind {} is neither random (1) nor sweep (2)",
+            "kind {} is not random (1), sweep (2) or multisine (3)",
             m.kind
         ));
     }
@@ -309,6 +315,14 @@ fn check(m: &Excite, n_actuators: usize, fs: f64, limit_v: f64) -> Result<(), St
     {
         return Err(format!(
             "sweep length {} s is not 0.01 … 3600 s",
+            m.duration_s
+        ));
+    }
+    if m.kind == Excite::MULTISINE
+        && !(m.duration_s.is_finite() && (0.01..=10.0).contains(&m.duration_s))
+    {
+        return Err(format!(
+            "multisine period {} s is not 0.01 … 10 s",
             m.duration_s
         ));
     }

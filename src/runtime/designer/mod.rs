@@ -1,4 +1,407 @@
-//! The designer process (issue 11), as a library type. So far: its [`state`] directory, which
-//! lets a designer killed at any moment be restarted and go on.
+//! The designer process (issue 11) as a library type: it identifies the rig through the
+//! running loop ([`identify`]), designs with [`crate::design`], publishes through the
+//! [`ParamsClient`](crate::runtime::ParamsClient), verifies from live data and rolls back by
+//! itself ([`verify`]), and answers the CLI ([`protocol`], [`client`]). Everything it must not
+//! forget is in its [`state`] directory, so it can be killed at any moment and restarted by the
+//! supervisor: a request it was serving is served again (an identification from its start, an
+//! apply from its design, or from verification when the loop already runs the new set), and
+//! versions and excitation ids never go backwards. The loop never depends on it: excitation
+//! is leased, and the loop validates every set.
 
+pub mod apply;
+pub mod client;
+pub mod identify;
+pub mod ports;
+pub mod protocol;
+pub mod record;
 pub mod state;
+pub mod verify;
+
+use crate::ipc::{DesignerReply, Status};
+use crate::rig::DesignerConfig;
+use crate::runtime::Service;
+use identify::{Action, IdentifyJob, RigView};
+use ports::Ports;
+use protocol::{ApplyArgs, Identify, Request};
+use serde_json::json;
+use state::{DesignerState, Job, JobKind};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// Why the designer stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum DesignerError {
+    /// The rig file has no `[designer]` table.
+    #[error("the rig file has no [designer] table")]
+    NotConfigured,
+    /// An endpoint could not be set up.
+    #[error(transparent)]
+    Ipc(#[from] crate::ipc::IpcError),
+    /// The state directory cannot be written.
+    #[error("state directory: {0}")]
+    State(#[from] state::SaveError),
+}
+
+/// How the process was started.
+#[derive(Debug, Clone)]
+pub struct DesignerOptions {
+    /// The state directory.
+    pub state_dir: PathBuf,
+}
+
+/// Progress replies (and status) this often while a job runs.
+const PROGRESS_EVERY: Duration = Duration::from_millis(250);
+
+/// The job in hand.
+enum Work {
+    Identify(Box<IdentifyJob>),
+    Verify(Box<apply::Verifying>),
+}
+
+/// The running designer.
+pub struct Designer {
+    cfg: DesignerConfig,
+    dir: PathBuf,
+    rig: RigView,
+    disturbance: crate::rig::Disturbance,
+    acc_unit: String,
+    state: DesignerState,
+    ports: Ports,
+    work: Option<(u64, Work)>,
+    last_progress: Instant,
+    phase: String,
+}
+
+impl Designer {
+    /// Opens its ports and reads its state (a corrupt state is set aside with one warning).
+    pub fn new(svc: &Service, opts: &DesignerOptions) -> Result<Self, DesignerError> {
+        let cfg = svc.cfg.designer.clone().ok_or(DesignerError::NotConfigured)?;
+        let (state, warning) = DesignerState::load(&opts.state_dir);
+        if let Some(w) = warning {
+            tracing::warn!("{w}");
+        }
+        let ch = svc.cfg.channels();
+        let acc_unit = svc
+            .cfg
+            .beam_config()
+            .map(|b| b.accelerometer.unit)
+            .unwrap_or_default();
+        let d = Designer {
+            rig: RigView {
+                na: ch.actuators,
+                ns: ch.sensors,
+                fs: svc.cfg.rate_hz,
+                limit_v: svc.cfg.control.limits.max_actuator_limit_v,
+            },
+            disturbance: svc.cfg.io.disturbance,
+            cfg,
+            dir: opts.state_dir.clone(),
+            acc_unit,
+            state,
+            ports: Ports::new(&svc.endpoints, svc.cfg.status_hz)?,
+            work: None,
+            last_progress: Instant::now(),
+            phase: "idle".into(),
+        };
+        d.state.save(&d.dir)?;
+        Ok(d)
+    }
+
+    /// Serves requests until SIGINT/SIGTERM.
+    pub fn run(&mut self, svc: &Service) -> Result<(), DesignerError> {
+        self.resume();
+        while !svc.stopping() {
+            while let Some((id, text)) = self.ports.request() {
+                self.take(id, &text);
+            }
+            self.step();
+            self.publish_status();
+            let idle = self.work.is_none();
+            std::thread::sleep(Duration::from_millis(if idle { 20 } else { 2 }));
+        }
+        if matches!(self.work, Some((_, Work::Identify(_)))) {
+            self.stop_excitation();
+        }
+        Ok(())
+    }
+
+    fn save(&mut self) {
+        if let Err(e) = self.state.save(&self.dir) {
+            tracing::error!("{e}");
+        }
+    }
+
+    fn reply(&mut self, request: u64, st: u32, progress: (u64, u64), body: serde_json::Value) {
+        self.ports.reply(request, st, progress, &body.to_string());
+    }
+
+    fn fail(&mut self, request: u64, why: &str) {
+        tracing::warn!("request {request}: {why}");
+        self.reply(request, DesignerReply::FAILED, (0, 0), json!({ "error": why }));
+    }
+
+    /// A restarted designer serves the job its state names again.
+    fn resume(&mut self) {
+        let Some(job) = self.state.job.clone() else {
+            return;
+        };
+        tracing::info!("resuming {:?} for request {}", job.kind, job.request);
+        let started = match job.kind {
+            JobKind::Identify => serde_json::from_str::<Identify>(&job.args)
+                .map_err(|e| e.to_string())
+                .map(|spec| self.start_identify(job.request, spec)),
+            JobKind::Apply | JobKind::Verify => serde_json::from_str::<ApplyArgs>(&job.args)
+                .map_err(|e| e.to_string())
+                .and_then(|a| self.resume_apply(job.request, &a)),
+        };
+        if let Err(e) = started {
+            self.state.job = None;
+            self.save();
+            self.fail(job.request, &format!("cannot resume: {e}"));
+        }
+    }
+
+    /// A request from the CLI.
+    fn take(&mut self, id: u64, text: &str) {
+        let serving = self.state.job.as_ref().map(|j| j.request);
+        if id <= self.state.last_request || serving == Some(id) {
+            return; // a replay of one taken before
+        }
+        let req = match protocol::parse(text) {
+            Ok(r) => r,
+            Err(e) => return self.fail(id, &e),
+        };
+        if let (Some(busy), Request::Identify(_) | Request::Apply(_) | Request::Rollback) =
+            (serving, &req)
+        {
+            return self.fail(id, &format!("busy with request {busy} ({})", self.phase));
+        }
+        self.state.last_request = id;
+        self.save();
+        match req {
+            Request::Status => {
+                let s = self.status_json();
+                self.reply(id, DesignerReply::DONE, (0, 0), s);
+            }
+            Request::Identify(a) => match a.resolve(&self.cfg, self.rig.limit_v) {
+                Ok(spec) => {
+                    self.set_job(JobKind::Identify, id, &spec);
+                    self.start_identify(id, spec);
+                }
+                Err(e) => self.fail(id, &e),
+            },
+            Request::Apply(a) => match a.check() {
+                Ok(()) => {
+                    self.set_job(JobKind::Apply, id, &a);
+                    if let Err(e) = self.apply(id, &a) {
+                        self.end_job(id, Err(e));
+                    }
+                }
+                Err(e) => self.fail(id, &e),
+            },
+            Request::Rollback => {
+                let r = self.rollback();
+                self.end_job(id, r);
+            }
+        }
+    }
+
+    fn set_job<T: serde::Serialize>(&mut self, kind: JobKind, request: u64, args: &T) {
+        self.state.job = Some(Job {
+            kind,
+            request,
+            segments_done: 0,
+            segments: 0,
+            args: serde_json::to_string(args).unwrap_or_default(),
+        });
+        self.save();
+    }
+
+    /// Ends the job with a final reply.
+    fn end_job(&mut self, request: u64, r: Result<serde_json::Value, String>) {
+        self.work = None;
+        self.state.job = None;
+        self.save();
+        self.phase = "idle".into();
+        match r {
+            Ok(v) => self.reply(request, DesignerReply::DONE, (1, 1), v),
+            Err(e) => self.fail(request, &e),
+        }
+    }
+
+    fn start_identify(&mut self, request: u64, spec: Identify) {
+        let job = IdentifyJob::new(spec, &self.cfg, self.rig.clone());
+        if let Some(j) = self.state.job.as_mut() {
+            j.segments = job.segments() as u32;
+            j.segments_done = 0;
+        }
+        self.save();
+        self.ports.stream.discard();
+        self.phase = "identifying".into();
+        self.work = Some((request, Work::Identify(Box::new(job))));
+    }
+
+    /// Advances the job in hand by what arrived.
+    fn step(&mut self) {
+        let Some((request, mut work)) = self.work.take() else {
+            return;
+        };
+        let result = match &mut work {
+            Work::Identify(job) => self.step_identify(job),
+            Work::Verify(v) => self.step_verify(request, v),
+        };
+        match result {
+            None => {
+                self.work = Some((request, work));
+                self.progress(request);
+            }
+            Some(r) => self.end_job(request, r),
+        }
+    }
+
+    fn step_identify(&mut self, job: &mut IdentifyJob) -> Option<Result<serde_json::Value, String>> {
+        self.ports.stream.poll(|j| job.on(j));
+        match job.action() {
+            Action::Wait => None,
+            Action::NeedId => {
+                let id = self.state.next_excite_id();
+                if let Some(j) = self.state.job.as_mut() {
+                    j.segments_done = job.segments_done() as u32;
+                }
+                self.save();
+                let m = job.begin(id);
+                self.ports.excite(m);
+                None
+            }
+            Action::Send(m) => {
+                self.ports.excite(m);
+                None
+            }
+            Action::Failed(why, stop) => {
+                self.ports.excite(stop);
+                Some(Err(format!("identification failed: {why}")))
+            }
+            Action::Finished(stop) => {
+                self.ports.excite(stop);
+                Some(self.finish_identify(job))
+            }
+        }
+    }
+
+    fn finish_identify(&mut self, job: &IdentifyJob) -> Result<serde_json::Value, String> {
+        self.phase = "estimating".into();
+        let frd = job.estimate(&self.acc_unit)?;
+        let request = self.state.job.as_ref().map_or(0, |j| j.request);
+        let name = format!("frd-{request}.csv");
+        state::write_atomic(&self.dir, &name, &crate::frf::csv_io::to_string(&frd))
+            .map_err(|e| e.to_string())?;
+        self.state.last_frd = Some(name.clone());
+        let coherent = coherent_fraction(&frd);
+        Ok(json!({
+            "frd": self.dir.join(&name),
+            "bins": frd.len(),
+            "inputs": frd.inputs().iter().map(|c| c.name.clone()).collect::<Vec<_>>(),
+            "outputs": frd.outputs().iter().map(|c| c.name.clone()).collect::<Vec<_>>(),
+            "coherent_fraction": coherent,
+            "samples": job.progress().1,
+        }))
+    }
+
+    fn step_verify(
+        &mut self,
+        request: u64,
+        v: &mut apply::Verifying,
+    ) -> Option<Result<serde_json::Value, String>> {
+        self.ports.stream.poll(|j| v.job.on(j));
+        match v.job.finished() {
+            Ok(false) => None,
+            Ok(true) => self.next_phase(request, v),
+            Err(e) => Some(Err(format!("verification failed: {e}"))),
+        }
+    }
+
+    /// Sends a progress reply when one is due.
+    fn progress(&mut self, request: u64) {
+        if self.last_progress.elapsed() < PROGRESS_EVERY {
+            return;
+        }
+        self.last_progress = Instant::now();
+        let (p, extra) = match &self.work {
+            Some((_, Work::Identify(j))) => (
+                j.progress(),
+                json!({"segment": j.segments_done() + 1, "segments": j.segments()}),
+            ),
+            Some((_, Work::Verify(v))) => (v.job.progress(), json!({"version": v.version})),
+            None => ((0, 0), json!({})),
+        };
+        let body = json!({"phase": self.phase, "detail": extra});
+        self.reply(request, DesignerReply::PROGRESS, p, body);
+    }
+
+    fn stop_excitation(&mut self) {
+        let id = self.state.last_excite_id.max(1);
+        self.ports
+            .excite(crate::ipc::Excite::new(crate::ipc::Excite::STOP, id));
+    }
+
+    /// The loop's version (active or last seen): the floor of the next version.
+    fn loop_version(&mut self) -> u64 {
+        self.ports
+            .loop_status()
+            .map_or(0, |s| s.active_version.max(s.last_seen_version))
+    }
+
+    fn status_json(&mut self) -> serde_json::Value {
+        let loop_status = self.ports.loop_status();
+        json!({
+            "phase": self.phase,
+            "job": self.state.job,
+            "last_version": self.state.last_version,
+            "last_frd": self.state.last_frd,
+            "published": self.state.published,
+            "loop_active_version": loop_status.map(|s| s.active_version),
+            "state_dir": self.dir,
+        })
+    }
+
+    fn publish_status(&mut self) {
+        if !self.ports.status.due() {
+            return;
+        }
+        let mut st = Status::new(Status::DESIGNER);
+        st.active_version = self.state.last_version;
+        st.last_seen_version = self.state.last_version;
+        let msg = match &self.work {
+            Some((_, Work::Identify(j))) => {
+                let (d, t) = j.progress();
+                format!("identifying {:.0} %", 100.0 * d as f64 / t.max(1) as f64)
+            }
+            Some((_, Work::Verify(v))) => format!("{} (version {})", self.phase, v.version),
+            None => format!("idle; last version {}", self.state.last_version),
+        };
+        st.set_message(&msg);
+        self.ports.status.publish(st);
+    }
+}
+
+/// Fraction of FRD entries with coherence above 0.9.
+fn coherent_fraction(frd: &crate::frf::Frd) -> f64 {
+    let mut n = 0usize;
+    let mut good = 0usize;
+    for k in 0..frd.len() {
+        for i in 0..frd.ny() {
+            for j in 0..frd.nu() {
+                n += 1;
+                good += usize::from(frd.coherence(k, i, j).unwrap_or(0.0) > 0.9);
+            }
+        }
+    }
+    good as f64 / n.max(1) as f64
+}
+
+/// Starts the designer of a service's rig and serves until SIGINT/SIGTERM.
+pub fn run(svc: &Service, opts: &DesignerOptions) -> Result<(), DesignerError> {
+    let mut d = Designer::new(svc, opts)?;
+    tracing::info!("designer of rig '{}': state in {}", svc.cfg.rig, opts.state_dir.display());
+    d.run(svc)
+}

@@ -43,6 +43,9 @@ pub struct Job {
     pub segments_done: u32,
     /// Segments in all.
     pub segments: u32,
+    /// The request's arguments, resolved (JSON), for a restarted designer to serve it again.
+    #[serde(default)]
+    pub args: String,
 }
 
 /// A parameter set the designer published.
@@ -56,6 +59,13 @@ pub struct Published {
     pub predicted_db: Vec<f64>,
     /// Measured change after verification [dB] (empty: not verified).
     pub measured_db: Vec<f64>,
+    /// Rolled back: never restored by a later rollback.
+    #[serde(default)]
+    pub bad: bool,
+    /// Stack → acc peak per listed mode measured before the switch [dB] (for verifying after
+    /// a restart).
+    #[serde(default)]
+    pub before_db: Vec<f64>,
 }
 
 /// The designer's state.
@@ -73,6 +83,9 @@ pub struct DesignerState {
     pub published: Vec<Published>,
     /// The running job.
     pub job: Option<Job>,
+    /// Highest request id taken (a replayed request is not served twice).
+    #[serde(default)]
+    pub last_request: u64,
 }
 
 impl Default for DesignerState {
@@ -84,6 +97,7 @@ impl Default for DesignerState {
             last_frd: None,
             published: Vec::new(),
             job: None,
+            last_request: 0,
         }
     }
 }
@@ -125,22 +139,11 @@ impl DesignerState {
 
     /// Writes the state atomically into `dir` (created if missing).
     pub fn save(&self, dir: &Path) -> Result<(), SaveError> {
-        let path = file(dir);
-        let err = |source| SaveError {
-            path: path.display().to_string(),
-            source,
-        };
-        std::fs::create_dir_all(dir).map_err(err)?;
-        let text = toml::to_string(self).map_err(|e| err(std::io::Error::other(e)))?;
-        let tmp = dir.join("state.toml.tmp");
-        let mut f = std::fs::File::create(&tmp).map_err(err)?;
-        f.write_all(text.as_bytes()).map_err(err)?;
-        f.sync_all().map_err(err)?;
-        std::fs::rename(&tmp, &path).map_err(err)?;
-        std::fs::File::open(dir)
-            .and_then(|d| d.sync_all())
-            .map_err(err)?;
-        Ok(())
+        let text = toml::to_string(self).map_err(|e| SaveError {
+            path: file(dir).display().to_string(),
+            source: std::io::Error::other(e),
+        })?;
+        write_atomic(dir, "state.toml", &text)
     }
 
     /// The version for the next set: above every version this designer published and above
@@ -164,10 +167,30 @@ impl DesignerState {
         self.published.drain(..extra);
     }
 
-    /// The set before the newest one (what a rollback restores).
+    /// The newest good set before the newest one (what a rollback restores).
     pub fn previous(&self) -> Option<&Published> {
-        self.published.iter().rev().nth(1)
+        self.published.iter().rev().skip(1).find(|p| !p.bad)
     }
+}
+
+/// Writes `dir/name` atomically: a temporary file, fsync, rename, fsync of the directory (a
+/// kill at any moment leaves the old file or the new one).
+pub fn write_atomic(dir: &Path, name: &str, text: &str) -> Result<(), SaveError> {
+    let path = dir.join(name);
+    let err = |source| SaveError {
+        path: path.display().to_string(),
+        source,
+    };
+    std::fs::create_dir_all(dir).map_err(err)?;
+    let tmp = dir.join(format!(".{name}.tmp"));
+    let mut f = std::fs::File::create(&tmp).map_err(err)?;
+    f.write_all(text.as_bytes()).map_err(err)?;
+    f.sync_all().map_err(err)?;
+    std::fs::rename(&tmp, &path).map_err(err)?;
+    std::fs::File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(err)?;
+    Ok(())
 }
 
 /// The state file, if there is one; why it cannot be used otherwise.
@@ -216,6 +239,8 @@ mod tests {
             file: format!("set-{v}.toml"),
             predicted_db: vec![-26.1],
             measured_db: vec![],
+            bad: false,
+            before_db: vec![],
         }
     }
 
@@ -234,11 +259,12 @@ mod tests {
             request: 9,
             segments_done: 2,
             segments: 4,
+            args: r#"{"seconds":8}"#.into(),
         });
         s.last_frd = Some("frd-1.csv".into());
         s.save(d.path()).unwrap();
         assert!(
-            !d.path().join("state.toml.tmp").exists(),
+            !d.path().join(".state.toml.tmp").exists(),
             "renamed into place"
         );
         let (mut again, warn) = DesignerState::load(d.path());
@@ -248,6 +274,8 @@ mod tests {
             Some(1),
             "rollback target"
         );
+        again.published[0].bad = true;
+        assert_eq!(again.previous(), None, "a rolled-back set is never restored");
         assert_eq!(again.next_version(0), 3, "never backwards");
         assert_eq!(again.next_excite_id(), 2, "excitation ids never reused");
     }

@@ -1,5 +1,5 @@
 //! A rig run as `modalrt up` starts it: logger (with a log directory; first, so that it sees
-//! sample 0), loop, then io, each a separate process under the [`Supervisor`] with the rig's
+//! sample 0), loop, io, then the designer (when the rig file has `[designer]`), each a separate process under the [`Supervisor`] with the rig's
 //! `[supervise]` policies. The run ends when io finishes (`--seconds`), on SIGINT/SIGTERM, or
 //! with an error when io fails or a process runs out of restarts.
 
@@ -29,7 +29,7 @@ pub struct RigRun {
     pub lockstep: bool,
     /// The loop's first parameter set.
     pub params: Option<PathBuf>,
-    /// Disturbance override (none, random, sweep, impulse).
+    /// Disturbance override (none, random, multisine, sweep, impulse).
     pub disturbance: Option<String>,
     /// io's in-memory record, written on exit.
     pub record: Option<PathBuf>,
@@ -171,6 +171,20 @@ impl RigRun {
         self.spec("modalrt-loop", a)
     }
 
+    /// The designer, when the rig file has `[designer]`: its state in the configured directory
+    /// or `<run dir>/designer`.
+    fn designer_spec(&self) -> Result<Option<ChildSpec>, SupervisorError> {
+        let Some(d) = &self.cfg.designer else {
+            return Ok(None);
+        };
+        let dir = d
+            .state_dir
+            .clone()
+            .unwrap_or_else(|| self.run_dir.join("designer"));
+        self.spec("modalrt-designer", vec!["--state-dir".into(), dir.into()])
+            .map(Some)
+    }
+
     fn io_spec(&self) -> Result<ChildSpec, SupervisorError> {
         let mut a = self.common();
         let mut opt = |k: &str, v: Option<OsString>| {
@@ -202,6 +216,7 @@ impl RigRun {
             .map(|d| self.logger_spec(d))
             .transpose()?;
         let (lp, io, emu) = (self.loop_spec()?, self.io_spec()?, self.emulator_spec()?);
+        let designer = self.designer_spec()?;
         let sup_cfg = &self.cfg.supervise;
         let mut sup = Supervisor::new(&self.cfg.rig, self.cfg.status_hz, stop);
         if let Some(spec) = emu {
@@ -218,13 +233,18 @@ impl RigRun {
         }
         sup.start(lp, self.tracker(sup_cfg.control))?;
         sup.start(io, self.tracker(sup_cfg.io))?;
+        if let Some(spec) = designer {
+            sup.start(spec, self.tracker(sup_cfg.designer))?;
+        }
         tracing::info!(
-            "rig '{}': io pid {}, loop pid {}{}{}",
+            "rig '{}': io pid {}, loop pid {}{}{}{}",
             self.cfg.rig,
             sup.pid("modalrt-io").unwrap_or(0),
             sup.pid("modalrt-loop").unwrap_or(0),
             sup.pid("modalrt-logger")
                 .map_or(String::new(), |p| format!(", logger pid {p}")),
+            sup.pid("modalrt-designer")
+                .map_or(String::new(), |p| format!(", designer pid {p}")),
             if self.lockstep { " (lockstep)" } else { "" }
         );
         let end = sup.run("modalrt-io");

@@ -1,0 +1,80 @@
+//! `modalrt demo`: the README's main job — the whole identify → design → switch on → verify
+//! cycle on the built-in simulated rig, in real time, with progress bars, a table and a plot.
+
+use super::designer::{bar, follow};
+use clap::Args;
+use modalrt::runtime::demo::{self, DemoOptions, DemoReport};
+use modalrt::rt::signals;
+use std::path::PathBuf;
+
+/// Run the whole cycle on the simulated rig: identify through the running loop, design,
+/// switch on, verify, measure before/after from the log.
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// Design every isolable mode (1–4), not only mode 3.
+    #[arg(long)]
+    all: bool,
+    /// Identification time [s] (default: the rig file's, 30 s).
+    #[arg(long)]
+    identify_seconds: Option<f64>,
+    /// Directory for the rig files, log, designer state and plot.
+    #[arg(long, default_value = "modalrt-demo")]
+    dir: PathBuf,
+}
+
+pub fn run(a: DemoArgs) -> Result<(), Box<dyn std::error::Error>> {
+    if std::env::var_os("RUST_LOG").is_none() {
+        // the processes' info lines would run through the progress bars: warnings only
+        // SAFETY: still single-threaded (no thread is spawned before this point).
+        unsafe { std::env::set_var("RUST_LOG", "warn") };
+    }
+    let opts = DemoOptions {
+        dir: a.dir,
+        targets: if a.all { vec![1, 2, 3, 4] } else { vec![3] },
+        identify_seconds: a.identify_seconds,
+        lockstep: false,
+    };
+    eprintln!(
+        "modalrt demo: io, loop, logger and designer on the simulated beam (real time, 10 kHz); target mode{} {:?}",
+        if opts.targets.len() > 1 { "s" } else { "" },
+        opts.targets
+    );
+    let b = bar();
+    let mut step = String::new();
+    let r = demo::run(&opts, signals::termination_flag(), &mut |s, p| {
+        if s != step {
+            step = s.to_string();
+            b.reset();
+        }
+        follow(&b, p);
+    });
+    b.finish_and_clear();
+    let r = r?;
+    print_report(&r);
+    Ok(())
+}
+
+fn print_report(r: &DemoReport) {
+    println!(
+        "identified {} ; switched on version {}",
+        r.frd.display(),
+        r.version
+    );
+    println!(
+        "{:>5} {:>9} {:>10} {:>15} {:>14}",
+        "mode", "f [Hz]", "open [dB]", "predicted [dB]", "measured [dB]"
+    );
+    for (m, l) in r.verdict.modes.iter().zip(&r.log.modes) {
+        println!(
+            "{:>5} {:>9.2} {:>10.1} {:>+15.1} {:>+14.1}{}",
+            m.mode,
+            m.freq_hz,
+            l.before_db,
+            m.predicted_db,
+            l.after_db - l.before_db,
+            if m.target { "  ← target" } else { "" }
+        );
+    }
+    println!("(open: stack → acc peak before, from the log; measured: after − before, from the log)");
+    println!("wrote {} ; {:.0} s in all", r.plot.display(), r.seconds);
+}

@@ -1,0 +1,228 @@
+//! `modalrt designer identify | apply | status | rollback`: thin calls to a rig's running
+//! designer (`[designer]` in the rig file, started by `modalrt up`).
+
+use clap::{Args, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use modalrt::rig::IdentSignal;
+use modalrt::runtime::designer::client::{DesignerClient, Progress};
+use modalrt::runtime::designer::verify::Verdict;
+use serde_json::{Value, json};
+use std::path::PathBuf;
+
+/// Which rig.
+#[derive(Debug, Clone, Args)]
+pub struct RigArg {
+    /// Rig name (services modalrt/<rig>/…).
+    #[arg(long, default_value = "sim")]
+    pub rig: String,
+}
+
+/// The designer's commands.
+#[derive(Debug, Subcommand)]
+pub enum DesignerCmd {
+    /// Identify the rig through the running loop (controllers stay on); writes the FRD.
+    Identify {
+        #[command(flatten)]
+        rig: RigArg,
+        /// Total excitation time [s] (default: the rig file's designer.identify_seconds).
+        #[arg(long)]
+        seconds: Option<f64>,
+        /// Excitation per actuator [V]: RMS (random, multisine) or peak (sweep).
+        #[arg(long)]
+        amplitude: Option<f64>,
+        /// random: every actuator at once, uncorrelated; sweep, multisine: one at a time.
+        #[arg(long)]
+        signal: Option<IdentSignal>,
+        /// FRD file to write (.csv, .uff).
+        #[arg(long, short)]
+        out: PathBuf,
+    },
+    /// Design from an FRD (default: the last identified), switch on, verify from live data;
+    /// rolled back by the designer if worse than predicted (exit 1).
+    Apply {
+        #[command(flatten)]
+        rig: RigArg,
+        /// FRD file (default: the designer's last identification).
+        #[arg(long)]
+        frd: Option<PathBuf>,
+        /// Target mode, 1-based; repeat for several modal controllers.
+        #[arg(long, required = true)]
+        target: Vec<usize>,
+        /// PPF: `auto`, `auto:kappa=K`, or `g=G,zeta=Z,wf=auto|HZ`.
+        #[arg(long, default_value = "auto")]
+        ppf: String,
+        /// Switch on without verifying.
+        #[arg(long)]
+        no_verify: bool,
+        /// One JSON object instead of the report.
+        #[arg(long)]
+        json: bool,
+    },
+    /// What the designer is doing and what it published.
+    Status {
+        #[command(flatten)]
+        rig: RigArg,
+        /// JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Restore the set before the newest one (open loop if there is none).
+    Rollback {
+        #[command(flatten)]
+        rig: RigArg,
+    },
+}
+
+/// A progress bar following the designer's progress replies.
+pub fn bar() -> ProgressBar {
+    let bar = ProgressBar::new(1);
+    if let Ok(s) = ProgressStyle::with_template("{msg:24} [{bar:40}] {percent:>3}% ({eta} left)") {
+        bar.set_style(s.progress_chars("=> "));
+    }
+    bar
+}
+
+/// Updates `bar` from a progress reply.
+pub fn follow(bar: &ProgressBar, p: &Progress) {
+    bar.set_length(p.total.max(1));
+    bar.set_position(p.done);
+    if let Some(phase) = p.body["phase"].as_str() {
+        bar.set_message(phase.to_string());
+    }
+}
+
+/// Sends one request with a progress bar; the designer's result.
+pub fn call(rig: &str, req: Value) -> Result<Value, Box<dyn std::error::Error>> {
+    let mut c = DesignerClient::new(rig)?;
+    let b = bar();
+    let r = c.call(&req, |p| follow(&b, p));
+    b.finish_and_clear();
+    Ok(r?)
+}
+
+pub fn run(cmd: DesignerCmd) -> Result<(), Box<dyn std::error::Error>> {
+    modalrt::runtime::service::init_tracing();
+    match cmd {
+        DesignerCmd::Identify {
+            rig,
+            seconds,
+            amplitude,
+            signal,
+            out,
+        } => {
+            let req = json!({"op": "identify", "seconds": seconds, "amplitude_v": amplitude,
+                             "signal": signal});
+            let r = call(&rig.rig, req)?;
+            let src = PathBuf::from(r["frd"].as_str().ok_or("the designer sent no FRD path")?);
+            let frd = modalrt::frf::read(&src)?;
+            modalrt::frf::write(&frd, &out)?;
+            eprintln!(
+                "wrote {} ({} bins, {} × {}; {:.0} % of entries with coherence > 0.9)",
+                out.display(),
+                frd.len(),
+                frd.ny(),
+                frd.nu(),
+                100.0 * r["coherent_fraction"].as_f64().unwrap_or(0.0)
+            );
+            Ok(())
+        }
+        DesignerCmd::Apply {
+            rig,
+            frd,
+            target,
+            ppf,
+            no_verify,
+            json,
+        } => {
+            let frd = frd.map(std::path::absolute).transpose()?;
+            let req = json!({"op": "apply", "frd": frd, "targets": target, "ppf": ppf,
+                             "verify": !no_verify});
+            match call(&rig.rig, req) {
+                Ok(r) if json => Ok(println!("{}", serde_json::to_string_pretty(&r)?)),
+                Ok(r) => {
+                    print_apply(&r);
+                    Ok(())
+                }
+                Err(e) if json => {
+                    println!("{}", json!({"error": e.to_string()}));
+                    Err(e)
+                }
+                Err(e) => Err(e),
+            }
+        }
+        DesignerCmd::Status { rig, json } => {
+            let r = call(&rig.rig, json!({"op": "status"}))?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                print_status(&r);
+            }
+            Ok(())
+        }
+        DesignerCmd::Rollback { rig } => {
+            let r = call(&rig.rig, json!({"op": "rollback"}))?;
+            println!(
+                "restored {} as version {} (replacing version {})",
+                r["restored"].as_str().unwrap_or("?"),
+                r["version"],
+                r["replaced"]
+            );
+            Ok(())
+        }
+    }
+}
+
+fn print_apply(r: &Value) {
+    println!("published version {}", r["version"]);
+    match serde_json::from_value::<Verdict>(r["verdict"].clone()) {
+        Ok(v) => {
+            print_modes(&v);
+            println!("kept: measured within the margin of the prediction");
+        }
+        Err(_) => println!("not verified (--no-verify)"),
+    }
+}
+
+/// The per-mode table: open peak, predicted and measured change.
+pub fn print_modes(v: &Verdict) {
+    println!(
+        "{:>5} {:>9} {:>10} {:>15} {:>14}",
+        "mode", "f [Hz]", "open [dB]", "predicted [dB]", "measured [dB]"
+    );
+    for m in &v.modes {
+        println!(
+            "{:>5} {:>9.2} {:>10.1} {:>+15.1} {:>+14.1}{}",
+            m.mode,
+            m.freq_hz,
+            m.open_db,
+            m.predicted_db,
+            m.measured_db,
+            if m.target { "  ← target" } else { "" }
+        );
+    }
+    println!(
+        "saturated samples: {:.3} %",
+        100.0 * v.saturated
+    );
+}
+
+fn print_status(r: &Value) {
+    println!("phase: {}", r["phase"].as_str().unwrap_or("?"));
+    println!("state directory: {}", r["state_dir"].as_str().unwrap_or("?"));
+    println!(
+        "last version: {}; loop runs version {}",
+        r["last_version"], r["loop_active_version"]
+    );
+    if let Some(f) = r["last_frd"].as_str() {
+        println!("last FRD: {f}");
+    }
+    for p in r["published"].as_array().into_iter().flatten() {
+        println!(
+            "  version {:>4}: predicted {} measured {}{}",
+            p["version"],
+            p["predicted_db"],
+            p["measured_db"],
+            if p["bad"].as_bool() == Some(true) { "  (rolled back)" } else { "" }
+        );
+    }
+}

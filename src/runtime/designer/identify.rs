@@ -1,0 +1,294 @@
+//! Identification through the running loop (issue 11): the designer asks the loop for an
+//! excitation with a lease, renews it while it records, and estimates the plant with the
+//! excitation as the reference, G = S_yr S_ur⁻¹ ([`frf::closed_loop`](crate::frf::closed_loop)),
+//! which stays unbiased with a controller running.
+//!
+//! Random excitation drives every actuator at once with mutually uncorrelated signals (one
+//! segment); a sweep or multisine drives one actuator at a time (one segment per actuator).
+//! The segments are concatenated, so each reference is zero outside its own segment; the
+//! stack drive (io's disturbance) is a reference and an input of its own, which gives the
+//! performance column stack → acc. A segment that sees a gap is recorded again; one whose lease
+//! lapsed (the designer fell behind) starts again under a new excitation id, since the loop
+//! never restarts a lapsed one. A restarted designer starts the identification from the
+//! beginning (the samples of a finished segment are not kept on disk).
+
+use super::record::{Columns, Joined};
+use super::protocol::Identify;
+use crate::frf::closed_loop;
+use crate::frf::estimate::{Signal, WelchOptions};
+use crate::frf::{Channel, Frd};
+use crate::ipc::{Excite, MAX_CHANNELS};
+use crate::rig::{DesignerConfig, IdentSignal};
+use std::time::{Duration, Instant};
+
+/// Restarts of segments (gaps, lapsed leases) before an identification fails.
+pub const MAX_RETRIES: u32 = 20;
+/// Renew the lease at least this often (wall clock).
+const RENEW_EVERY: Duration = Duration::from_millis(20);
+
+/// What the job needs from the designer next.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Action {
+    /// Nothing.
+    Wait,
+    /// A fresh excitation id for the next segment (call [`IdentifyJob::begin`]).
+    NeedId,
+    /// Send this request (a new excitation, or a renewal of the running one).
+    Send(Excite),
+    /// Every segment recorded: stop the excitation (this request) and estimate.
+    Finished(Excite),
+    /// Given up (the excitation is stopped with this request).
+    Failed(String, Excite),
+}
+
+/// The rig as the job sees it.
+#[derive(Debug, Clone)]
+pub struct RigView {
+    /// Actuators.
+    pub na: usize,
+    /// Sensors.
+    pub ns: usize,
+    /// Sample rate [Hz].
+    pub fs: f64,
+    /// Saturation of the active set [V] (0: unknown).
+    pub limit_v: f64,
+}
+
+/// One identification.
+#[derive(Debug)]
+pub struct IdentifyJob {
+    spec: Identify,
+    rig: RigView,
+    band: (f64, f64),
+    nperseg: usize,
+    lease: u64,
+    settle: usize,
+    per_segment: usize,
+    done: Vec<Columns>,
+    current: Columns,
+    id: u64,
+    started: bool,
+    waited: usize,
+    skip: usize,
+    since_renew: u64,
+    renewed: Instant,
+    retries: u32,
+    failure: Option<String>,
+}
+
+impl IdentifyJob {
+    /// A job for `spec` with the `[designer]` settings.
+    pub fn new(spec: Identify, cfg: &DesignerConfig, rig: RigView) -> Self {
+        let segments = segments(spec.signal, rig.na);
+        let per_segment = (spec.seconds * rig.fs / segments as f64).round().max(1.0) as usize;
+        IdentifyJob {
+            spec,
+            band: (cfg.f_min_hz, cfg.f_max_hz.min(rig.fs / 2.0)),
+            nperseg: cfg.nperseg,
+            lease: ((cfg.lease_ms * 1e-3 * rig.fs).round() as u64).clamp(1, rig.fs as u64),
+            settle: (cfg.settle_s * rig.fs).round() as usize,
+            per_segment,
+            done: Vec::new(),
+            current: Columns::new(rig.na, rig.ns, per_segment),
+            rig,
+            id: 0,
+            started: false,
+            waited: 0,
+            skip: 0,
+            since_renew: 0,
+            renewed: Instant::now(),
+            retries: 0,
+            failure: None,
+        }
+    }
+
+    /// Segments in all.
+    pub fn segments(&self) -> usize {
+        segments(self.spec.signal, self.rig.na)
+    }
+
+    /// Segments complete.
+    pub fn segments_done(&self) -> usize {
+        self.done.len()
+    }
+
+    /// Samples recorded of all that are needed.
+    pub fn progress(&self) -> (u64, u64) {
+        let total = (self.per_segment * self.segments()) as u64;
+        let done = (self.done.len() * self.per_segment + self.current.len()) as u64;
+        (done, total)
+    }
+
+    /// Starts the next segment under excitation id `id` (never used before).
+    pub fn begin(&mut self, id: u64) -> Excite {
+        self.id = id;
+        self.started = false;
+        self.waited = 0;
+        self.current = Columns::new(self.rig.na, self.rig.ns, self.per_segment);
+        self.renewed = Instant::now();
+        self.since_renew = 0;
+        self.request()
+    }
+
+    /// The excitation request of the running segment.
+    fn request(&self) -> Excite {
+        let s = self.done.len();
+        let kind = match self.spec.signal {
+            IdentSignal::Random => Excite::RANDOM,
+            IdentSignal::Sweep => Excite::SWEEP,
+            IdentSignal::Multisine => Excite::MULTISINE,
+        };
+        let mut m = Excite::new(kind, self.id);
+        m.n_actuators = self.rig.na as u32;
+        m.lease_samples = self.lease;
+        for a in 0..self.rig.na.min(MAX_CHANNELS) {
+            if self.spec.signal == IdentSignal::Random || a == s {
+                m.amplitude_v[a] = self.spec.amplitude_v;
+            }
+        }
+        (m.f_min_hz, m.f_max_hz) = self.band;
+        m.duration_s = match self.spec.signal {
+            IdentSignal::Multisine => self.nperseg as f64 / self.rig.fs,
+            _ => (self.per_segment + self.settle) as f64 / self.rig.fs,
+        };
+        m.seed = self.id.wrapping_mul(1000);
+        m
+    }
+
+    fn stop(&self) -> Excite {
+        Excite::new(Excite::STOP, self.id)
+    }
+
+    /// Takes one joined sample (or gap) from the stream.
+    pub fn on(&mut self, j: Joined) {
+        if self.id == 0 || self.failure.is_some() {
+            return;
+        }
+        let (s, c) = match j {
+            Joined::Gap => return self.restart("a gap in the sample stream"),
+            Joined::Pair(s, c) => (s, c),
+        };
+        self.since_renew += 1;
+        if !self.started {
+            if c.excitation_id == self.id {
+                self.started = true;
+                self.skip = self.settle;
+            } else {
+                self.waited += 1;
+                if self.waited > 2 * self.rig.fs as usize {
+                    self.failure = Some(format!(
+                        "the loop did not start excitation {} within 2 s of samples (see the loop's log)",
+                        self.id
+                    ));
+                }
+                return;
+            }
+        }
+        if c.excitation_id != self.id {
+            self.retries += 1;
+            self.id = 0; // lapsed: the loop never restarts it, a new id is needed
+            return self.give_up_after_retries("the excitation lease lapsed");
+        }
+        if self.skip > 0 {
+            self.skip -= 1;
+            return;
+        }
+        self.current.push(&s, &c, self.rig.limit_v);
+        if self.current.len() == self.per_segment {
+            let seg = std::mem::take(&mut self.current);
+            self.done.push(seg);
+            self.id = 0;
+        }
+    }
+
+    fn restart(&mut self, why: &str) {
+        if self.current.is_empty() && !self.started {
+            return;
+        }
+        self.retries += 1;
+        self.current = Columns::new(self.rig.na, self.rig.ns, self.per_segment);
+        self.give_up_after_retries(why);
+    }
+
+    fn give_up_after_retries(&mut self, why: &str) {
+        tracing::warn!("identification: {why}; segment {} again", self.done.len() + 1);
+        if self.retries > MAX_RETRIES {
+            self.failure = Some(format!("{why}, {} times: giving up", self.retries));
+        }
+    }
+
+    /// What to do now.
+    pub fn action(&mut self) -> Action {
+        if let Some(f) = self.failure.take() {
+            return Action::Failed(f, self.stop());
+        }
+        if self.done.len() == self.segments() {
+            return Action::Finished(Excite::new(Excite::STOP, self.id.max(1)));
+        }
+        if self.id == 0 {
+            return Action::NeedId;
+        }
+        if self.since_renew >= self.lease / 4 || self.renewed.elapsed() >= RENEW_EVERY {
+            self.since_renew = 0;
+            self.renewed = Instant::now();
+            return Action::Send(self.request());
+        }
+        Action::Wait
+    }
+
+    /// Every segment, concatenated.
+    pub fn record(&self) -> Columns {
+        let mut all = Columns::new(self.rig.na, self.rig.ns, self.per_segment * self.done.len());
+        for s in &self.done {
+            all.extend(s);
+        }
+        all
+    }
+
+    /// The FRD of the record (inputs act1…, stack; outputs sensor1…, acc).
+    pub fn estimate(&self, acc_unit: &str) -> Result<Frd, String> {
+        estimate(&self.record(), self.rig.fs, self.nperseg, self.band, acc_unit)
+    }
+}
+
+/// Segments an identification with `signal` takes on `na` actuators.
+pub fn segments(signal: IdentSignal, na: usize) -> usize {
+    match signal {
+        IdentSignal::Random => 1,
+        _ => na.max(1),
+    }
+}
+
+/// G = S_yr S_ur⁻¹ with references (r per actuator, stack), inputs (u per actuator, stack),
+/// outputs (every sensor, acc).
+pub fn estimate(
+    rec: &Columns,
+    fs: f64,
+    nperseg: usize,
+    band: (f64, f64),
+    acc_unit: &str,
+) -> Result<Frd, String> {
+    let (na, ns) = (rec.u.len(), rec.y.len());
+    let names = |p: &str, n: usize| -> Vec<Channel> {
+        (1..=n).map(|i| Channel::new(format!("{p}{i}"), "V")).collect()
+    };
+    let (mut inputs, mut refs) = (names("act", na), names("r", na));
+    inputs.push(Channel::new("stack", "V"));
+    refs.push(Channel::new("stack", "V"));
+    let mut outputs = names("sensor", ns);
+    outputs.push(Channel::new("acc", acc_unit));
+    fn sig<'a>(ch: &'a [Channel], cols: Vec<&'a Vec<f64>>) -> Vec<Signal<'a>> {
+        ch.iter()
+            .zip(cols)
+            .map(|(c, d)| Signal { channel: c, data: d })
+            .collect()
+    }
+    let rr = sig(&refs, rec.r.iter().chain([&rec.stack]).collect());
+    let uu = sig(&inputs, rec.u.iter().chain([&rec.stack]).collect());
+    let yy = sig(&outputs, rec.y.iter().chain([&rec.acc]).collect());
+    let opts = WelchOptions {
+        nperseg: nperseg.min(rec.len().max(2)),
+        ..Default::default()
+    };
+    closed_loop::from_simultaneous(fs, &rr, &uu, &yy, &opts, band).map_err(|e| e.to_string())
+}

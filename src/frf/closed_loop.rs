@@ -67,6 +67,21 @@ pub fn from_simultaneous(
     opts: &WelchOptions,
     band: (f64, f64),
 ) -> Result<Frd, EstimateError> {
+    from_pieces(fs, references, actuators, outputs, opts, band, &[])
+}
+
+/// [`from_simultaneous`] over a record with `breaks` (holes, or runs end to end, each
+/// exciting some of the actuators: a reference is zero outside its runs); Welch segments
+/// never span a break.
+pub fn from_pieces(
+    fs: f64,
+    references: &[Signal<'_>],
+    actuators: &[Signal<'_>],
+    outputs: &[Signal<'_>],
+    opts: &WelchOptions,
+    band: (f64, f64),
+    breaks: &[usize],
+) -> Result<Frd, EstimateError> {
     if references.len() != actuators.len() {
         return Err(EstimateError::Runs(format!(
             "{} references for {} actuators",
@@ -75,7 +90,7 @@ pub fn from_simultaneous(
         )));
     }
     let both: Vec<Signal<'_>> = outputs.iter().chain(actuators).copied().collect();
-    let t = estimate::h1(fs, references, &both, opts, band)?;
+    let t = estimate::h1_pieces(fs, references, &both, opts, band, breaks)?;
     solve(&t, outputs.len(), actuators)
 }
 

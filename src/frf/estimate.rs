@@ -143,6 +143,7 @@ fn spectra(
     outputs: &[Signal<'_>],
     opts: &WelchOptions,
     band: (f64, f64),
+    breaks: &[usize],
 ) -> Result<Spectra, EstimateError> {
     if !(fs.is_finite() && fs > 0.0) {
         return Err(EstimateError::Options(format!(
@@ -172,7 +173,12 @@ fn spectra(
         )));
     }
     let step = ((seg as f64 * (1.0 - opts.overlap)).round() as usize).clamp(1, seg);
-    let nseg = (n - seg) / step + 1;
+    let starts = segment_starts(n, seg, step, breaks);
+    if starts.is_empty() {
+        return Err(EstimateError::Length(format!(
+            "no piece between the record's breaks holds a segment of {seg}"
+        )));
+    }
     let df = fs / seg as f64;
     let lo = ((band.0 / df).ceil() as usize).max(1);
     let hi = ((band.1 / df).floor() as usize).min(seg / 2);
@@ -200,8 +206,7 @@ fn spectra(
     let mut suu = vec![Complex64::new(0.0, 0.0); nb * nu * nu];
     let mut syu = vec![Complex64::new(0.0, 0.0); nb * ny * nu];
     let mut syy = vec![0.0; nb * ny];
-    for s in 0..nseg {
-        let start = s * step;
+    for &start in &starts {
         for (c, sig) in all.iter().enumerate() {
             let x = &sig.data[start..start + seg];
             let mean = if opts.detrend {
@@ -239,6 +244,26 @@ fn spectra(
         syu,
         syy,
     })
+}
+
+/// Welch segment starts over a record of `n` samples that is discontinuous at `breaks`: the
+/// segment grid starts again at each piece, and no segment spans a break.
+fn segment_starts(n: usize, seg: usize, step: usize, breaks: &[usize]) -> Vec<usize> {
+    let mut edges: Vec<usize> = breaks.iter().copied().filter(|b| *b > 0 && *b < n).collect();
+    edges.sort_unstable();
+    edges.dedup();
+    edges.push(n);
+    let mut starts = Vec::new();
+    let mut from = 0;
+    for end in edges {
+        let mut s = from;
+        while s + seg <= end {
+            starts.push(s);
+            s += step;
+        }
+        from = end;
+    }
+    starts
 }
 
 impl Spectra {
@@ -296,7 +321,20 @@ pub fn h1(
     opts: &WelchOptions,
     band: (f64, f64),
 ) -> Result<Frd, EstimateError> {
-    let sp = spectra(fs, inputs, outputs, opts, band)?;
+    h1_pieces(fs, inputs, outputs, opts, band, &[])
+}
+
+/// [`h1`] of a record with holes: `breaks` are the sample indices where it is discontinuous
+/// (a lost stretch, or separate runs end to end); segments never span one.
+pub fn h1_pieces(
+    fs: f64,
+    inputs: &[Signal<'_>],
+    outputs: &[Signal<'_>],
+    opts: &WelchOptions,
+    band: (f64, f64),
+    breaks: &[usize],
+) -> Result<Frd, EstimateError> {
+    let sp = spectra(fs, inputs, outputs, opts, band, breaks)?;
     let (h, coh) = sp.h1()?;
     Frd::new(
         sp.freqs,
@@ -334,7 +372,7 @@ pub fn h1_per_input(
                 r.input.channel.name, first.input.channel.name
             )));
         }
-        let sp = spectra(fs, std::slice::from_ref(&r.input), &r.outputs, opts, band)?;
+        let sp = spectra(fs, std::slice::from_ref(&r.input), &r.outputs, opts, band, &[])?;
         cols.push((sp.freqs.clone(), sp.h1()?));
     }
     let freqs = cols[0].0.clone();

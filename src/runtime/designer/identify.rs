@@ -7,10 +7,11 @@
 //! segment); a sweep or multisine drives one actuator at a time (one segment per actuator).
 //! The segments are concatenated, so each reference is zero outside its own segment; the
 //! stack drive (io's disturbance) is a reference and an input of its own, which gives the
-//! performance column stack → acc. A segment that sees a gap is recorded again; one whose lease
-//! lapsed (the designer fell behind) starts again under a new excitation id, since the loop
-//! never restarts a lapsed one. A restarted designer starts the identification from the
-//! beginning (the samples of a finished segment are not kept on disk).
+//! performance column stack → acc. Samples the designer lost (it fell behind the stream) are a
+//! break in the record: Welch segments never span one ([`closed_loop::from_pieces`]). A lapsed
+//! lease (the designer fell behind by a whole lease) is a break too, and the segment goes on
+//! under a new excitation id, since the loop never restarts a lapsed one. A restarted designer
+//! starts the identification from the beginning (recorded samples are not kept on disk).
 
 use super::record::{Columns, Joined};
 use super::protocol::Identify;
@@ -21,8 +22,10 @@ use crate::ipc::{Excite, MAX_CHANNELS};
 use crate::rig::{DesignerConfig, IdentSignal};
 use std::time::{Duration, Instant};
 
-/// Restarts of segments (gaps, lapsed leases) before an identification fails.
-pub const MAX_RETRIES: u32 = 20;
+/// Lapsed leases or gaps before an identification fails.
+pub const MAX_RETRIES: u32 = 200;
+/// The loop prepares an excitation's tables off its cycle (≈ 0.1 s): it must start within this.
+const START_TIMEOUT: Duration = Duration::from_secs(5);
 /// Renew the lease at least this often (wall clock).
 const RENEW_EVERY: Duration = Duration::from_millis(20);
 
@@ -68,7 +71,7 @@ pub struct IdentifyJob {
     current: Columns,
     id: u64,
     started: bool,
-    waited: usize,
+    began: Instant,
     skip: usize,
     since_renew: u64,
     renewed: Instant,
@@ -93,7 +96,7 @@ impl IdentifyJob {
             rig,
             id: 0,
             started: false,
-            waited: 0,
+            began: Instant::now(),
             skip: 0,
             since_renew: 0,
             renewed: Instant::now(),
@@ -123,8 +126,8 @@ impl IdentifyJob {
     pub fn begin(&mut self, id: u64) -> Excite {
         self.id = id;
         self.started = false;
-        self.waited = 0;
-        self.current = Columns::new(self.rig.na, self.rig.ns, self.per_segment);
+        self.began = Instant::now();
+        self.current.mark_break();
         self.renewed = Instant::now();
         self.since_renew = 0;
         self.request()
@@ -165,7 +168,7 @@ impl IdentifyJob {
             return;
         }
         let (s, c) = match j {
-            Joined::Gap => return self.restart("a gap in the sample stream"),
+            Joined::Gap => return self.broken("samples lost from the stream"),
             Joined::Pair(s, c) => (s, c),
         };
         self.since_renew += 1;
@@ -174,20 +177,19 @@ impl IdentifyJob {
                 self.started = true;
                 self.skip = self.settle;
             } else {
-                self.waited += 1;
-                if self.waited > 2 * self.rig.fs as usize {
+                if self.began.elapsed() > START_TIMEOUT {
                     self.failure = Some(format!(
-                        "the loop did not start excitation {} within 2 s of samples (see the loop's log)",
-                        self.id
+                        "the loop did not start excitation {} within {} s (see the loop's log)",
+                        self.id,
+                        START_TIMEOUT.as_secs()
                     ));
                 }
                 return;
             }
         }
         if c.excitation_id != self.id {
-            self.retries += 1;
             self.id = 0; // lapsed: the loop never restarts it, a new id is needed
-            return self.give_up_after_retries("the excitation lease lapsed");
+            return self.broken("the excitation lease lapsed");
         }
         if self.skip > 0 {
             self.skip -= 1;
@@ -201,17 +203,11 @@ impl IdentifyJob {
         }
     }
 
-    fn restart(&mut self, why: &str) {
-        if self.current.is_empty() && !self.started {
-            return;
-        }
+    /// The record is discontinuous here; too many breaks and the identification fails.
+    fn broken(&mut self, why: &str) {
+        self.current.mark_break();
         self.retries += 1;
-        self.current = Columns::new(self.rig.na, self.rig.ns, self.per_segment);
-        self.give_up_after_retries(why);
-    }
-
-    fn give_up_after_retries(&mut self, why: &str) {
-        tracing::warn!("identification: {why}; segment {} again", self.done.len() + 1);
+        tracing::warn!("identification: {why}; a break in the record at sample {}", self.current.len());
         if self.retries > MAX_RETRIES {
             self.failure = Some(format!("{why}, {} times: giving up", self.retries));
         }
@@ -287,8 +283,9 @@ pub fn estimate(
     let uu = sig(&inputs, rec.u.iter().chain([&rec.stack]).collect());
     let yy = sig(&outputs, rec.y.iter().chain([&rec.acc]).collect());
     let opts = WelchOptions {
-        nperseg: nperseg.min(rec.len().max(2)),
+        nperseg: nperseg.min(rec.len().max(4)),
         ..Default::default()
     };
-    closed_loop::from_simultaneous(fs, &rr, &uu, &yy, &opts, band).map_err(|e| e.to_string())
+    closed_loop::from_pieces(fs, &rr, &uu, &yy, &opts, band, &rec.breaks)
+        .map_err(|e| e.to_string())
 }

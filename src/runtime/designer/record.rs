@@ -72,8 +72,12 @@ impl Join {
             self.samples.pop_front();
             self.expected = Some(s.seq + 1);
             if c.seq > s.seq {
-                // not answered (a miss): io held the last command
-                return Some(self.held.map_or(Joined::Gap, |h| Joined::Pair(s, h)));
+                // not answered (a miss): io held the last command; before the first pair, the
+                // two streams are not in step yet (they were read at different moments)
+                match self.held {
+                    Some(h) => return Some(Joined::Pair(s, h)),
+                    None => continue,
+                }
             }
             self.commands.pop_front();
             self.held = Some(c);
@@ -147,6 +151,8 @@ pub struct Columns {
     pub stack: Vec<f64>,
     /// Commands with an actuator at its limit.
     pub saturated: u64,
+    /// Indices where the record is discontinuous (a gap, a new excitation, another segment).
+    pub breaks: Vec<usize>,
 }
 
 impl Columns {
@@ -160,6 +166,15 @@ impl Columns {
             acc: Vec::with_capacity(n),
             stack: Vec::with_capacity(n),
             saturated: 0,
+            breaks: Vec::new(),
+        }
+    }
+
+    /// The record is discontinuous here (what follows does not continue what came before).
+    pub fn mark_break(&mut self) {
+        let n = self.len();
+        if n > 0 && self.breaks.last() != Some(&n) {
+            self.breaks.push(n);
         }
     }
 
@@ -191,8 +206,11 @@ impl Columns {
         }
     }
 
-    /// Appends another recording.
+    /// Appends another recording (a break between the two).
     pub fn extend(&mut self, o: &Columns) {
+        self.mark_break();
+        let at = self.len();
+        self.breaks.extend(o.breaks.iter().map(|b| b + at));
         let cat = |a: &mut Vec<Vec<f64>>, b: &[Vec<f64>]| {
             a.iter_mut().zip(b).for_each(|(x, y)| x.extend_from_slice(y))
         };
@@ -255,6 +273,18 @@ mod tests {
     }
 
     #[test]
+    fn streams_read_at_different_moments_fall_into_step_without_a_gap() {
+        let mut j = Join::default();
+        for k in 100..110 {
+            j.push_sample(s(k));
+        }
+        for k in 104..112 {
+            j.push_command(c(k));
+        }
+        assert_eq!(drain(&mut j), (104..110).map(Some).collect::<Vec<_>>());
+    }
+
+    #[test]
     fn a_command_stream_that_stops_is_a_gap_not_a_growing_queue() {
         let mut j = Join::default();
         for k in 0..=MAX_WAITING as u64 {
@@ -272,5 +302,13 @@ mod tests {
         col.push(&s(1), &cmd, 10.0);
         col.push(&s(2), &c(2), 10.0);
         assert_eq!((col.len(), col.saturated), (2, 1));
+        col.mark_break();
+        col.mark_break();
+        let mut other = Columns::new(2, 2, 4);
+        other.push(&s(3), &c(3), 10.0);
+        other.mark_break();
+        other.push(&s(5), &c(5), 10.0);
+        col.extend(&other);
+        assert_eq!((col.len(), col.breaks.as_slice()), (4, &[2usize, 3][..]));
     }
 }

@@ -3,8 +3,8 @@
 
 use super::designer::{bar, follow};
 use clap::Args;
-use modalrt::runtime::demo::{self, DemoOptions, DemoReport};
 use modalrt::rt::signals;
+use modalrt::runtime::demo::{self, DemoOptions, DemoReport};
 use std::path::PathBuf;
 
 /// Run the whole cycle on the simulated rig: identify through the running loop, design,
@@ -75,6 +75,8 @@ fn print_report(r: &DemoReport) {
             if m.target { "  ← target" } else { "" }
         );
     }
-    println!("(open: stack → acc peak before, from the log; measured: after − before, from the log)");
+    println!(
+        "(open: stack → acc peak before, from the log; measured: after − before, from the log)"
+    );
     println!("wrote {} ; {:.0} s in all", r.plot.display(), r.seconds);
 }

@@ -138,7 +138,10 @@ pub fn run(cmd: DesignerCmd) -> Result<(), Box<dyn std::error::Error>> {
             let req = json!({"op": "apply", "frd": frd, "targets": target, "ppf": ppf,
                              "verify": !no_verify});
             match call(&rig.rig, req) {
-                Ok(r) if json => Ok(println!("{}", serde_json::to_string_pretty(&r)?)),
+                Ok(r) if json => {
+                    println!("{}", serde_json::to_string_pretty(&r)?);
+                    Ok(())
+                }
                 Ok(r) => {
                     print_apply(&r);
                     Ok(())
@@ -200,15 +203,15 @@ pub fn print_modes(v: &Verdict) {
             if m.target { "  ← target" } else { "" }
         );
     }
-    println!(
-        "saturated samples: {:.3} %",
-        100.0 * v.saturated
-    );
+    println!("saturated samples: {:.3} %", 100.0 * v.saturated);
 }
 
 fn print_status(r: &Value) {
     println!("phase: {}", r["phase"].as_str().unwrap_or("?"));
-    println!("state directory: {}", r["state_dir"].as_str().unwrap_or("?"));
+    println!(
+        "state directory: {}",
+        r["state_dir"].as_str().unwrap_or("?")
+    );
     println!(
         "last version: {}; loop runs version {}",
         r["last_version"], r["loop_active_version"]
@@ -222,7 +225,11 @@ fn print_status(r: &Value) {
             p["version"],
             p["predicted_db"],
             p["measured_db"],
-            if p["bad"].as_bool() == Some(true) { "  (rolled back)" } else { "" }
+            if p["bad"].as_bool() == Some(true) {
+                "  (rolled back)"
+            } else {
+                ""
+            }
         );
     }
 }

@@ -249,7 +249,11 @@ fn spectra(
 /// Welch segment starts over a record of `n` samples that is discontinuous at `breaks`: the
 /// segment grid starts again at each piece, and no segment spans a break.
 fn segment_starts(n: usize, seg: usize, step: usize, breaks: &[usize]) -> Vec<usize> {
-    let mut edges: Vec<usize> = breaks.iter().copied().filter(|b| *b > 0 && *b < n).collect();
+    let mut edges: Vec<usize> = breaks
+        .iter()
+        .copied()
+        .filter(|b| *b > 0 && *b < n)
+        .collect();
     edges.sort_unstable();
     edges.dedup();
     edges.push(n);
@@ -372,7 +376,14 @@ pub fn h1_per_input(
                 r.input.channel.name, first.input.channel.name
             )));
         }
-        let sp = spectra(fs, std::slice::from_ref(&r.input), &r.outputs, opts, band, &[])?;
+        let sp = spectra(
+            fs,
+            std::slice::from_ref(&r.input),
+            &r.outputs,
+            opts,
+            band,
+            &[],
+        )?;
         cols.push((sp.freqs.clone(), sp.h1()?));
     }
     let freqs = cols[0].0.clone();

@@ -211,18 +211,39 @@ impl StreamSpec {
         let period = |p: f64| p.is_finite() && p * fs >= 2.0 && p <= 3600.0;
         let ok = match *self {
             StreamSpec::None => true,
-            StreamSpec::Random { rms, f_min, f_max, .. } => amp(rms) && band(f_min, f_max),
-            StreamSpec::Multisine { rms, f_min, f_max, period_s } => {
-                amp(rms) && band(f_min, f_max) && period(period_s) && period_s * fs <= (1 << 22) as f64
+            StreamSpec::Random {
+                rms, f_min, f_max, ..
+            } => amp(rms) && band(f_min, f_max),
+            StreamSpec::Multisine {
+                rms,
+                f_min,
+                f_max,
+                period_s,
+            } => {
+                amp(rms)
+                    && band(f_min, f_max)
+                    && period(period_s)
+                    && period_s * fs <= (1 << 22) as f64
             }
-            StreamSpec::Sweep { f_start, f_stop, duration_s, amplitude } => {
-                amp(amplitude) && band(f_start.min(f_stop), f_start.max(f_stop)) && f_start > 0.0 && period(duration_s)
+            StreamSpec::Sweep {
+                f_start,
+                f_stop,
+                duration_s,
+                amplitude,
+            } => {
+                amp(amplitude)
+                    && band(f_start.min(f_stop), f_start.max(f_stop))
+                    && f_start > 0.0
+                    && period(duration_s)
             }
-            StreamSpec::Impulse { amplitude, period_s, width } => {
-                amp(amplitude) && period(period_s) && (width as f64) < period_s * fs
-            }
+            StreamSpec::Impulse {
+                amplitude,
+                period_s,
+                width,
+            } => amp(amplitude) && period(period_s) && (width as f64) < period_s * fs,
         };
-        ok.then_some(()).ok_or_else(|| format!("{self:?}: a value is not finite or out of range"))
+        ok.then_some(())
+            .ok_or_else(|| format!("{self:?}: a value is not finite or out of range"))
     }
 }
 

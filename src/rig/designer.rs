@@ -109,7 +109,10 @@ impl DesignerConfig {
         within("margin_db", self.margin_db, 0.0, 60.0)?;
         within("max_saturated", self.max_saturated, 0.0, 1.0)?;
         within("lease_ms", self.lease_ms, 10.0, 1000.0)?;
-        for (what, n) in [("nperseg", self.nperseg), ("verify_nperseg", self.verify_nperseg)] {
+        for (what, n) in [
+            ("nperseg", self.nperseg),
+            ("verify_nperseg", self.verify_nperseg),
+        ] {
             if !(n.is_power_of_two() && (256..=1 << 20).contains(&n)) {
                 return Err(format!(
                     "designer.{what} = {n} must be a power of two in [256, 2^20]"

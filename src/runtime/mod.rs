@@ -16,8 +16,8 @@
 
 pub mod backend;
 pub mod control_loop;
-pub mod demo;
 pub mod crio_backend;
+pub mod demo;
 pub mod designer;
 pub mod doctor;
 pub mod io;

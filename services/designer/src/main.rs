@@ -29,7 +29,11 @@ fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     let state_dir = a
         .state_dir
         .or_else(|| svc.cfg.designer.as_ref().and_then(|d| d.state_dir.clone()))
-        .unwrap_or_else(|| PathBuf::from("modalrt-run").join(&svc.cfg.rig).join("designer"));
+        .unwrap_or_else(|| {
+            PathBuf::from("modalrt-run")
+                .join(&svc.cfg.rig)
+                .join("designer")
+        });
     designer::run(&svc, &DesignerOptions { state_dir })?;
     Ok(())
 }

@@ -35,7 +35,10 @@ pub struct BeforeAfter {
 /// The last `n` rows of `version` in which no actuator moved (open loop: no excitation), or
 /// just the last `n` rows of `version` when `quiet` is false.
 fn stretch<'a>(rows: &[&'a Row], version: u64, n: usize, quiet: bool) -> Option<Vec<&'a Row>> {
-    let end = rows.iter().rposition(|r| r.has_command && r.param_version == version)? + 1;
+    let end = rows
+        .iter()
+        .rposition(|r| r.has_command && r.param_version == version)?
+        + 1;
     let start = end.checked_sub(n)?;
     let s = &rows[start..end];
     // a row without its command (a miss) carries no version; io held the last command
@@ -52,8 +55,14 @@ fn h1(rows: &[&Row], fs: f64, opts: &WelchOptions, band: (f64, f64)) -> Result<F
     let (cs, ca) = (Channel::new("stack", "V"), Channel::new("acc", ""));
     estimate::h1(
         fs,
-        &[Signal { channel: &cs, data: &stack }],
-        &[Signal { channel: &ca, data: &acc }],
+        &[Signal {
+            channel: &cs,
+            data: &stack,
+        }],
+        &[Signal {
+            channel: &ca,
+            data: &acc,
+        }],
         opts,
         band,
     )
@@ -70,11 +79,16 @@ pub fn before_after(
     modes_hz: &[f64],
 ) -> Result<BeforeAfter, String> {
     let rows: Vec<&Row> = log.rows().collect();
-    let before = stretch(&rows, 0, n, true)
-        .ok_or(format!("the log has no quiet open-loop stretch of {n} samples"))?;
-    let after = stretch(&rows, version, n, false)
-        .ok_or(format!("the log has no stretch of {n} samples of version {version}"))?;
-    let band = (0.5 * modes_hz[0], (1.5 * modes_hz[modes_hz.len() - 1]).min(fs / 2.0));
+    let before = stretch(&rows, 0, n, true).ok_or(format!(
+        "the log has no quiet open-loop stretch of {n} samples"
+    ))?;
+    let after = stretch(&rows, version, n, false).ok_or(format!(
+        "the log has no stretch of {n} samples of version {version}"
+    ))?;
+    let band = (
+        0.5 * modes_hz[0],
+        (1.5 * modes_hz[modes_hz.len() - 1]).min(fs / 2.0),
+    );
     let (b, a) = (h1(&before, fs, opts, band)?, h1(&after, fs, opts, band)?);
     let peak = |h: &Frd, k: usize| {
         let v: Vec<_> = (0..h.len()).map(|i| h.get(i, 0, 0)).collect();

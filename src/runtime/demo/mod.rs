@@ -74,7 +74,11 @@ pub enum DemoError {
 fn write_rig(dir: &Path, rig: &str) -> Result<PathBuf, DemoError> {
     let setup = |e: std::io::Error| DemoError::Setup(format!("{}: {e}", dir.display()));
     std::fs::create_dir_all(dir).map_err(setup)?;
-    std::fs::write(dir.join("beam.toml"), crate::model::config::DEFAULT_BEAM_TOML).map_err(setup)?;
+    std::fs::write(
+        dir.join("beam.toml"),
+        crate::model::config::DEFAULT_BEAM_TOML,
+    )
+    .map_err(setup)?;
     let text = SIM_TOML.replacen("rig = \"sim\"", &format!("rig = \"{rig}\""), 1);
     let path = dir.join("sim.toml");
     std::fs::write(&path, text).map_err(setup)?;
@@ -109,7 +113,9 @@ pub fn run(
     let up = std::thread::spawn(move || run.run(flag).map_err(|e| e.to_string()));
     let cycle = designer_cycle(&rig, opts, &stop, progress);
     rig_stop.store(true, Ordering::Relaxed);
-    let ended = up.join().map_err(|_| DemoError::Rig("the supervisor panicked".into()))?;
+    let ended = up
+        .join()
+        .map_err(|_| DemoError::Rig("the supervisor panicked".into()))?;
     let (frd, version, verdict) = cycle?;
     ended.map_err(DemoError::Rig)?;
     let log = LogReader::open(&opts.dir.join("log")).map_err(|e| DemoError::Log(e.to_string()))?;
@@ -141,25 +147,34 @@ fn designer_cycle(
     let mut c = DesignerClient::new(rig).map_err(|e| d(e.to_string()))?;
     c.answer = Duration::from_secs(20); // the rig is starting
     let id = c
-        .call(&json!({"op": "identify", "seconds": opts.identify_seconds}), |p| {
-            progress("identify", p)
-        })
+        .call(
+            &json!({"op": "identify", "seconds": opts.identify_seconds}),
+            |p| progress("identify", p),
+        )
         .map_err(|e| d(e.to_string()))?;
     if stop.load(Ordering::Relaxed) {
         return Err(d("interrupted".into()));
     }
     let frd = PathBuf::from(id["frd"].as_str().unwrap_or_default());
     let r = c
-        .call(&json!({"op": "apply", "targets": opts.targets}), |p| progress("apply", p))
+        .call(&json!({"op": "apply", "targets": opts.targets}), |p| {
+            progress("apply", p)
+        })
         .map_err(|e| d(e.to_string()))?;
-    let version = r["version"].as_u64().ok_or_else(|| d("no version in the reply".into()))?;
+    let version = r["version"]
+        .as_u64()
+        .ok_or_else(|| d("no version in the reply".into()))?;
     let verdict: Verdict =
         serde_json::from_value(r["verdict"].clone()).map_err(|e| d(e.to_string()))?;
     Ok((frd, version, verdict))
 }
 
 fn plot_before_after(path: &Path, ba: &BeforeAfter) -> Result<(), String> {
-    let values = |h: &Frd| (0..h.len()).map(|k| h.get(k, 0, 0)).collect::<Vec<Complex64>>();
+    let values = |h: &Frd| {
+        (0..h.len())
+            .map(|k| h.get(k, 0, 0))
+            .collect::<Vec<Complex64>>()
+    };
     let (b, a) = (values(&ba.before), values(&ba.after));
     let curves = vec![
         Curve {

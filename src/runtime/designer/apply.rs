@@ -170,7 +170,12 @@ impl Designer {
             return Some(self.conclude(v, &peaks));
         }
         let version = v.version;
-        if let Some(p) = self.state.published.iter_mut().find(|p| p.version == version) {
+        if let Some(p) = self
+            .state
+            .published
+            .iter_mut()
+            .find(|p| p.version == version)
+        {
             p.before_db = peaks.clone();
         }
         v.before_db = peaks;
@@ -193,7 +198,12 @@ impl Designer {
             &self.rig,
         );
         self.phase = format!("verifying version {version}");
-        self.reply(request, DesignerReply::PROGRESS, (0, 1), json!({"phase": self.phase}));
+        self.reply(
+            request,
+            DesignerReply::PROGRESS,
+            (0, 1),
+            json!({"phase": self.phase}),
+        );
         None
     }
 
@@ -248,7 +258,10 @@ impl Designer {
         let running = self.wait_for_loop_version(Duration::from_secs(2));
         match self.state.published.last().cloned() {
             Some(p) if !p.bad && running == Some(p.version) && !p.before_db.is_empty() => {
-                tracing::info!("request {request}: the loop runs version {}; verifying it", p.version);
+                tracing::info!(
+                    "request {request}: the loop runs version {}; verifying it",
+                    p.version
+                );
                 let frd = self.load_frd(a)?;
                 let d = self.design_set(&frd, a, p.version)?;
                 self.begin(request, Phase::After, d, a, p.version, p.before_db.clone());
@@ -291,9 +304,21 @@ impl Designer {
             })
             .collect();
         let limits = (self.cfg.margin_db, self.cfg.max_saturated);
-        let verdict = judge(&expected, &v.targets, &v.before_db, after_db, saturated, limits);
+        let verdict = judge(
+            &expected,
+            &v.targets,
+            &v.before_db,
+            after_db,
+            saturated,
+            limits,
+        );
         let version = v.version;
-        if let Some(p) = self.state.published.iter_mut().find(|p| p.version == version) {
+        if let Some(p) = self
+            .state
+            .published
+            .iter_mut()
+            .find(|p| p.version == version)
+        {
             p.measured_db = measured_targets(&verdict);
         }
         self.save();
@@ -331,8 +356,12 @@ impl Designer {
         self.state.record(Published {
             version: set.version,
             file,
-            predicted_db: target.as_ref().map_or(Vec::new(), |p| p.predicted_db.clone()),
-            measured_db: target.as_ref().map_or(Vec::new(), |p| p.measured_db.clone()),
+            predicted_db: target
+                .as_ref()
+                .map_or(Vec::new(), |p| p.predicted_db.clone()),
+            measured_db: target
+                .as_ref()
+                .map_or(Vec::new(), |p| p.measured_db.clone()),
             bad: false,
             before_db: Vec::new(),
         });
@@ -341,7 +370,9 @@ impl Designer {
             .params
             .publish(&set, 0, VERDICT_TIMEOUT)
             .map_err(|e| e.to_string())?;
-        let from = target.map_or("open loop".to_string(), |p| format!("version {}", p.version));
+        let from = target.map_or("open loop".to_string(), |p| {
+            format!("version {}", p.version)
+        });
         tracing::warn!(
             "rolled back from version {newest} to {from} (as version {})",
             set.version
@@ -350,7 +381,12 @@ impl Designer {
     }
 
     fn mark_bad(&mut self, version: u64) {
-        if let Some(p) = self.state.published.iter_mut().find(|p| p.version == version) {
+        if let Some(p) = self
+            .state
+            .published
+            .iter_mut()
+            .find(|p| p.version == version)
+        {
             p.bad = true;
         }
         self.save();
@@ -401,5 +437,9 @@ fn target_changes(d: &DesignOutput, targets: &[usize]) -> Vec<f64> {
 }
 
 fn measured_targets(v: &Verdict) -> Vec<f64> {
-    v.modes.iter().filter(|m| m.target).map(|m| m.measured_db).collect()
+    v.modes
+        .iter()
+        .filter(|m| m.target)
+        .map(|m| m.measured_db)
+        .collect()
 }

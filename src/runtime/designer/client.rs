@@ -20,7 +20,9 @@ pub enum ClientError {
     #[error("{0}")]
     Request(String),
     /// No designer answered.
-    #[error("no designer on rig '{rig}' answered within {secs} s (does the rig file have [designer]? is `modalrt up` running?)")]
+    #[error(
+        "no designer on rig '{rig}' answered within {secs} s (does the rig file have [designer]? is `modalrt up` running?)"
+    )]
     NoAnswer {
         /// Rig.
         rig: String,
@@ -28,7 +30,9 @@ pub enum ClientError {
         secs: f64,
     },
     /// The designer went silent.
-    #[error("the designer on rig '{rig}' went silent for {secs} s while working (killed and not restarted?)")]
+    #[error(
+        "the designer on rig '{rig}' went silent for {secs} s while working (killed and not restarted?)"
+    )]
     Silent {
         /// Rig.
         rig: String,

@@ -13,8 +13,8 @@
 //! under a new excitation id, since the loop never restarts a lapsed one. A restarted designer
 //! starts the identification from the beginning (recorded samples are not kept on disk).
 
-use super::record::{Columns, Joined};
 use super::protocol::Identify;
+use super::record::{Columns, Joined};
 use crate::frf::closed_loop;
 use crate::frf::estimate::{Signal, WelchOptions};
 use crate::frf::{Channel, Frd};
@@ -207,7 +207,10 @@ impl IdentifyJob {
     fn broken(&mut self, why: &str) {
         self.current.mark_break();
         self.retries += 1;
-        tracing::warn!("identification: {why}; a break in the record at sample {}", self.current.len());
+        tracing::warn!(
+            "identification: {why}; a break in the record at sample {}",
+            self.current.len()
+        );
         if self.retries > MAX_RETRIES {
             self.failure = Some(format!("{why}, {} times: giving up", self.retries));
         }
@@ -243,7 +246,13 @@ impl IdentifyJob {
 
     /// The FRD of the record (inputs act1…, stack; outputs sensor1…, acc).
     pub fn estimate(&self, acc_unit: &str) -> Result<Frd, String> {
-        estimate(&self.record(), self.rig.fs, self.nperseg, self.band, acc_unit)
+        estimate(
+            &self.record(),
+            self.rig.fs,
+            self.nperseg,
+            self.band,
+            acc_unit,
+        )
     }
 }
 
@@ -266,7 +275,9 @@ pub fn estimate(
 ) -> Result<Frd, String> {
     let (na, ns) = (rec.u.len(), rec.y.len());
     let names = |p: &str, n: usize| -> Vec<Channel> {
-        (1..=n).map(|i| Channel::new(format!("{p}{i}"), "V")).collect()
+        (1..=n)
+            .map(|i| Channel::new(format!("{p}{i}"), "V"))
+            .collect()
     };
     let (mut inputs, mut refs) = (names("act", na), names("r", na));
     inputs.push(Channel::new("stack", "V"));
@@ -276,7 +287,10 @@ pub fn estimate(
     fn sig<'a>(ch: &'a [Channel], cols: Vec<&'a Vec<f64>>) -> Vec<Signal<'a>> {
         ch.iter()
             .zip(cols)
-            .map(|(c, d)| Signal { channel: c, data: d })
+            .map(|(c, d)| Signal {
+                channel: c,
+                data: d,
+            })
             .collect()
     }
     let rr = sig(&refs, rec.r.iter().chain([&rec.stack]).collect());
@@ -286,6 +300,5 @@ pub fn estimate(
         nperseg: nperseg.min(rec.len().max(4)),
         ..Default::default()
     };
-    closed_loop::from_pieces(fs, &rr, &uu, &yy, &opts, band, &rec.breaks)
-        .map_err(|e| e.to_string())
+    closed_loop::from_pieces(fs, &rr, &uu, &yy, &opts, band, &rec.breaks).map_err(|e| e.to_string())
 }

@@ -75,7 +75,11 @@ pub struct Designer {
 impl Designer {
     /// Opens its ports and reads its state (a corrupt state is set aside with one warning).
     pub fn new(svc: &Service, opts: &DesignerOptions) -> Result<Self, DesignerError> {
-        let cfg = svc.cfg.designer.clone().ok_or(DesignerError::NotConfigured)?;
+        let cfg = svc
+            .cfg
+            .designer
+            .clone()
+            .ok_or(DesignerError::NotConfigured)?;
         let (state, warning) = DesignerState::load(&opts.state_dir);
         if let Some(w) = warning {
             tracing::warn!("{w}");
@@ -137,7 +141,12 @@ impl Designer {
 
     fn fail(&mut self, request: u64, why: &str) {
         tracing::warn!("request {request}: {why}");
-        self.reply(request, DesignerReply::FAILED, (0, 0), json!({ "error": why }));
+        self.reply(
+            request,
+            DesignerReply::FAILED,
+            (0, 0),
+            json!({ "error": why }),
+        );
     }
 
     /// A restarted designer serves the job its state names again.
@@ -259,7 +268,10 @@ impl Designer {
         }
     }
 
-    fn step_identify(&mut self, job: &mut IdentifyJob) -> Option<Result<serde_json::Value, String>> {
+    fn step_identify(
+        &mut self,
+        job: &mut IdentifyJob,
+    ) -> Option<Result<serde_json::Value, String>> {
         self.ports.stream.poll(|j| job.on(j));
         match job.action() {
             Action::Wait => None,
@@ -402,6 +414,10 @@ fn coherent_fraction(frd: &crate::frf::Frd) -> f64 {
 /// Starts the designer of a service's rig and serves until SIGINT/SIGTERM.
 pub fn run(svc: &Service, opts: &DesignerOptions) -> Result<(), DesignerError> {
     let mut d = Designer::new(svc, opts)?;
-    tracing::info!("designer of rig '{}': state in {}", svc.cfg.rig, opts.state_dir.display());
+    tracing::info!(
+        "designer of rig '{}': state in {}",
+        svc.cfg.rig,
+        opts.state_dir.display()
+    );
     d.run(svc)
 }

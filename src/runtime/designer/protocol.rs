@@ -121,18 +121,28 @@ mod tests {
         };
         let d = DesignerConfig::default();
         let id = a.resolve(&d, 10.0).unwrap();
-        assert_eq!((id.seconds, id.signal, id.amplitude_v), (8.0, IdentSignal::Sweep, 1.0));
+        assert_eq!(
+            (id.seconds, id.signal, id.amplitude_v),
+            (8.0, IdentSignal::Sweep, 1.0)
+        );
         let bad = IdentifyArgs {
             amplitude_v: Some(11.0),
             ..Default::default()
         };
-        assert!(bad.resolve(&d, 10.0).unwrap_err().contains("amplitude_v = 11"));
+        assert!(
+            bad.resolve(&d, 10.0)
+                .unwrap_err()
+                .contains("amplitude_v = 11")
+        );
         let nan = IdentifyArgs {
             seconds: Some(f64::NAN),
             ..Default::default()
         };
         assert!(nan.resolve(&d, 10.0).unwrap_err().contains("seconds"));
-        assert!(parse(r#"{"op":"identify","secs":8}"#).is_err(), "unknown field");
+        assert!(
+            parse(r#"{"op":"identify","secs":8}"#).is_err(),
+            "unknown field"
+        );
         assert!(parse(r#"{"op":"format_disk"}"#).is_err());
         assert_eq!(parse(r#"{"op":"status"}"#).unwrap(), Request::Status);
         let Request::Apply(a) = parse(r#"{"op":"apply","targets":[3]}"#).unwrap() else {

@@ -15,6 +15,7 @@ use std::collections::VecDeque;
 
 /// A joined sample, or a hole.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[allow(clippy::large_enum_variant)] // moved by value, never stored: boxing would allocate per sample
 pub enum Joined {
     /// Sample `seq` and the command that answered it.
     Pair(Sample, Command),
@@ -46,7 +47,7 @@ impl Join {
     }
 
     /// The next joined pair or gap, if one is ready.
-    pub fn next(&mut self) -> Option<Joined> {
+    pub fn pop(&mut self) -> Option<Joined> {
         loop {
             let s = *self.samples.front()?;
             if self.expected.is_some_and(|e| s.seq < e) {
@@ -122,7 +123,7 @@ impl Stream {
         while let Ok(Some(c)) = self.commands.receive() {
             self.join.push_command(*c);
         }
-        while let Some(j) = self.join.next() {
+        while let Some(j) = self.join.pop() {
             each(j);
         }
         n
@@ -212,7 +213,9 @@ impl Columns {
         let at = self.len();
         self.breaks.extend(o.breaks.iter().map(|b| b + at));
         let cat = |a: &mut Vec<Vec<f64>>, b: &[Vec<f64>]| {
-            a.iter_mut().zip(b).for_each(|(x, y)| x.extend_from_slice(y))
+            a.iter_mut()
+                .zip(b)
+                .for_each(|(x, y)| x.extend_from_slice(y))
         };
         cat(&mut self.r, &o.r);
         cat(&mut self.u, &o.u);
@@ -240,7 +243,7 @@ mod tests {
         }
     }
     fn drain(j: &mut Join) -> Vec<Option<u64>> {
-        std::iter::from_fn(|| j.next())
+        std::iter::from_fn(|| j.pop())
             .map(|x| match x {
                 Joined::Pair(s, c) if s.seq == c.seq => Some(s.seq),
                 Joined::Pair(s, c) => Some(1000 * s.seq + c.seq), // held
@@ -258,7 +261,10 @@ mod tests {
         for k in [3, 5, 6, 7, 9, 10] {
             j.push_command(c(k));
         }
-        assert_eq!(drain(&mut j), [Some(5), Some(6), Some(7), None, Some(9), Some(10)]);
+        assert_eq!(
+            drain(&mut j),
+            [Some(5), Some(6), Some(7), None, Some(9), Some(10)]
+        );
         // sample 11 not answered (io held command 10), 12 arrives whole
         j.push_sample(s(11));
         j.push_sample(s(12));

@@ -275,7 +275,11 @@ mod tests {
             "rollback target"
         );
         again.published[0].bad = true;
-        assert_eq!(again.previous(), None, "a rolled-back set is never restored");
+        assert_eq!(
+            again.previous(),
+            None,
+            "a rolled-back set is never restored"
+        );
         assert_eq!(again.next_version(0), 3, "never backwards");
         assert_eq!(again.next_excite_id(), 2, "excitation ids never reused");
     }

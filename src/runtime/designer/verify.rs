@@ -52,7 +52,11 @@ pub struct Verdict {
 /// (multisine) disturbance, whole periods and one period per segment without a window —
 /// leakage-free, so the lightly damped peaks before and after compare exactly; otherwise
 /// `verify_seconds` in Hann segments of `verify_nperseg`.
-pub fn estimator(cfg: &DesignerConfig, disturbance: &Disturbance, fs: f64) -> (usize, WelchOptions) {
+pub fn estimator(
+    cfg: &DesignerConfig,
+    disturbance: &Disturbance,
+    fs: f64,
+) -> (usize, WelchOptions) {
     let n = (cfg.verify_seconds * fs).round() as usize;
     match *disturbance {
         Disturbance::Multisine { period_s, .. } => {
@@ -241,7 +245,11 @@ impl Recording {
     }
 
     /// Measured stack → acc peak per listed mode [dB] and the saturated fraction.
-    pub fn measure(&self, modes_hz: &[f64], opts: &WelchOptions) -> Result<(Vec<f64>, f64), String> {
+    pub fn measure(
+        &self,
+        modes_hz: &[f64],
+        opts: &WelchOptions,
+    ) -> Result<(Vec<f64>, f64), String> {
         let (chs, cha) = (Channel::new("stack", "V"), Channel::new("acc", ""));
         let input = [Signal {
             channel: &chs,
@@ -255,7 +263,10 @@ impl Recording {
             nperseg: opts.nperseg.min(self.cols.len().max(2)),
             ..*opts
         };
-        let band = (0.5 * modes_hz[0], (1.5 * modes_hz[modes_hz.len() - 1]).min(self.fs / 2.0));
+        let band = (
+            0.5 * modes_hz[0],
+            (1.5 * modes_hz[modes_hz.len() - 1]).min(self.fs / 2.0),
+        );
         let h = estimate::h1(self.fs, &input, &output, &opts, band).map_err(|e| e.to_string())?;
         let v: Vec<_> = (0..h.len()).map(|k| h.get(k, 0, 0)).collect();
         let peaks = (0..modes_hz.len())
@@ -264,7 +275,10 @@ impl Recording {
                 peak_db(h.freqs_hz(), &v, lo, hi)
             })
             .collect();
-        Ok((peaks, self.cols.saturated as f64 / self.cols.len().max(1) as f64))
+        Ok((
+            peaks,
+            self.cols.saturated as f64 / self.cols.len().max(1) as f64,
+        ))
     }
 }
 
@@ -293,9 +307,16 @@ mod tests {
         let worse = judge(&pred, &[3], &before, &[10.2, 4.9, -2.9], 0.0, lim);
         assert!(worse.rollback.unwrap().contains("mode 3 measured -22.9 dB"));
         let nan = judge(&pred, &[3], &before, &[10.2, 4.9, f64::NAN], 0.0, lim);
-        assert!(nan.rollback.is_some(), "an unmeasurable target is no success");
+        assert!(
+            nan.rollback.is_some(),
+            "an unmeasurable target is no success"
+        );
         let sat = judge(&pred, &[3], &before, &[10.2, 4.9, -6.0], 0.01, lim);
-        assert!(sat.rollback.unwrap().contains("saturated an actuator on 1.00 %"));
+        assert!(
+            sat.rollback
+                .unwrap()
+                .contains("saturated an actuator on 1.00 %")
+        );
         // a non-target mode getting worse is reported, not judged
         let other = judge(&pred, &[3], &before, &[16.0, 4.9, -6.0], 0.0, lim);
         assert_eq!((other.rollback, other.modes[0].measured_db), (None, 6.0));

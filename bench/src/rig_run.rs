@@ -1,9 +1,11 @@
-//! Helpers of the benchmarks that run a whole rig (`deadline`, `link`): io's latency summary,
-//! its stages, the machine floor measured right after a run, command-line options.
+//! Helpers of the benchmarks that run a whole rig (`deadline`, `link`, `designer`): io's
+//! latency summary, its stages, the machine floor measured right after a run, the CPU share
+//! of each process of a rig, command-line options.
 
 use modalrt::rt::floor::{self, FloorSpec, FloorStats};
-use serde_json::Value;
+use serde_json::{Value, json};
 use std::path::Path;
+use std::time::Duration;
 
 /// io's `io_summary.json` in `lat` (null if the run wrote none).
 pub fn io_summary(lat: &Path) -> Value {
@@ -54,4 +56,53 @@ pub fn arg<'a>(args: &'a [String], key: &str) -> Option<&'a str> {
 /// A JSON number of nanoseconds in µs (0 if absent).
 pub fn us(v: &Value) -> f64 {
     v.as_f64().unwrap_or(0.0) / 1e3
+}
+
+/// Pids of the rig's processes by program name (their command line carries the rig name).
+pub fn rig_processes(rig: &str) -> Vec<(String, u32)> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
+            continue;
+        };
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        let args: Vec<&[u8]> = cmd.split(|b| *b == 0).collect();
+        if args.contains(&rig.as_bytes()) {
+            let prog = String::from_utf8_lossy(args[0]);
+            let name = prog.rsplit('/').next().unwrap_or("").to_string();
+            if name.starts_with("modalrt-") {
+                out.push((name, pid));
+            }
+        }
+    }
+    out
+}
+
+/// utime + stime of `pid` [clock ticks].
+pub fn cpu_ticks(pid: u32) -> Option<u64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let rest = &s[s.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    Some(f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?)
+}
+
+/// CPU share of each rig process over `window` (1.0 = one core).
+pub fn cpu_over(rig: &str, window: Duration) -> Value {
+    let procs = rig_processes(rig);
+    let before: Vec<_> = procs.iter().map(|(_, p)| cpu_ticks(*p)).collect();
+    std::thread::sleep(window);
+    // SAFETY: sysconf has no preconditions
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as f64;
+    let mut m = serde_json::Map::new();
+    for ((name, pid), b) in procs.iter().zip(before) {
+        if let (Some(b), Some(a)) = (b, cpu_ticks(*pid)) {
+            m.insert(
+                name.clone(),
+                json!((a - b) as f64 / hz / window.as_secs_f64()),
+            );
+        }
+    }
+    Value::Object(m)
 }

@@ -10,7 +10,7 @@
 
 use modalrt::rig::service_binary;
 use modalrt_bench::machine;
-use modalrt_bench::rig_run::{arg, cycles_and_misses, floor_for, io_summary, stage, us};
+use modalrt_bench::rig_run::{arg, cpu_over, cycles_and_misses, floor_for, io_summary, stage, us};
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -27,55 +27,6 @@ fn rig_file(dir: &Path, rig: &str, backend: &str) -> PathBuf {
     let p = dir.join(format!("{rig}.toml"));
     std::fs::write(&p, text).expect("write the rig file");
     p
-}
-
-/// Pids of the rig's processes by program name (their command line carries the rig name).
-fn rig_processes(rig: &str) -> Vec<(String, u32)> {
-    let mut out = Vec::new();
-    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
-        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
-            continue;
-        };
-        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
-            continue;
-        };
-        let args: Vec<&[u8]> = cmd.split(|b| *b == 0).collect();
-        if args.contains(&rig.as_bytes()) {
-            let prog = String::from_utf8_lossy(args[0]);
-            let name = prog.rsplit('/').next().unwrap_or("").to_string();
-            if name.starts_with("modalrt-") {
-                out.push((name, pid));
-            }
-        }
-    }
-    out
-}
-
-/// utime + stime of `pid` [clock ticks].
-fn cpu_ticks(pid: u32) -> Option<u64> {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    let rest = &s[s.rfind(')')? + 2..];
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    Some(f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?)
-}
-
-/// CPU share of each rig process over `window` (1.0 = one core).
-fn cpu_over(rig: &str, window: Duration) -> Value {
-    let procs = rig_processes(rig);
-    let before: Vec<_> = procs.iter().map(|(_, p)| cpu_ticks(*p)).collect();
-    std::thread::sleep(window);
-    // SAFETY: sysconf has no preconditions
-    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as f64;
-    let mut m = serde_json::Map::new();
-    for ((name, pid), b) in procs.iter().zip(before) {
-        if let (Some(b), Some(a)) = (b, cpu_ticks(*pid)) {
-            m.insert(
-                name.clone(),
-                json!((a - b) as f64 / hz / window.as_secs_f64()),
-            );
-        }
-    }
-    Value::Object(m)
 }
 
 /// One real-time run of `seconds` with this backend.

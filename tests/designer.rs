@@ -92,35 +92,6 @@ fn ok_json(o: &Output) -> Value {
     serde_json::from_slice(&o.stdout).unwrap()
 }
 
-/// A mode-3 parameter set designed on the rig's exact FRD (version 1).
-fn params(r: &Rig) -> PathBuf {
-    let frd = r.dir.path().join("model.csv");
-    let p = r.dir.path().join("p.toml");
-    let beam = r.dir.path().join("beam.toml");
-    let run = |args: &[&str]| {
-        let o = Command::new(bin("modalrt")).args(args).output().unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    };
-    run(&[
-        "frd",
-        "model",
-        "--config",
-        beam.to_str().unwrap(),
-        "--out",
-        frd.to_str().unwrap(),
-    ]);
-    run(&[
-        "design",
-        "--frd",
-        frd.to_str().unwrap(),
-        "--target",
-        "3",
-        "--out",
-        p.to_str().unwrap(),
-    ]);
-    p
-}
-
 /// Relative errors of the entries with coherence > 0.99 in columns `cols` within `band` [Hz],
 /// sorted, and how many entries those columns have.
 fn errors(g: &Frd, cols: std::ops::Range<usize>, band: (f64, f64)) -> (Vec<f64>, usize) {
@@ -149,7 +120,7 @@ fn errors(g: &Frd, cols: std::ops::Range<usize>, band: (f64, f64)) -> (Vec<f64>,
 #[test]
 fn identification_through_the_running_loop_is_unbiased_with_a_controller_running() {
     let r = rig("ident");
-    let p = params(&r);
+    let p = common::mode3_params(r.dir.path());
     let _rig = up(&r, &["--params", p.to_str().unwrap()]);
     let out = r.dir.path().join("id.csv");
     let args = [

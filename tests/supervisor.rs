@@ -31,36 +31,6 @@ fn rig(tag: &str, extra: &str) -> Rig {
     Rig { dir, name, config }
 }
 
-/// A mode-3 parameter set designed on the rig's exact FRD (version 1).
-fn params(r: &Rig) -> PathBuf {
-    let frd = r.dir.path().join("model.csv");
-    let p = r.dir.path().join("p.toml");
-    let beam = r.dir.path().join("beam.toml");
-    for args in [
-        vec![
-            "frd",
-            "model",
-            "--config",
-            beam.to_str().unwrap(),
-            "--out",
-            frd.to_str().unwrap(),
-        ],
-        vec![
-            "design",
-            "--frd",
-            frd.to_str().unwrap(),
-            "--target",
-            "3",
-            "--out",
-            p.to_str().unwrap(),
-        ],
-    ] {
-        let o = Command::new(bin("modalrt")).args(&args).output().unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    }
-    p
-}
-
 fn up(r: &Rig, extra: &[&str]) -> common::Reap {
     common::Reap(
         Command::new(bin("modalrt"))
@@ -93,7 +63,7 @@ fn a_killed_logger_and_loop_come_back_with_one_gap_and_the_same_parameter_set() 
          lockstep_timeout_ms = 50\nwatchdog_misses = 4\nwatchdog_ramp_samples = 10\n\
          [supervise]\nbackoff_ms = 400\nmax_backoff_ms = 400\n",
     );
-    let p = params(&r);
+    let p = common::mode3_params(r.dir.path());
     let (log, rec) = (r.dir.path().join("log"), r.dir.path().join("io.csv"));
     let mut child = up(
         &r,

@@ -45,6 +45,32 @@ pub fn floor_for(seconds: f64) -> FloorStats {
     )
 }
 
+/// The number after `key` on the command line, `default` if absent or unreadable, clamped.
+pub fn num_arg<T: std::str::FromStr + PartialOrd + Copy>(
+    args: &[String],
+    key: &str,
+    default: T,
+    (lo, hi): (T, T),
+) -> T {
+    let v = arg(args, key)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(default);
+    if v < lo {
+        lo
+    } else if v > hi {
+        hi
+    } else {
+        v
+    }
+}
+
+/// The median of some numbers (NaN if none).
+pub fn median(values: impl Iterator<Item = f64>) -> f64 {
+    let mut v: Vec<f64> = values.collect();
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
 /// The value after `key` on the command line.
 pub fn arg<'a>(args: &'a [String], key: &str) -> Option<&'a str> {
     args.iter()
@@ -58,26 +84,11 @@ pub fn us(v: &Value) -> f64 {
     v.as_f64().unwrap_or(0.0) / 1e3
 }
 
-/// Pids of the rig's processes by program name (their command line carries the rig name).
+/// Pids of the rig's `modalrt-*` processes by program name.
 pub fn rig_processes(rig: &str) -> Vec<(String, u32)> {
-    let mut out = Vec::new();
-    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
-        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
-            continue;
-        };
-        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
-            continue;
-        };
-        let args: Vec<&[u8]> = cmd.split(|b| *b == 0).collect();
-        if args.contains(&rig.as_bytes()) {
-            let prog = String::from_utf8_lossy(args[0]);
-            let name = prog.rsplit('/').next().unwrap_or("").to_string();
-            if name.starts_with("modalrt-") {
-                out.push((name, pid));
-            }
-        }
-    }
-    out
+    let mut p = modalrt::runtime::procs::rig_processes(rig);
+    p.retain(|(name, _)| name.starts_with("modalrt-"));
+    p
 }
 
 /// utime + stime of `pid` [clock ticks].

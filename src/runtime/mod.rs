@@ -25,6 +25,7 @@ pub mod joiner;
 pub mod latency_report;
 pub mod logger;
 pub mod params_client;
+pub mod procs;
 pub mod service;
 pub mod status;
 pub mod supervisor;

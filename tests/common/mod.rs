@@ -99,38 +99,36 @@ impl Drop for Reap {
 /// Pids of the live processes whose command line carries `rig` as an argument (the rig's
 /// children carry `--rig <name>`; zombies have no command line and do not count).
 pub fn rig_pids(rig: &str) -> Vec<u32> {
-    let mut out = Vec::new();
-    let Ok(dir) = std::fs::read_dir("/proc") else {
-        return out;
-    };
-    for e in dir.flatten() {
-        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
-            continue;
-        };
-        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
-            continue;
-        };
-        let args: Vec<&[u8]> = cmd.split(|b| *b == 0).collect();
-        if args.contains(&rig.as_bytes()) {
-            out.push(pid);
-        }
-    }
-    out.sort();
-    out
+    modalrt::runtime::procs::rig_processes(rig)
+        .into_iter()
+        .map(|p| p.1)
+        .collect()
 }
 
 /// The pid of the rig's process `name` (e.g. `modalrt-loop`), if it runs.
 pub fn rig_pid(rig: &str, name: &str) -> Option<u32> {
-    rig_pids(rig).into_iter().find(|p| {
-        std::fs::read(format!("/proc/{p}/cmdline"))
-            .ok()
-            .and_then(|c| {
-                c.split(|b| *b == 0)
-                    .next()
-                    .map(|a| a.ends_with(name.as_bytes()))
-            })
-            .unwrap_or(false)
-    })
+    modalrt::runtime::procs::rig_processes(rig)
+        .into_iter()
+        .find(|p| p.0 == name)
+        .map(|p| p.1)
+}
+
+/// A mode-3 parameter set designed on the exact FRD of the beam file in `dir` (version 1):
+/// `dir/p.toml`.
+pub fn mode3_params(dir: &std::path::Path) -> std::path::PathBuf {
+    let path = |n: &str| dir.join(n).to_str().unwrap().to_string();
+    let (frd, p, beam) = (path("model.csv"), path("p.toml"), path("beam.toml"));
+    for args in [
+        ["frd", "model", "--config", &beam, "--out", &frd].as_slice(),
+        ["design", "--frd", &frd, "--target", "3", "--out", &p].as_slice(),
+    ] {
+        let o = std::process::Command::new(bin("modalrt"))
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    dir.join("p.toml")
 }
 
 /// Polls `f` every 20 ms until it returns `Some`, for at most `secs` seconds.

@@ -11,7 +11,9 @@
 use modalrt::rig::service_binary;
 use modalrt::runtime::designer::client::DesignerClient;
 use modalrt_bench::machine;
-use modalrt_bench::rig_run::{arg, cpu_over, cycles_and_misses, floor_for, io_summary, stage, us};
+use modalrt_bench::rig_run::{
+    cpu_over, cycles_and_misses, floor_for, io_summary, median, num_arg, stage, us,
+};
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -122,26 +124,18 @@ fn print_row(r: &Value) {
     );
 }
 
-fn median(rows: &[Value], with: bool, key: &str) -> f64 {
-    let mut v: Vec<f64> = rows
-        .iter()
-        .filter(|r| r["designer"] == with)
-        .filter_map(|r| r[key].as_f64())
-        .collect();
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+fn median_of(rows: &[Value], with: bool, key: &str) -> f64 {
+    median(
+        rows.iter()
+            .filter(|r| r["designer"] == with)
+            .filter_map(|r| r[key].as_f64()),
+    )
 }
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let seconds: f64 = arg(&args, "--seconds")
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(40.0f64)
-        .clamp(30.0, 3600.0);
-    let rounds: usize = arg(&args, "--rounds")
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(2usize)
-        .clamp(1, 100);
+    let seconds = num_arg(&args, "--seconds", 40.0, (30.0, 3600.0));
+    let rounds = num_arg(&args, "--rounds", 2usize, (1, 100));
     let modalrt = service_binary("modalrt")
         .expect("build the workspace first: cargo build --release --workspace");
     let dir = std::env::temp_dir().join(format!("modalrt-dsg-{}", std::process::id()));
@@ -155,8 +149,8 @@ fn main() {
         }
     }
     let _ = std::fs::remove_dir_all(&dir);
-    let ratio = median(&rows, true, "miss_rate") / median(&rows, false, "miss_rate");
-    let floor = median(&rows, false, "floor_miss_rate");
+    let ratio = median_of(&rows, true, "miss_rate") / median_of(&rows, false, "miss_rate");
+    let floor = median_of(&rows, false, "floor_miss_rate");
     eprintln!(
         "misses with / without the designer (medians of {rounds} rounds): {ratio:.2}; floor {floor:.1e}"
     );

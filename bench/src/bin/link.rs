@@ -10,7 +10,9 @@
 
 use modalrt::rig::service_binary;
 use modalrt_bench::machine;
-use modalrt_bench::rig_run::{arg, cpu_over, cycles_and_misses, floor_for, io_summary, stage, us};
+use modalrt_bench::rig_run::{
+    cpu_over, cycles_and_misses, floor_for, io_summary, median, num_arg, stage, us,
+};
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -112,26 +114,18 @@ fn print_row(r: &Value) {
 }
 
 /// Median over the runs of `backend` of the number at `path`.
-fn median(rows: &[Value], backend: &str, path: &[&str]) -> f64 {
-    let mut v: Vec<f64> = rows
-        .iter()
-        .filter(|r| r["backend"] == backend)
-        .filter_map(|r| path.iter().fold(r, |x, k| &x[*k]).as_f64())
-        .collect();
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+fn median_of(rows: &[Value], backend: &str, path: &[&str]) -> f64 {
+    median(
+        rows.iter()
+            .filter(|r| r["backend"] == backend)
+            .filter_map(|r| path.iter().fold(r, |x, k| &x[*k]).as_f64()),
+    )
 }
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let seconds: f64 = arg(&args, "--seconds")
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(10.0f64)
-        .clamp(2.0, 3600.0);
-    let rounds: usize = arg(&args, "--rounds")
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(2usize)
-        .clamp(1, 100);
+    let seconds = num_arg(&args, "--seconds", 10.0, (2.0, 3600.0));
+    let rounds = num_arg(&args, "--rounds", 2usize, (1, 100));
     let modalrt = service_binary("modalrt")
         .expect("build the workspace first: cargo build --release --workspace");
     let dir = std::env::temp_dir().join(format!("modalrt-link-{}", std::process::id()));
@@ -145,14 +139,14 @@ fn main() {
         }
     }
     let _ = std::fs::remove_dir_all(&dir);
-    let ratio = |p: &[&str]| median(&rows, "crio", p) / median(&rows, "sim", p);
+    let ratio = |p: &[&str]| median_of(&rows, "crio", p) / median_of(&rows, "sim", p);
     let ratios = json!({
         "e2e_p50_link_over_sim": ratio(&["e2e", "p50_ns"]),
         "e2e_p99_link_over_sim": ratio(&["e2e", "p99_ns"]),
         "misses_link_over_sim": ratio(&["miss_rate"]),
         "io_cpu_link_over_sim": ratio(&["cpu", "modalrt-io"]),
         "box_reply_p50_over_sim_e2e_p50":
-            median(&rows, "crio", &["box_reply", "p50_ns"]) / median(&rows, "sim", &["e2e", "p50_ns"]),
+            median_of(&rows, "crio", &["box_reply", "p50_ns"]) / median_of(&rows, "sim", &["e2e", "p50_ns"]),
     });
     eprintln!("ratios (medians of {rounds} rounds): {ratios}");
     let out = json!({"machine": machine::describe(), "seconds": seconds, "rate_hz": 10000,

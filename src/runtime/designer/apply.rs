@@ -170,12 +170,7 @@ impl Designer {
             return Some(self.conclude(v, &peaks));
         }
         let version = v.version;
-        if let Some(p) = self
-            .state
-            .published
-            .iter_mut()
-            .find(|p| p.version == version)
-        {
+        if let Some(p) = self.state.published_mut(version) {
             p.before_db = peaks.clone();
         }
         v.before_db = peaks;
@@ -313,12 +308,7 @@ impl Designer {
             limits,
         );
         let version = v.version;
-        if let Some(p) = self
-            .state
-            .published
-            .iter_mut()
-            .find(|p| p.version == version)
-        {
+        if let Some(p) = self.state.published_mut(version) {
             p.measured_db = measured_targets(&verdict);
         }
         self.save();
@@ -381,12 +371,7 @@ impl Designer {
     }
 
     fn mark_bad(&mut self, version: u64) {
-        if let Some(p) = self
-            .state
-            .published
-            .iter_mut()
-            .find(|p| p.version == version)
-        {
+        if let Some(p) = self.state.published_mut(version) {
             p.bad = true;
         }
         self.save();

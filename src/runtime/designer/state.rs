@@ -167,6 +167,11 @@ impl DesignerState {
         self.published.drain(..extra);
     }
 
+    /// The published set `version`, if remembered.
+    pub fn published_mut(&mut self, version: u64) -> Option<&mut Published> {
+        self.published.iter_mut().find(|p| p.version == version)
+    }
+
     /// The newest good set before the newest one (what a rollback restores).
     pub fn previous(&self) -> Option<&Published> {
         self.published.iter().rev().skip(1).find(|p| !p.bad)

@@ -471,8 +471,24 @@ impl RigConfig {
         if !(self.rate_hz > 0.0 && self.rate_hz <= 100_000.0) {
             return bad(format!("rate_hz {} must be in (0, 100000]", self.rate_hz));
         }
-        if !(self.status_hz > 0.0 && self.status_hz <= 1000.0) {
-            return bad("status_hz must be in (0, 1000]".into());
+        if !(self.status_hz >= 0.5 && self.status_hz <= 1000.0) {
+            // slower, and a process would not notice SIGTERM for seconds
+            return bad(format!(
+                "status_hz {} must be in [0.5, 1000]",
+                self.status_hz
+            ));
+        }
+        self.control
+            .limits
+            .validate()
+            .map_err(|e| ConfigError::Invalid(format!("loop.limits: {e}")))?;
+        if !(self.control.enable_ramp_ms.is_finite()
+            && (0.0..=10_000.0).contains(&self.control.enable_ramp_ms))
+        {
+            return bad(format!(
+                "loop.enable_ramp_ms {} must be in [0, 10000]",
+                self.control.enable_ramp_ms
+            ));
         }
         let ch = self.channels();
         if ch.actuators > MAX_CHANNELS || ch.sensors > MAX_CHANNELS {

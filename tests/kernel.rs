@@ -157,3 +157,55 @@ fn swap_keeps_the_state_of_unchanged_channels_only() {
     k.step(&y, &NONE, &mut u, &mut my, &mut mu);
     assert!(u.iter().all(|v| *v == 0.0));
 }
+
+#[test]
+fn a_non_finite_value_never_reaches_an_actuator_and_switches_its_channel_off() {
+    let c1 = channel(
+        "a",
+        [1.0, 0.0, 0.0, 0.0],
+        [1.0, 0.0, 0.0, 0.0],
+        [0.1, 0.2, 0.05],
+    );
+    let c2 = channel(
+        "b",
+        [0.0, 1.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0, 0.0],
+        [0.3, -0.1, 0.0],
+    );
+    let mut k = Kernel::new(set(1, vec![c1, c2.clone()], 10.0), 0);
+    k.set_enabled(true);
+    let (mut u, mut my, mut mu) = ([0.0; 8], [0.0; 8], [0.0; 8]);
+    // sensor 1 reads NaN once: channel a goes off, b goes on
+    let mut y = [0.0; 8];
+    y[0] = f64::NAN;
+    y[1] = 1.0;
+    k.step(&y, &NONE, &mut u, &mut my, &mut mu);
+    assert!(u.iter().all(|v| v.is_finite()), "{u:?}");
+    assert_eq!((u[0], k.nonfinite(), k.disabled_mask()), (0.0, 1, 0b01));
+    let mut fb = Biquad::new(c2.b, c2.a);
+    assert_eq!(u[1], fb.process(1.0));
+    // a good sample later: a stays off (its state was NaN), b runs on
+    y[0] = 1.0;
+    k.step(&y, &NONE, &mut u, &mut my, &mut mu);
+    assert_eq!(
+        (u[0], u[1], k.disabled_mask()),
+        (0.0, fb.process(1.0), 0b01)
+    );
+    // a non-finite excitation is dropped too, counted
+    let mut exc = NONE;
+    exc[2] = f64::INFINITY;
+    k.step(&y, &exc, &mut u, &mut my, &mut mu);
+    assert_eq!((u[2], k.nonfinite()), (0.0, 2));
+    // the next set switches every channel back on
+    k.swap(&set(
+        2,
+        vec![channel(
+            "a",
+            [1.0, 0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0, 0.0],
+            [0.1, 0.2, 0.05],
+        )],
+        10.0,
+    ));
+    assert_eq!(k.disabled_mask(), 0);
+}

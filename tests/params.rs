@@ -82,6 +82,11 @@ fn every_bad_set_is_rejected_with_its_reason() {
     let mut p = good();
     p.format = 9;
     cases.push((p, "format 9"));
+    for v in [0, u64::MAX] {
+        let mut p = good();
+        p.version = v;
+        cases.push((p, "must be 1 … 9007199254740992"));
+    }
     for (p, want) in cases {
         let e = check(&p).unwrap_err().to_string();
         assert!(e.contains(want), "'{e}' should say '{want}'");
@@ -94,6 +99,31 @@ fn every_bad_set_is_rejected_with_its_reason() {
         good().validate(4, 4, 10_000.0, &limits, None),
         Err(ParamError::Limit(_))
     ));
+    // limits that would switch a check off are themselves refused
+    for bad in [
+        ParamLimits {
+            unit_norm_tol: f64::NAN,
+            ..Default::default()
+        },
+        ParamLimits {
+            max_actuator_limit_v: -1.0,
+            ..Default::default()
+        },
+        ParamLimits {
+            max_abs_dc_gain: f64::INFINITY,
+            ..Default::default()
+        },
+        ParamLimits {
+            max_channels: 0,
+            ..Default::default()
+        },
+    ] {
+        let e = good()
+            .validate(4, 4, 10_000.0, &bad, None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("must be"), "{e}");
+    }
 }
 
 #[test]

@@ -59,6 +59,33 @@ fn the_defaults_sleep_and_block_with_fifo_io_above_the_loop() {
 }
 
 #[test]
+fn numbers_that_would_switch_a_check_off_or_reach_the_actuators_are_refused() {
+    refused(
+        "status_hz = 0.0001",
+        "status_hz 0.0001 must be in [0.5, 1000]",
+    );
+    refused("[loop.limits]\nunit_norm_tol = nan", "loop.limits");
+    refused("[loop.limits]\nmax_actuator_limit_v = -1.0", "loop.limits");
+    refused("[loop.limits]\nmax_actuator_limit_v = nan", "loop.limits");
+    refused("[loop]\nenable_ramp_ms = inf", "enable_ramp_ms");
+    refused(
+        "[io]\ndisturbance = { kind = \"random\", rms = nan, f_min = 1.0, f_max = 1000.0, seed = 7 }",
+        "io.disturbance",
+    );
+    refused(
+        "[io]\ndisturbance = { kind = \"multisine\", rms = 0.2, f_min = 1.0, f_max = 1000.0, period_s = 0.0 }",
+        "io.disturbance",
+    );
+    refused("[designer]\nmargin_db = nan", "designer.margin_db");
+    refused(
+        "[designer]\namplitude_v = 11.0",
+        "designer.amplitude_v = 11",
+    );
+    refused("[designer]\nnperseg = 1000", "power of two");
+    assert!(load("[designer]\n").is_ok(), "the defaults are valid");
+}
+
+#[test]
 fn unsafe_or_impossible_strategies_are_refused_with_the_reason() {
     // a SCHED_FIFO spinner is throttled by the kernel: refused unless the core is isolated
     refused("[io]\nwait = { kind = \"spin\" }", "throttled");

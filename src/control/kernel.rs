@@ -106,6 +106,8 @@ pub struct Kernel {
     enable: f64,
     target: f64,
     ramp_step: f64,
+    disabled: [bool; MAX_MODAL],
+    nonfinite: u64,
 }
 
 impl Kernel {
@@ -113,6 +115,8 @@ impl Kernel {
     pub fn new(p: Prepared, ramp_cycles: u32) -> Self {
         Kernel {
             active: p,
+            disabled: [false; MAX_MODAL],
+            nonfinite: 0,
             enable: 0.0,
             target: 0.0,
             ramp_step: if ramp_cycles == 0 {
@@ -133,6 +137,19 @@ impl Kernel {
         self.target = if on { 1.0 } else { 0.0 };
     }
 
+    /// Non-finite values caught so far (a channel's output, or an actuator command); each
+    /// became 0, and a channel that produced one is off until the next set is swapped in.
+    pub fn nonfinite(&self) -> u64 {
+        self.nonfinite
+    }
+
+    /// The channels switched off by a non-finite output, as bits (channel i: bit i).
+    pub fn disabled_mask(&self) -> u32 {
+        (0..MAX_MODAL)
+            .filter(|i| self.disabled[*i])
+            .fold(0, |m, i| m | 1 << i)
+    }
+
     /// Current enable factor in [0, 1].
     pub fn enable_factor(&self) -> f64 {
         self.enable
@@ -143,6 +160,7 @@ impl Kernel {
     pub fn swap(&mut self, next: &Prepared) {
         let old = self.active;
         self.active = *next;
+        self.disabled = [false; MAX_MODAL];
         for ch in self.active.channels[..self.active.n_channels].iter_mut() {
             ch.filter.reset();
             for o in &old.channels[..old.n_channels] {
@@ -181,11 +199,23 @@ impl Kernel {
             self.enable = (self.enable - self.ramp_step).max(self.target);
         }
         for (i, ch) in p.channels[..p.n_channels].iter_mut().enumerate() {
+            if self.disabled[i] {
+                continue;
+            }
             let mut ym = 0.0;
             for s in 0..ns {
-                ym += ch.ty[s] * y[s];
+                if ch.ty[s] != 0.0 {
+                    ym += ch.ty[s] * y[s]; // a sensor this channel does not read cannot poison it
+                }
             }
             let um = ch.filter.process(ym);
+            if !um.is_finite() {
+                // the last guard: a NaN or ∞ never reaches an actuator; the channel stays off
+                ch.filter.reset();
+                self.disabled[i] = true;
+                self.nonfinite += 1;
+                continue;
+            }
             modal_y[i] = ym;
             modal_u[i] = um;
             let g = um * self.enable;
@@ -195,7 +225,13 @@ impl Kernel {
         }
         let lim = p.limit_v;
         for (v, e) in u[..na].iter_mut().zip(excitation) {
-            *v = (*v + e).clamp(-lim, lim);
+            let x = *v + e;
+            if x.is_finite() {
+                *v = x.clamp(-lim, lim);
+            } else {
+                *v = 0.0;
+                self.nonfinite += 1;
+            }
         }
     }
 }

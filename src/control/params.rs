@@ -82,6 +82,33 @@ pub struct ParamLimits {
     pub max_channels: usize,
 }
 
+/// Largest parameter-set version (2⁵³: exact in every JSON reader).
+pub const MAX_VERSION: u64 = 1 << 53;
+
+impl ParamLimits {
+    /// Every limit finite and positive (a NaN tolerance would switch its check off).
+    pub fn validate(&self) -> Result<(), String> {
+        let ok = |v: f64| v.is_finite() && v > 0.0;
+        if !(ok(self.max_abs_dc_gain) && ok(self.max_actuator_limit_v) && ok(self.unit_norm_tol)) {
+            return Err(format!(
+                "limits must be finite and > 0: max_abs_dc_gain {}, max_actuator_limit_v {}, unit_norm_tol {}",
+                self.max_abs_dc_gain, self.max_actuator_limit_v, self.unit_norm_tol
+            ));
+        }
+        if self.unit_norm_tol >= 0.5 || self.max_actuator_limit_v > 1000.0 {
+            return Err("unit_norm_tol must be < 0.5 and max_actuator_limit_v ≤ 1000 V".into());
+        }
+        if !(1..=crate::control::kernel::MAX_MODAL).contains(&self.max_channels) {
+            return Err(format!(
+                "max_channels {} must be 1 … {}",
+                self.max_channels,
+                crate::control::kernel::MAX_MODAL
+            ));
+        }
+        Ok(())
+    }
+}
+
 impl Default for ParamLimits {
     fn default() -> Self {
         ParamLimits {
@@ -189,6 +216,13 @@ impl ParamSet {
     ) -> Result<(), ParamError> {
         if self.format != PARAMS_FORMAT {
             return Err(ParamError::Format(self.format));
+        }
+        limits.validate().map_err(ParamError::Limit)?;
+        if !(1..=MAX_VERSION).contains(&self.version) {
+            return Err(ParamError::Limit(format!(
+                "version {} must be 1 … {MAX_VERSION}",
+                self.version
+            )));
         }
         if let Some(active) = active
             && self.version <= active

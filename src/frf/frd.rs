@@ -46,6 +46,20 @@ pub enum FrdError {
         /// 1-based input.
         input: usize,
     },
+    /// A coherence outside [0, 1] (or not a number).
+    #[error(
+        "coherence {value} at frequency #{freq_index}, output {output}, input {input} is not in [0, 1]"
+    )]
+    Coherence {
+        /// The value.
+        value: f64,
+        /// 0-based frequency index.
+        freq_index: usize,
+        /// 1-based output.
+        output: usize,
+        /// 1-based input.
+        input: usize,
+    },
     /// A channel index is out of range.
     #[error("channel index {index} out of range (have {count})")]
     Channel {
@@ -175,9 +189,10 @@ impl Frd {
                 nu: self.nu(),
             });
         }
-        if let Some(p) = coherence.iter().position(|c| !c.is_finite()) {
+        if let Some(p) = coherence.iter().position(|c| !(0.0..=1.0).contains(c)) {
             let (ny, nu) = (self.ny(), self.nu());
-            return Err(FrdError::NonFinite {
+            return Err(FrdError::Coherence {
+                value: coherence[p],
                 freq_index: p / (ny * nu),
                 output: (p / nu) % ny + 1,
                 input: p % nu + 1,
@@ -320,4 +335,22 @@ pub fn grid(f_min: f64, f_max: f64, df: f64) -> Vec<f64> {
     }
     let n = ((f_max - f_min) / df + 1e-9).floor() as usize + 1;
     (0..n).map(|k| f_min + df * k as f64).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn coherence_outside_zero_one_is_refused() {
+        let one = || {
+            let ch = |n: &str| vec![Channel::new(n, "")];
+            Frd::new(vec![1.0], ch("y"), ch("u"), vec![Complex64::new(1.0, 0.0)]).unwrap()
+        };
+        for bad in [1.5, -0.1, f64::NAN] {
+            let e = one().with_coherence(vec![bad]).unwrap_err().to_string();
+            assert!(e.contains("is not in [0, 1]"), "{e}");
+        }
+        assert!(one().with_coherence(vec![1.0]).is_ok());
+    }
 }

@@ -27,8 +27,9 @@ mod tests {
     #[test]
     fn finds_a_process_by_an_argument() {
         let tag = format!("procs-test-{}", std::process::id());
-        let mut c = std::process::Command::new("sleep")
-            .args(["5", &tag])
+        // `sh -c CMD NAME`: NAME is an argument of the shell (two commands: no exec of sleep)
+        let mut c = std::process::Command::new("sh")
+            .args(["-c", "sleep 5; true", &tag])
             .spawn()
             .unwrap();
         // until exec has replaced the forked test binary's command line
@@ -40,8 +41,12 @@ mod tests {
             }
             std::thread::sleep(std::time::Duration::from_millis(10));
         }
+        let early = c.try_wait().unwrap();
+        let cmd = std::fs::read(format!("/proc/{}/cmdline", c.id()));
         let _ = c.kill();
         let _ = c.wait();
-        assert_eq!(found, [("sleep".to_string(), c.id())]);
+        assert!(early.is_none(), "sleep ended early: {early:?}");
+        assert!(!found.is_empty(), "cmdline {cmd:?}");
+        assert_eq!(found, [("sh".to_string(), c.id())]);
     }
 }

@@ -75,6 +75,13 @@ impl Cycle<'_> {
             y[..ns].copy_from_slice(&s.sensors[..ns]);
             let exc_id = self.excitation.sample(s.seq, &mut exc);
             self.kernel.step(&y, &exc, &mut u, &mut my, &mut mu);
+            if self.kernel.nonfinite() != self.live.nonfinite.load(Ordering::Relaxed) {
+                let mask = u64::from(self.kernel.disabled_mask());
+                self.live.disabled.store(mask, Ordering::Relaxed);
+                self.live
+                    .nonfinite
+                    .store(self.kernel.nonfinite(), Ordering::Relaxed);
+            }
             let active = self.kernel.active();
             let cmd = Command {
                 n_actuators: na as u32,

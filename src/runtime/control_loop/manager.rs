@@ -30,6 +30,10 @@ pub struct Live {
     pub active_version: AtomicU64,
     /// Samples skipped (gaps in seq).
     pub gaps: AtomicU64,
+    /// Non-finite values the kernel caught (never sent to an actuator).
+    pub nonfinite: AtomicU64,
+    /// Channels the kernel switched off for a non-finite output (bit i: channel i).
+    pub disabled: AtomicU64,
     /// Set by the cycle thread on exit.
     pub done: AtomicBool,
 }
@@ -65,6 +69,7 @@ struct Verdicts {
     last_seen: u64,
     rejected: u64,
     message: String,
+    nonfinite: u64,
 }
 
 impl Manager {
@@ -127,6 +132,11 @@ impl Manager {
             }
             if let Ok(sub) = &excite_sub {
                 self.excite.poll(sub, &self.live.last_seq);
+            }
+            if self.report_nonfinite(&mut v)
+                && let Some(s) = status.as_mut()
+            {
+                s.hurry();
             }
             self.collector.drain();
             if let Some(s) = status.as_mut()
@@ -192,6 +202,25 @@ impl Manager {
         {
             tracing::warn!("cannot write the active set to {}: {e}", f.display());
         }
+    }
+
+    /// Reports (log and status message) what the kernel's last guard caught since last time.
+    fn report_nonfinite(&self, v: &mut Verdicts) -> bool {
+        let n = self.live.nonfinite.load(Ordering::Relaxed);
+        if n == v.nonfinite {
+            return false;
+        }
+        v.nonfinite = n;
+        let mask = self.live.disabled.load(Ordering::Relaxed);
+        let off: Vec<usize> = (0..64)
+            .filter(|i| mask & (1 << i) != 0)
+            .map(|i| i + 1)
+            .collect();
+        v.message = format!(
+            "{n} non-finite values caught, never sent to an actuator; modal channels {off:?} off until the next set"
+        );
+        tracing::error!("{}", v.message);
+        true
     }
 
     fn status(&self, v: &Verdicts) -> Status {

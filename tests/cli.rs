@@ -275,3 +275,30 @@ fn ppf_command_prints_the_thesis_reference() {
     let e = modalrt(&["ppf", "--g", "1", "--zeta", "0.1", "--wf-hz", "7000"]);
     assert_eq!(e.status.code(), Some(1));
 }
+
+#[test]
+fn design_does_not_write_a_set_the_loop_would_refuse() {
+    let dir = tempfile::tempdir().unwrap();
+    let frd = dir.path().join("m.csv");
+    let out = dir.path().join("p.toml");
+    ok(&["frd", "model", "--out", frd.to_str().unwrap()]);
+    let args = [
+        "design",
+        "--frd",
+        frd.to_str().unwrap(),
+        "--target",
+        "3",
+        "--actuator-limit",
+        "50",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let o = modalrt(&args);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("would be refused by the loop") && err.contains("actuator_limit_v 50"),
+        "{err}"
+    );
+    assert!(!out.exists(), "nothing written");
+}

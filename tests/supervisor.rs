@@ -245,3 +245,51 @@ fn children_die_with_a_sigkilled_up() {
     let gone = wait_for(20.0, || rig_pids(&r.name).is_empty().then_some(()));
     assert!(gone.is_some(), "{:?} survived up", rig_pids(&r.name));
 }
+
+#[test]
+fn a_second_up_on_the_same_rig_refuses_with_the_pid_of_the_first() {
+    let r = rig("twice", "");
+    let first = up(&r, &["--seconds", "100000"]);
+    wait_for(20.0, || rig_pid(&r.name, "modalrt-io")).expect("the first rig runs");
+    let out = Command::new(bin("modalrt"))
+        .arg("up")
+        .arg(&r.config)
+        .args(["--lockstep", "--seconds", "1", "--latency-dir"])
+        .arg(r.dir.path().join("run2"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    let want = format!("rig '{}' is already up (pid {})", r.name, first.0.id());
+    assert!(err.contains(&want), "{err}");
+    assert!(
+        !r.dir.path().join("run2").exists(),
+        "refused before anything started"
+    );
+    assert!(first.stop(), "the first rig was not disturbed");
+}
+
+#[test]
+fn an_activation_sample_in_the_past_is_refused_unless_asked() {
+    let r = rig("past", "");
+    let p = common::mode3_params(r.dir.path());
+    let rig_up = up(&r, &["--seconds", "100000"]);
+    wait_for(20.0, || rig_pid(&r.name, "modalrt-loop")).expect("the loop runs");
+    std::thread::sleep(std::time::Duration::from_secs(1));
+    let publish = |extra: &[&str]| {
+        Command::new(bin("modalrt"))
+            .args(["params", "publish"])
+            .arg(&p)
+            .args(["--rig", &r.name, "--activate-at", "1"])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let o = publish(&[]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("--activate-at 1 is in the past"), "{err}");
+    let o = publish(&["--past-ok"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(rig_up.stop());
+}

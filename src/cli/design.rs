@@ -128,6 +128,10 @@ pub fn run_design(a: DesignArgs) -> Result<(), Box<dyn std::error::Error>> {
         ..Default::default()
     };
     let d = design(&frd, &opts)?;
+    // a set the loop would refuse (with its default limits) is not written
+    let p = &d.params;
+    p.validate(p.n_actuators, p.n_sensors, a.fs, &Default::default(), None)
+        .map_err(|e| format!("the designed set would be refused by the loop: {e}"))?;
     std::fs::write(&a.out, d.params.to_toml())
         .map_err(|e| format!("cannot write {}: {e}", a.out.display()))?;
     if let Some(p) = &a.plot {

@@ -61,6 +61,10 @@ pub enum ParamsCmd {
         /// How long to wait for the loop's verdict [s].
         #[arg(long, default_value_t = 5.0)]
         timeout: f64,
+        /// Accept an `--activate-at` sample the loop has already passed (the set is then used
+        /// at once).
+        #[arg(long)]
+        past_ok: bool,
     },
 }
 
@@ -178,11 +182,25 @@ pub fn run_params(cmd: ParamsCmd) -> Result<(), Box<dyn std::error::Error>> {
         rig,
         activate_at,
         timeout,
+        past_ok,
     } = cmd;
     if !(timeout.is_finite() && timeout > 0.0 && timeout <= 3600.0) {
         return Err(format!("--timeout {timeout} must be in (0, 3600] s").into());
     }
     let set = ParamSet::load(&file)?;
+    if activate_at > 0 && !past_ok {
+        let board =
+            StatusReader::collect(&rig, "modalrt-params-cli-now", Duration::from_millis(300))?;
+        if let Some(now) = board.get(Status::LOOP).map(|s| s.last_seq)
+            && activate_at <= now
+        {
+            return Err(format!(
+                "{}: --activate-at {activate_at} is in the past (the loop is at sample {now}); --past-ok to use it at once",
+                file.display()
+            )
+            .into());
+        }
+    }
     let mut client = ParamsClient::new(&rig, "modalrt-params-cli")?;
     let ok = client
         .publish(&set, activate_at, Duration::from_secs_f64(timeout))

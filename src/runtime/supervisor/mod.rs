@@ -6,6 +6,7 @@
 //! counted on `…/status` (source [`Status::SUPERVISOR`]) and thereby recorded in the log.
 
 pub mod child;
+pub mod lock;
 pub mod policy;
 pub mod rig;
 

@@ -204,6 +204,8 @@ impl RigRun {
 
     /// Runs the rig under a supervisor until it ends; every child is reaped on every path.
     pub fn run(&self, stop: Arc<AtomicBool>) -> Result<RunEnd, SupervisorError> {
+        let _lock = super::lock::RigLock::take(&self.cfg.rig)
+            .map_err(|e| SupervisorError::Setup(e.to_string()))?;
         self.preflight()?;
         let (ok, failed) = cleanup_dead_nodes().unwrap_or((0, 0));
         if ok + failed > 0 {

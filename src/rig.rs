@@ -388,13 +388,14 @@ impl RigConfig {
     /// Reads and checks a rig file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let name = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-            path: name.clone(),
-            source,
-        })?;
+        let text = crate::model::config::read_text(path, crate::model::config::MAX_TOML_BYTES)
+            .map_err(|source| ConfigError::Io {
+                path: name.clone(),
+                source,
+            })?;
         let mut c: RigConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse {
             path: name.clone(),
-            message: e.to_string(),
+            message: crate::model::config::toml_error(&e, &text),
         })?;
         if let Some(b) = &c.beam
             && b.is_relative()

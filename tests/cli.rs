@@ -302,3 +302,48 @@ fn design_does_not_write_a_set_the_loop_would_refuse() {
     );
     assert!(!out.exists(), "nothing written");
 }
+
+#[test]
+fn inputs_claiming_huge_sizes_are_refused_in_one_line_before_anything_is_allocated() {
+    let dir = tempfile::tempdir().unwrap();
+    let one_line = |args: &[&str], want: &str| {
+        let o = modalrt(args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{args:?}: {err}");
+        assert_eq!(err.lines().count(), 1, "{args:?}: one line: {err}");
+        assert!(err.contains(want), "{args:?}: want '{want}' in {err}");
+    };
+    let out = dir.path().join("x.csv");
+    let out = out.to_str().unwrap();
+    one_line(
+        &["frd", "model", "--df", "1e-6", "--out", out],
+        "at most 1000000",
+    );
+    one_line(
+        &["frd", "model", "--df", "nan", "--out", out],
+        "need finite",
+    );
+    one_line(
+        &["beam", "modes", "--config", "/dev/zero"],
+        "more than 1048576 bytes",
+    );
+    let beam =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/beam.toml")).unwrap();
+    let huge = dir.path().join("huge.toml");
+    let text = beam.replacen("elements = ", "elements = 1000000 # was ", 1);
+    std::fs::write(&huge, text).unwrap();
+    one_line(
+        &["beam", "modes", "--config", huge.to_str().unwrap()],
+        "mesh.elements = 1000000 must be 2 … 1000",
+    );
+    let typo = dir.path().join("typo.toml");
+    std::fs::write(
+        &typo,
+        beam.replacen("[mesh]", "[mesh]\nelements = \"many\"\n[mesh2]", 1),
+    )
+    .unwrap();
+    one_line(
+        &["beam", "modes", "--config", typo.to_str().unwrap()],
+        "typo.toml: line ",
+    );
+}

@@ -7,7 +7,7 @@ use modalrt::frf::estimate::{self, Signal, WelchOptions, Window};
 use modalrt::frf::excite::LogSweep;
 use modalrt::frf::identify::{self, SweepPlan};
 use modalrt::frf::peaks::{self, Peak, PeakOptions};
-use modalrt::frf::{self as frf, Channel, Frd, frd::grid, timedata};
+use modalrt::frf::{self as frf, Channel, Frd, frd::checked_grid, timedata};
 use modalrt::model::{ModalModel, Simulator};
 use std::path::PathBuf;
 
@@ -165,10 +165,7 @@ pub fn run(cmd: FrdCmd) -> Result<(), Box<dyn std::error::Error>> {
         } => {
             let cfg = config.load()?;
             let model = ModalModel::from_config(&cfg)?;
-            let freqs = grid(f_min, f_max, df);
-            if freqs.is_empty() {
-                return Err("empty frequency grid: need f_min ≤ f_max and df > 0".into());
-            }
+            let freqs = checked_grid(f_min, f_max, df)?;
             let frd = if discrete {
                 let sim = Simulator::new(&model, &cfg.sim)?;
                 Frd::from_simulator(&sim, &model, freqs)?

@@ -182,7 +182,7 @@ impl ParamSet {
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ParamError> {
         let p: ParamSet = toml::from_str(text).map_err(|e| ParamError::Parse {
             path: origin.to_string(),
-            message: e.to_string(),
+            message: crate::model::config::toml_error(&e, text),
         })?;
         if p.format != PARAMS_FORMAT {
             return Err(ParamError::Format(p.format));
@@ -192,7 +192,8 @@ impl ParamSet {
 
     /// Reads a parameter-set file.
     pub fn load(path: &Path) -> Result<Self, ParamError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ParamError::Io {
+        let max = crate::model::config::MAX_TOML_BYTES;
+        let text = crate::model::config::read_text(path, max).map_err(|e| ParamError::Io {
             path: path.display().to_string(),
             message: e.to_string(),
         })?;

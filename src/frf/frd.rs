@@ -328,6 +328,27 @@ impl Frd {
     }
 }
 
+/// Most points of a frequency grid.
+pub const MAX_GRID: usize = 1_000_000;
+
+/// [`grid`] after checking the numbers: finite, 0 ≤ f_min ≤ f_max, df > 0, at most
+/// [`MAX_GRID`] points.
+pub fn checked_grid(f_min: f64, f_max: f64, df: f64) -> Result<Vec<f64>, String> {
+    let finite = f_min.is_finite() && f_max.is_finite() && df.is_finite();
+    if !(finite && f_min >= 0.0 && f_max >= f_min && df > 0.0) {
+        return Err(format!(
+            "frequency grid {f_min} … {f_max} Hz in steps of {df}: need finite 0 ≤ f_min ≤ f_max and df > 0"
+        ));
+    }
+    let n = (f_max - f_min) / df + 1.0;
+    if n > MAX_GRID as f64 {
+        return Err(format!(
+            "frequency grid of {n:.0} points: at most {MAX_GRID} (raise --df)"
+        ));
+    }
+    Ok(grid(f_min, f_max, df))
+}
+
 /// A uniform grid f_min, f_min + df, … ≤ f_max (f_max included within rounding).
 pub fn grid(f_min: f64, f_max: f64, df: f64) -> Vec<f64> {
     if !(df > 0.0 && f_max >= f_min) {

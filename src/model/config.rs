@@ -153,6 +153,36 @@ pub enum ConfigError {
 /// The thesis rig, compiled in so that `modalrt` runs without any file.
 pub const DEFAULT_BEAM_TOML: &str = include_str!("../../configs/beam.toml");
 
+/// Largest TOML file read (rig, beam, parameter set, designer state) [bytes].
+pub const MAX_TOML_BYTES: u64 = 1 << 20;
+/// Most beam elements (a finer mesh changes no listed frequency by 1e-4 and takes minutes).
+pub const MAX_ELEMENTS: usize = 1000;
+
+/// A text file of at most `max` bytes (checked before reading; a device that never ends, such
+/// as /dev/zero, is cut off at `max` + 1 bytes and refused).
+pub fn read_text(path: &Path, max: u64) -> std::io::Result<String> {
+    use std::io::Read;
+    let f = std::fs::File::open(path)?;
+    let mut buf = Vec::new();
+    f.take(max + 1).read_to_end(&mut buf)?;
+    if buf.len() as u64 > max {
+        return Err(std::io::Error::other(format!("more than {max} bytes")));
+    }
+    String::from_utf8(buf).map_err(|_| std::io::Error::other("not UTF-8 text"))
+}
+
+/// A TOML error as one line, `line N: reason` (not the parser's caret block).
+pub fn toml_error(e: &toml::de::Error, text: &str) -> String {
+    let msg = e.message().trim().replace('\n', " ");
+    match e.span() {
+        Some(sp) => {
+            let line = text[..sp.start.min(text.len())].matches('\n').count() + 1;
+            format!("line {line}: {msg}")
+        }
+        None => msg,
+    }
+}
+
 impl BeamConfig {
     /// The built-in thesis rig (`configs/beam.toml`).
     pub fn thesis_rig() -> Self {
@@ -164,7 +194,7 @@ impl BeamConfig {
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
         let cfg: BeamConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
             path: origin.to_string(),
-            message: e.to_string(),
+            message: toml_error(&e, text),
         })?;
         cfg.validate()?;
         Ok(cfg)
@@ -175,7 +205,7 @@ impl BeamConfig {
         match path {
             None => Ok(Self::thesis_rig()),
             Some(p) => {
-                let text = std::fs::read_to_string(p).map_err(|source| ConfigError::Io {
+                let text = read_text(p, MAX_TOML_BYTES).map_err(|source| ConfigError::Io {
                     path: p.display().to_string(),
                     source,
                 })?;
@@ -231,8 +261,11 @@ impl BeamConfig {
                 return bad(format!("{name} must be finite, got {v}"));
             }
         }
-        if self.mesh.elements < 2 {
-            return bad("mesh.elements must be at least 2".into());
+        if !(2..=MAX_ELEMENTS).contains(&self.mesh.elements) {
+            return bad(format!(
+                "mesh.elements = {} must be 2 … {MAX_ELEMENTS}",
+                self.mesh.elements
+            ));
         }
         if self.modes.count == 0 {
             return bad("modes.count must be at least 1".into());

@@ -212,13 +212,8 @@ fn read(path: &Path) -> Result<Option<DesignerState>, String> {
         ));
     }
     let text = std::fs::read_to_string(path).map_err(|e| e.to_string())?;
-    let s: DesignerState = toml::from_str(&text).map_err(|e| {
-        let msg = e.message().to_string();
-        match e.span() {
-            Some(sp) => format!("line {}: {msg}", text[..sp.start].lines().count().max(1)),
-            None => msg,
-        }
-    })?;
+    let s: DesignerState =
+        toml::from_str(&text).map_err(|e| crate::model::config::toml_error(&e, &text))?;
     if s.format != STATE_FORMAT {
         return Err(format!(
             "format {} (this designer writes {STATE_FORMAT})",

@@ -292,3 +292,42 @@ fn frd_construction_rejects_bad_data() {
     assert_eq!(f.nearest(-5.0), 0);
     assert!(f.select(&[1], &[0]).is_err());
 }
+
+#[test]
+fn sizes_claimed_by_a_header_are_checked_before_anything_is_allocated() {
+    // a CSV column index that would make a 10¹²-entry matrix (the 16 TB allocation) or
+    // overflow an index
+    for idx in ["1000000_1000000", "4294967296_1", "3037000500_3037000500"] {
+        let text = format!("freq_hz,G{idx}_re,G{idx}_im\n1,0.5,0.1\n");
+        let e = csv_err(&text);
+        assert!(e.contains("bad.csv:1:") && e.contains("at most 64"), "{e}");
+    }
+    // a UFF-58 record announcing 10¹² points
+    let frd = Frd::new(
+        vec![1.0, 2.0, 3.0],
+        vec![Channel::new("y1", "V")],
+        vec![Channel::new("u1", "V")],
+        (0..3).map(|k| Complex64::new(k as f64, 0.5)).collect(),
+    )
+    .unwrap();
+    let good = uff58::to_string(&frd);
+    let rec7 = good
+        .lines()
+        .find(|l| {
+            let t: Vec<&str> = l.split_whitespace().collect();
+            t.len() >= 5
+                && ["2", "4", "5", "6"].contains(&t[0])
+                && t[1] == "3"
+                && ["0", "1"].contains(&t[2])
+        })
+        .expect("the data-form record");
+    for claim in ["1000000000000", "5000000000000000000"] {
+        let bad = good.replacen(
+            rec7,
+            &rec7.replacen("         3", &format!(" {claim:>9}"), 1),
+            1,
+        );
+        let e = uff_err(&bad);
+        assert!(e.contains("at most 10000000 per record"), "{claim}: {e}");
+    }
+}

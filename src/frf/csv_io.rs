@@ -107,6 +107,9 @@ fn parse_col(name: &str) -> Option<Col> {
     None
 }
 
+/// Most outputs, and most inputs, of an FRD file (CSV or UFF).
+pub const MAX_FRD_CHANNELS: usize = 64;
+
 /// Parses CSV text; `path` names the source in errors.
 pub fn parse(text: &str, path: &str) -> Result<Frd, ReadError> {
     let err = |line: usize, message: String| ReadError::Parse {
@@ -188,6 +191,12 @@ pub fn parse(text: &str, path: &str) -> Result<Frd, ReadError> {
     }
     if ny == 0 {
         return Err(err(hline, "no G{i}_{j}_re/_im columns".into()));
+    }
+    if ny > MAX_FRD_CHANNELS || nu > MAX_FRD_CHANNELS {
+        return Err(err(
+            hline,
+            format!("{ny} outputs × {nu} inputs: at most {MAX_FRD_CHANNELS} of each"),
+        ));
     }
     let mut re_idx = vec![None; ny * nu];
     let mut im_idx = vec![None; ny * nu];

@@ -75,6 +75,9 @@ fn label(c: &Channel) -> (String, String) {
     )
 }
 
+/// Most points of one UFF-58 record.
+pub const MAX_UFF_POINTS: i64 = 10_000_000;
+
 /// Serialises an FRD as UFF-58 records, one per (output, input) pair.
 pub fn to_string(frd: &Frd) -> String {
     let mut s = String::new();
@@ -264,6 +267,13 @@ pub fn parse(text: &str, path: &str) -> Result<Frd, ReadError> {
     let ii: BTreeMap<(i64, i64), usize> =
         in_keys.keys().enumerate().map(|(i, k)| (*k, i)).collect();
     let (ny, nu) = (oi.len(), ii.len());
+    let most = crate::frf::csv_io::MAX_FRD_CHANNELS;
+    if ny > most || nu > most {
+        return Err(err(
+            0,
+            format!("{ny} response × {nu} reference nodes: at most {most} of each"),
+        ));
+    }
     let freqs = records[0].freqs.clone();
     let nf = freqs.len();
     let mut slots: Vec<Option<usize>> = vec![None; ny * nu];
@@ -430,6 +440,12 @@ fn parse_record(
             format!("number of points {npts} must be positive"),
         ));
     }
+    if npts > MAX_UFF_POINTS {
+        return Err(err(
+            ln(7),
+            format!("number of points {npts}: at most {MAX_UFF_POINTS} per record"),
+        ));
+    }
     let npts = npts as usize;
     let even = match spacing {
         0 => false,
@@ -438,7 +454,7 @@ fn parse_record(
     };
     let (xmin, dx) = (num7(3)?, num7(4)?);
     let per = usize::from(!even) + if complex { 2 } else { 1 };
-    let mut vals = Vec::with_capacity(npts * per);
+    let mut vals = Vec::new(); // grows with the values present, not with what the header claims
     for (q, line) in lines.iter().enumerate().skip(12) {
         for tok in line.split_whitespace() {
             for t in split_numbers(tok) {

@@ -64,9 +64,15 @@ fn numbers_that_would_switch_a_check_off_or_reach_the_actuators_are_refused() {
         "status_hz = 0.0001",
         "status_hz 0.0001 must be in [0.5, 1000]",
     );
-    refused("[loop.limits]\nunit_norm_tol = nan", "loop.limits");
-    refused("[loop.limits]\nmax_actuator_limit_v = -1.0", "loop.limits");
-    refused("[loop.limits]\nmax_actuator_limit_v = nan", "loop.limits");
+    let limits = |tol: &str, lim: &str| {
+        format!(
+            "[loop.limits]\nmax_abs_dc_gain = 1000.0\nmax_actuator_limit_v = {lim}\nunit_norm_tol = {tol}\nmax_channels = 8"
+        )
+    };
+    assert!(load(&limits("1e-6", "10.0")).is_ok());
+    refused(&limits("nan", "10.0"), "loop.limits");
+    refused(&limits("1e-6", "-1.0"), "loop.limits");
+    refused(&limits("1e-6", "nan"), "loop.limits");
     refused("[loop]\nenable_ramp_ms = inf", "enable_ramp_ms");
     refused(
         "[io]\ndisturbance = { kind = \"random\", rms = nan, f_min = 1.0, f_max = 1000.0, seed = 7 }",

@@ -171,15 +171,21 @@ pub fn read_text(path: &Path, max: u64) -> std::io::Result<String> {
     String::from_utf8(buf).map_err(|_| std::io::Error::other("not UTF-8 text"))
 }
 
-/// A TOML error as one line, `line N: reason` (not the parser's caret block).
+/// A TOML error as one line, `line N: key: reason` (not the parser's caret block).
 pub fn toml_error(e: &toml::de::Error, text: &str) -> String {
     let msg = e.message().trim().replace('\n', " ");
-    match e.span() {
-        Some(sp) => {
-            let line = text[..sp.start.min(text.len())].matches('\n').count() + 1;
-            format!("line {line}: {msg}")
+    let Some(sp) = e.span() else {
+        return msg;
+    };
+    let at = sp.start.min(text.len());
+    let start = text[..at].rfind('\n').map_or(0, |i| i + 1);
+    let end = text[at..].find('\n').map_or(text.len(), |i| at + i);
+    let line = text[..at].matches('\n').count() + 1;
+    match text[start..end].split_once('=') {
+        Some((key, _)) if !key.trim().is_empty() && !key.contains('[') => {
+            format!("line {line}: {}: {msg}", key.trim())
         }
-        None => msg,
+        _ => format!("line {line}: {msg}"),
     }
 }
 

@@ -47,6 +47,7 @@ mod tests {
         let _ = c.wait();
         assert!(early.is_none(), "sleep ended early: {early:?}");
         assert!(!found.is_empty(), "cmdline {cmd:?}");
-        assert_eq!(found, [("sh".to_string(), c.id())]);
+        // (the shell's own child may show up too for a moment, forked but not yet sleep)
+        assert!(found.contains(&("sh".to_string(), c.id())), "{found:?}");
     }
 }

@@ -176,6 +176,9 @@ impl Designer {
         if id <= self.state.last_request || serving == Some(id) {
             return; // a replay of one taken before
         }
+        // taken, whatever comes of it: a restarted designer must not serve it from history
+        self.state.last_request = id;
+        self.save();
         let req = match protocol::parse(text) {
             Ok(r) => r,
             Err(e) => return self.fail(id, &e),
@@ -185,8 +188,6 @@ impl Designer {
         {
             return self.fail(id, &format!("busy with request {busy} ({})", self.phase));
         }
-        self.state.last_request = id;
-        self.save();
         match req {
             Request::Status => {
                 let s = self.status_json();

@@ -376,3 +376,36 @@ fn csv_export_round_trips_every_value_exactly() {
     assert_eq!(first.to_bits(), all[0].sensors[1].to_bits());
     assert_eq!(b.len(), 10 + hl + 8 * 500);
 }
+
+#[test]
+fn seq_going_backwards_repeating_or_past_u64_max_is_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut w, _) = LogWriter::open(dir.path(), "x", Rotation::default()).unwrap();
+    w.write_rows(&rows(100, 0)).unwrap();
+    w.write_rows(&rows(100, 50)).unwrap(); // 50 … 99 again
+    let mut last = rows(1, 0);
+    last[0].seq = u64::MAX;
+    w.write_rows(&last).unwrap();
+    w.write_rows(&rows(1, 7)).unwrap(); // nothing can follow u64::MAX
+    w.close().unwrap();
+    let v = LogReader::open(dir.path()).unwrap().verify();
+    assert_eq!(v.out_of_order[..2], [(50, 100), (51, 100)]);
+    assert_eq!(
+        v.out_of_order.len(),
+        51,
+        "50 repeated rows and the one after u64::MAX"
+    );
+    assert_eq!(v.out_of_order[50], (7, u64::MAX));
+    assert_eq!(v.last_seq, Some(u64::MAX));
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_modalrt"))
+        .args(["log", "verify"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("seq goes backwards or repeats (51 places"),
+        "{err}"
+    );
+}

@@ -92,6 +92,17 @@ pub fn run(cmd: LogCmd) -> Result<(), Box<dyn std::error::Error>> {
                 for (f, l) in &v.unaccounted {
                     println!("  lost (damaged chunk): {l} samples from {f}");
                 }
+                for (s, want) in &v.out_of_order {
+                    println!("  out of order: seq {s} where {want} or later was due");
+                }
+            }
+            if let Some((s, want)) = v.out_of_order.first() {
+                return Err(format!(
+                    "{}: seq goes backwards or repeats ({} places, the first: {s} where {want} or later was due): not one run's log",
+                    path.display(),
+                    v.out_of_order.len()
+                )
+                .into());
             }
             Ok(())
         }

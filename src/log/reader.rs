@@ -86,7 +86,13 @@ pub struct Verify {
     pub files: usize,
     /// Bytes of an incomplete trailing chunk (a writer killed mid-write).
     pub truncated_bytes: u64,
+    /// (seq, expected at least): rows or gaps that go backwards or repeat a seq, or follow
+    /// seq u64::MAX (at most [`MAX_ANOMALIES`] listed; a log written by one run has none).
+    pub out_of_order: Vec<(u64, u64)>,
 }
+
+/// Most out-of-order places listed by [`LogReader::verify`].
+pub const MAX_ANOMALIES: usize = 1000;
 
 impl LogReader {
     /// Opens a log directory (all `log-*.mrtlog` in order) or one file.
@@ -253,18 +259,29 @@ impl LogReader {
             events: 0,
             files: self.files.len(),
             truncated_bytes: self.truncated_bytes,
+            out_of_order: Vec::new(),
         };
         let mut next: Option<u64> = None;
-        let see = |v: &mut Verify, first: u64, last: u64, next: &mut Option<u64>| {
+        // `next`: the lowest seq that may come next (u64::MAX + 1 as None after the end)
+        let mut ended = false;
+        let mut see = |v: &mut Verify, first: u64, last: u64, next: &mut Option<u64>| {
             if v.first_seq.is_none() {
                 v.first_seq = Some(first);
+            }
+            let behind = ended || next.is_some_and(|n| first < n);
+            if behind {
+                if v.out_of_order.len() < MAX_ANOMALIES {
+                    v.out_of_order.push((first, next.unwrap_or(u64::MAX)));
+                }
+                return;
             }
             if let Some(n) = *next
                 && first > n
             {
                 v.unaccounted.push((n, first - n));
             }
-            *next = Some(last + 1);
+            *next = last.checked_add(1);
+            ended = next.is_none();
             v.last_seq = Some(last);
         };
         for it in &self.items {
@@ -280,8 +297,13 @@ impl LogReader {
                 }
                 Item::Gap { first, len } => {
                     v.gaps.push((*first, *len));
-                    if *len > 0 {
-                        see(&mut v, *first, first + len - 1, &mut next);
+                    match first.checked_add(len.saturating_sub(1)) {
+                        Some(last) if *len > 0 => see(&mut v, *first, last, &mut next),
+                        Some(_) => {}
+                        None if v.out_of_order.len() < MAX_ANOMALIES => {
+                            v.out_of_order.push((*first, u64::MAX)); // a gap past u64::MAX
+                        }
+                        None => {}
                     }
                 }
                 Item::Event { .. } => v.events += 1,

@@ -70,6 +70,8 @@ pub struct IdentifyJob {
     done: Vec<Columns>,
     current: Columns,
     id: u64,
+    /// The last excitation id begun (what a stop must name: the loop ignores other ids).
+    last_id: u64,
     started: bool,
     began: Instant,
     skip: usize,
@@ -95,6 +97,7 @@ impl IdentifyJob {
             current: Columns::new(rig.na, rig.ns, per_segment),
             rig,
             id: 0,
+            last_id: 0,
             started: false,
             began: Instant::now(),
             skip: 0,
@@ -125,6 +128,7 @@ impl IdentifyJob {
     /// Starts the next segment under excitation id `id` (never used before).
     pub fn begin(&mut self, id: u64) -> Excite {
         self.id = id;
+        self.last_id = id;
         self.started = false;
         self.began = Instant::now();
         self.current.mark_break();
@@ -159,7 +163,7 @@ impl IdentifyJob {
     }
 
     fn stop(&self) -> Excite {
-        Excite::new(Excite::STOP, self.id)
+        Excite::new(Excite::STOP, self.last_id)
     }
 
     /// Takes one joined sample (or gap) from the stream.
@@ -222,7 +226,7 @@ impl IdentifyJob {
             return Action::Failed(f, self.stop());
         }
         if self.done.len() == self.segments() {
-            return Action::Finished(Excite::new(Excite::STOP, self.id.max(1)));
+            return Action::Finished(self.stop());
         }
         if self.id == 0 {
             return Action::NeedId;
@@ -301,4 +305,51 @@ pub fn estimate(
         ..Default::default()
     };
     closed_loop::from_pieces(fs, &rr, &uu, &yy, &opts, band, &rec.breaks).map_err(|e| e.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ipc::{Command, Sample};
+
+    #[test]
+    fn the_stop_names_the_excitation_that_runs() {
+        let cfg = DesignerConfig {
+            settle_s: 0.0,
+            ..Default::default()
+        };
+        let spec = Identify {
+            seconds: 0.003,
+            amplitude_v: 1.0,
+            signal: IdentSignal::Random,
+        };
+        let rig = RigView {
+            na: 2,
+            ns: 2,
+            fs: 1000.0,
+            limit_v: 10.0,
+        };
+        let mut job = IdentifyJob::new(spec, &cfg, rig);
+        assert_eq!(job.action(), Action::NeedId);
+        job.begin(7);
+        for seq in 0..3 {
+            let c = Command {
+                seq,
+                excitation_id: 7,
+                ..Command::zeroed()
+            };
+            job.on(Joined::Pair(
+                Sample {
+                    seq,
+                    ..Sample::zeroed()
+                },
+                c,
+            ));
+        }
+        assert_eq!(job.progress(), (3, 3));
+        match job.action() {
+            Action::Finished(stop) => assert_eq!((stop.kind, stop.id), (Excite::STOP, 7)),
+            other => panic!("{other:?}"),
+        }
+    }
 }

@@ -1,10 +1,11 @@
 //! `modalrt demo`: the README's main job — the whole identify → design → switch on → verify
 //! cycle on the built-in simulated rig, in real time, with progress bars, a table and a plot.
 
-use super::designer::{bar, follow};
+use super::designer::{bar, follow, print_mode_table};
 use clap::Args;
 use modalrt::rt::signals;
 use modalrt::runtime::demo::{self, DemoOptions, DemoReport};
+use modalrt::runtime::designer::verify::ModeResult;
 use std::path::PathBuf;
 
 /// Run the whole cycle on the simulated rig: identify through the running loop, design,
@@ -60,21 +61,21 @@ fn print_report(r: &DemoReport) {
         r.frd.display(),
         r.version
     );
-    println!(
-        "{:>5} {:>9} {:>10} {:>15} {:>14}",
-        "mode", "f [Hz]", "open [dB]", "predicted [dB]", "measured [dB]"
-    );
-    for (m, l) in r.verdict.modes.iter().zip(&r.log.modes) {
-        println!(
-            "{:>5} {:>9.2} {:>10.1} {:>+15.1} {:>+14.1}{}",
-            m.mode,
-            m.freq_hz,
-            l.before_db,
-            m.predicted_db,
-            l.after_db - l.before_db,
-            if m.target { "  ← target" } else { "" }
-        );
-    }
+    // the designer's prediction beside the demo's own measurement from the log
+    let rows: Vec<ModeResult> = r
+        .verdict
+        .modes
+        .iter()
+        .zip(&r.log.modes)
+        .map(|(m, l)| ModeResult {
+            open_db: l.before_db,
+            before_db: l.before_db,
+            after_db: l.after_db,
+            measured_db: l.after_db - l.before_db,
+            ..*m
+        })
+        .collect();
+    print_mode_table(&rows);
     println!(
         "(open: stack → acc peak before, from the log; measured: after − before, from the log)"
     );

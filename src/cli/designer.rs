@@ -5,7 +5,7 @@ use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use modalrt::rig::IdentSignal;
 use modalrt::runtime::designer::client::{DesignerClient, Progress};
-use modalrt::runtime::designer::verify::Verdict;
+use modalrt::runtime::designer::verify::{ModeResult, Verdict};
 use serde_json::{Value, json};
 use std::path::PathBuf;
 
@@ -186,13 +186,19 @@ fn print_apply(r: &Value) {
     }
 }
 
-/// The per-mode table: open peak, predicted and measured change.
+/// The designer's verdict: the per-mode table and the saturation.
 pub fn print_modes(v: &Verdict) {
+    print_mode_table(&v.modes);
+    println!("saturated samples: {:.3} %", 100.0 * v.saturated);
+}
+
+/// The per-mode table: open peak, predicted and measured change.
+pub fn print_mode_table(modes: &[ModeResult]) {
     println!(
         "{:>5} {:>9} {:>10} {:>15} {:>14}",
         "mode", "f [Hz]", "open [dB]", "predicted [dB]", "measured [dB]"
     );
-    for m in &v.modes {
+    for m in modes {
         println!(
             "{:>5} {:>9.2} {:>10.1} {:>+15.1} {:>+14.1}{}",
             m.mode,
@@ -203,7 +209,6 @@ pub fn print_modes(v: &Verdict) {
             if m.target { "  ← target" } else { "" }
         );
     }
-    println!("saturated samples: {:.3} %", 100.0 * v.saturated);
 }
 
 fn print_status(r: &Value) {

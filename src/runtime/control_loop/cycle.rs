@@ -55,6 +55,7 @@ impl Cycle<'_> {
         let mut last_seq: Option<u64> = None;
         let mut cycles = 0u64;
         let mut idle: u32 = 0;
+        let mut nonfinite = 0u64; // the kernel's count as last shared with the manager
         while !self.svc.stopping() {
             let Some((s, t_rx)) = self.next_sample(sub)? else {
                 idle = idle.saturating_add(1);
@@ -75,12 +76,11 @@ impl Cycle<'_> {
             y[..ns].copy_from_slice(&s.sensors[..ns]);
             let exc_id = self.excitation.sample(s.seq, &mut exc);
             self.kernel.step(&y, &exc, &mut u, &mut my, &mut mu);
-            if self.kernel.nonfinite() != self.live.nonfinite.load(Ordering::Relaxed) {
+            if self.kernel.nonfinite() != nonfinite {
+                nonfinite = self.kernel.nonfinite();
                 let mask = u64::from(self.kernel.disabled_mask());
                 self.live.disabled.store(mask, Ordering::Relaxed);
-                self.live
-                    .nonfinite
-                    .store(self.kernel.nonfinite(), Ordering::Relaxed);
+                self.live.nonfinite.store(nonfinite, Ordering::Relaxed);
             }
             let active = self.kernel.active();
             let cmd = Command {

@@ -162,12 +162,12 @@ impl Designer {
         v: &mut Verifying,
     ) -> Option<Result<serde_json::Value, String>> {
         let modes = v.design.modes_hz.clone();
-        let (peaks, _) = match v.job.measure(&modes, &self.verify_welch()) {
+        let (peaks, saturated) = match v.job.measure(&modes, &self.verify_welch()) {
             Ok(m) => m,
             Err(e) => return Some(Err(e)),
         };
         if v.phase == Phase::After {
-            return Some(self.conclude(v, &peaks));
+            return Some(self.conclude(v, &peaks, saturated));
         }
         let version = v.version;
         if let Some(p) = self.state.published_mut(version) {
@@ -211,7 +211,7 @@ impl Designer {
             .iter()
             .find(|p| p.version == old && old != 0)
             .and_then(|p| ParamSet::load(&self.dir.join(&p.file)).ok());
-        let (Some(set), Some(plant), Some(pred)) = (old_set, &d.plant, &d.prediction) else {
+        let (Some(set), Some(plant)) = (old_set, &d.plant) else {
             if old != 0 {
                 tracing::warn!(
                     "version {old} was not published by this designer: predicted changes are against open loop"
@@ -220,9 +220,9 @@ impl Designer {
             return d.peak_changes.clone();
         };
         let before = predict::closed_loop(plant, &modal_loop(&set));
-        let now = predict::peak_changes(pred, &d.modes_hz);
         let was = predict::peak_changes(&before, &d.modes_hz);
-        now.iter()
+        d.peak_changes
+            .iter()
             .zip(&was)
             .map(|(n, w)| predict::PeakChange {
                 change_db: n.closed_db - w.closed_db,
@@ -284,9 +284,13 @@ impl Designer {
     }
 
     /// Judges the after against the before and the prediction; keeps or rolls back.
-    fn conclude(&mut self, v: &Verifying, after_db: &[f64]) -> Result<serde_json::Value, String> {
+    fn conclude(
+        &mut self,
+        v: &Verifying,
+        after_db: &[f64],
+        saturated: f64,
+    ) -> Result<serde_json::Value, String> {
         self.phase = "judging".into();
-        let (_, saturated) = v.job.measure(&v.design.modes_hz, &self.verify_welch())?;
         let expected: Vec<Expected> = v
             .design
             .peak_changes

@@ -7,6 +7,7 @@
 //!
 //! Module layering, lowest first (a module only imports those above it in this list):
 //!
+//! - [`linalg`]: decompositions with bounded iterations (every solver uses them).
 //! - [`model`]: Euler–Bernoulli FEM of the clamped beam, piezo actuators and sensors, the
 //!   modal state-space model, its exact transfer matrix and a discrete-time simulator.
 //! - [`frf`]: the FRD type, CSV and UFF-58 formats, excitation signals, H1 estimation and
@@ -21,15 +22,19 @@
 //! - [`runtime`] (top): the service skeleton, the hardware backends, the io / loop / logger
 //!   processes as library types, the parameter client and the supervisor.
 //!
+//! [`checks`] holds the properties the fuzz targets check on every parser.
+//!
 //! Numerics never import IPC; the real-time kernel never imports design code.
 
 #![warn(missing_docs)]
 
+pub mod checks;
 pub mod control;
 pub mod crio;
 pub mod design;
 pub mod frf;
 pub mod ipc;
+pub mod linalg;
 pub mod log;
 pub mod model;
 pub mod rig;

@@ -393,23 +393,29 @@ impl RigConfig {
                 path: name.clone(),
                 source,
             })?;
-        let mut c: RigConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse {
-            path: name.clone(),
-            message: crate::model::config::toml_error(&e, &text),
+        Self::from_toml_str(&text, &name, path.parent().unwrap_or(Path::new(".")))
+    }
+
+    /// Parses and checks rig TOML; `origin` names it in errors, relative paths in it are
+    /// relative to `base`.
+    pub fn from_toml_str(text: &str, origin: &str, base: &Path) -> Result<Self, ConfigError> {
+        let mut c: RigConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: origin.to_string(),
+            message: crate::model::config::toml_error(&e, text),
         })?;
         if let Some(b) = &c.beam
             && b.is_relative()
         {
-            c.beam = Some(path.parent().unwrap_or(Path::new(".")).join(b));
+            c.beam = Some(base.join(b));
         }
         if let Some(d) = c.designer.as_mut()
             && let Some(s) = d.state_dir.as_ref().filter(|s| s.is_relative())
         {
-            d.state_dir = Some(path.parent().unwrap_or(Path::new(".")).join(s));
+            d.state_dir = Some(base.join(s));
         }
-        c.resolve_channels()?;
+        c.resolve_channels().map_err(|e| e.in_file(origin))?;
         c.resolve_placement(last_cpu());
-        c.validate()?;
+        c.validate().map_err(|e| e.in_file(origin))?;
         Ok(c)
     }
 

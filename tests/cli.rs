@@ -84,7 +84,7 @@ fn frd_estimate_from_time_data_csv() {
             -0.5 * u[k]
         ));
     }
-    std::fs::write(&data, text).unwrap();
+    std::fs::write(&data, &text).unwrap();
     let out = dir.path().join("h.csv");
     ok(&[
         "frd",
@@ -117,6 +117,36 @@ fn frd_estimate_from_time_data_csv() {
         assert!((frd.get(k, 1, 0).re + 0.5).abs() < 1e-9);
         assert!(frd.coherence(k, 1, 0).unwrap() > 0.999);
     }
+    // a sample whose spectra would overflow is named, not reported as "S_uu is singular"
+    let big: String = text
+        .lines()
+        .enumerate()
+        .map(|(i, l)| match i {
+            8 => "0.0007,1e308,1.0,1.0\n".to_string(),
+            _ => format!("{l}\n"),
+        })
+        .collect();
+    std::fs::write(&data, big).unwrap();
+    let o = modalrt(&[
+        "frd",
+        "estimate",
+        "--data",
+        data.to_str().unwrap(),
+        "--fs",
+        "10000",
+        "--inputs",
+        "u1",
+        "--outputs",
+        "y1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("t.csv") && err.contains("'u1' has sample 1e308 at index 7"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -346,4 +376,62 @@ fn inputs_claiming_huge_sizes_are_refused_in_one_line_before_anything_is_allocat
         &["beam", "modes", "--config", typo.to_str().unwrap()],
         "typo.toml: line ",
     );
+}
+
+/// Runs modalrt; a run longer than `secs` is killed and fails the test (a hang is a defect).
+fn within(args: &[&str], secs: u64) -> Output {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_modalrt"))
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let end = std::time::Instant::now() + std::time::Duration::from_secs(secs);
+    while child.try_wait().unwrap().is_none() {
+        if std::time::Instant::now() > end {
+            child.kill().unwrap();
+            panic!("{args:?} ran for more than {secs} s");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.wait_with_output().unwrap()
+}
+
+#[test]
+fn numerical_extremes_end_in_one_line_errors_not_hangs() {
+    use modalrt::frf;
+    let dir = tempfile::tempdir().unwrap();
+    let m = dir.path().join("m.csv");
+    ok(&["frd", "model", "--out", m.to_str().unwrap()]);
+    let frd = frf::read(&m).unwrap();
+    let one_line = |o: Output, want: &str| {
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{err}");
+        assert_eq!(err.lines().count(), 1, "one line: {err}");
+        assert!(err.contains(want), "want '{want}' in {err}");
+    };
+    for (scale, cmd) in [(1e-160, "peaks"), (1e300, "design")] {
+        let p = dir.path().join(format!("s{scale:e}.csv"));
+        frf::write(&frd.scaled_by(|_| scale.into()), &p).unwrap();
+        let f = p.to_str().unwrap();
+        let o = match cmd {
+            "peaks" => within(&["frd", "peaks", f], 60),
+            _ => within(&["design", "--frd", f, "--target", "3"], 60),
+        };
+        one_line(o, "out of range");
+    }
+    // a huge PPF gain is refused before any eigenvalue search
+    let o = within(
+        &[
+            "design",
+            "--frd",
+            m.to_str().unwrap(),
+            "--target",
+            "3",
+            "--ppf",
+            "g=1e308,zeta=0.7,wf=auto",
+        ],
+        60,
+    );
+    one_line(o, "g = 1e308 must be in (0, 1e9]");
 }

@@ -481,7 +481,7 @@ fn design_errors_are_explicit() {
                 },
                 ..opts(&r, 2)
             },
-            "must be > 0",
+            "must be in (0, ",
         ),
         (
             DesignOptions {

@@ -166,7 +166,8 @@ fn noisy_identification_finds_the_modes_with_high_coherence() {
             f_max: 950.0,
             ..Default::default()
         },
-    );
+    )
+    .unwrap();
     assert!(peaks.len() >= 6, "found {} peaks", peaks.len());
     for (i, want) in truth.iter().take(6).enumerate() {
         let p = peaks
@@ -221,7 +222,7 @@ fn peaks_on_the_model_frd_are_within_one_percent_with_half_power_damping() {
     let cfg = BeamConfig::thesis_rig();
     let model = ModalModel::from_config(&cfg).unwrap();
     let frd = Frd::from_model(&model, grid(1.0, 1000.0, 0.05)).unwrap();
-    let peaks = find_peaks(&frd, &PeakOptions::default());
+    let peaks = find_peaks(&frd, &PeakOptions::default()).unwrap();
     let truth = model.frequencies_hz();
     assert!(peaks.len() >= 5);
     for i in 0..5 {

@@ -1,5 +1,6 @@
 //! Every input a fuzz target in `fuzz/` ever crashed on (`fuzz/regressions/<target>/`), and
-//! the seed corpora, replayed through the same checks (`modalrt::crio::checks`).
+//! the seed corpora, replayed through the same checks (`modalrt::crio::checks`,
+//! `modalrt::checks`).
 
 use std::path::Path;
 
@@ -30,4 +31,27 @@ fn crio_control_inputs_replay() {
         ),
         1
     );
+}
+
+/// The seeds (at least `seeds`) and every kept crash input of a parser's target.
+fn replay_target(target: &str, check: fn(&[u8]), seeds: usize) {
+    assert!(
+        replay(&format!("fuzz/corpus/{target}"), check) >= seeds,
+        "{target} seeds"
+    );
+    let kept = format!("fuzz/regressions/{target}");
+    if Path::new(env!("CARGO_MANIFEST_DIR")).join(&kept).is_dir() {
+        replay(&kept, check);
+    }
+}
+
+#[test]
+fn parser_inputs_replay() {
+    use modalrt::checks;
+    replay_target("frd_csv", checks::frd_csv, 4);
+    replay_target("uff58", checks::uff58, 4);
+    replay_target("beam_toml", checks::beam_toml, 2);
+    replay_target("rig_toml", checks::rig_toml, 2);
+    replay_target("param_set", checks::param_set, 2);
+    replay_target("log_file", checks::log_file, 1);
 }

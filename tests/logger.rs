@@ -4,8 +4,10 @@
 mod common;
 
 use common::bin;
+use modalrt::log::format::{CHUNK_HEADER_LEN, FILE_HEADER_LEN};
 use modalrt::log::reader::Item;
-use modalrt::log::{LogReader, LogWriter, Rotation, Row, export};
+use modalrt::log::writer::RunInfo;
+use modalrt::log::{LogFiles, LogReader, LogWriter, Rotation, Row, export};
 use modalrt::model::config::DEFAULT_BEAM_TOML;
 use modalrt::model::{BeamConfig, ModalModel, Simulator};
 use std::path::{Path, PathBuf};
@@ -146,7 +148,9 @@ fn a_sigkilled_logger_restarts_with_exactly_one_gap_of_the_right_length() {
     let logdir = dir.path().join("log");
     let rec = dir.path().join("io.csv");
     let ld = logdir.to_str().unwrap();
-    let mut logger = spawn("modalrt-logger", &cfg, &["--log-dir", ld]);
+    // one run across the restart, as `modalrt up` keeps it
+    let run = "0123456789abcdef0123456789abcdef";
+    let mut logger = spawn("modalrt-logger", &cfg, &["--log-dir", ld, "--run-id", run]);
     std::thread::sleep(Duration::from_millis(400));
     let lp = common::Reap(spawn("modalrt-loop", &cfg, &["--lockstep"]));
     let io = common::Reap(spawn(
@@ -164,7 +168,11 @@ fn a_sigkilled_logger_restarts_with_exactly_one_gap_of_the_right_length() {
     logger.kill().unwrap(); // SIGKILL
     logger.wait().unwrap();
     std::thread::sleep(Duration::from_millis(300));
-    let logger2 = common::Reap(spawn("modalrt-logger", &cfg, &["--log-dir", ld]));
+    let logger2 = common::Reap(spawn(
+        "modalrt-logger",
+        &cfg,
+        &["--log-dir", ld, "--run-id", run],
+    ));
     std::thread::sleep(Duration::from_millis(700));
     assert!(io.stop(), "io stops cleanly");
     std::thread::sleep(Duration::from_millis(300));
@@ -246,7 +254,8 @@ fn rows(n: u64, start: u64) -> Vec<Row> {
 #[test]
 fn a_corrupted_chunk_is_detected_and_the_rest_still_reads() {
     let dir = tempfile::tempdir().unwrap();
-    let (mut w, last) = LogWriter::open(dir.path(), "x", Rotation::default()).unwrap();
+    let (mut w, last) =
+        LogWriter::open(dir.path(), RunInfo::new("x", 1e4), Rotation::default()).unwrap();
     assert_eq!(last, None);
     let all = rows(300, 100); // one layout: three chunks of 100 rows
     for c in all.chunks(100) {
@@ -258,9 +267,9 @@ fn a_corrupted_chunk_is_detected_and_the_rest_still_reads() {
     let clean = LogReader::open(dir.path()).unwrap();
     assert_eq!(clean.verify().samples, 300);
     let mut bytes = std::fs::read(&file).unwrap();
-    let (hdr, row_len) = (56, all[0].layout().row_len());
+    let (hdr, ch, row_len) = (FILE_HEADER_LEN, CHUNK_HEADER_LEN, all[0].layout().row_len());
     // flip one bit in a row of the second chunk (rows 200…299)
-    let second = hdr + (28 + 100 * row_len) + 28 + 40 * row_len + 70;
+    let second = hdr + (ch + 100 * row_len) + ch + 40 * row_len + 70;
     bytes[second] ^= 0x10;
     std::fs::write(&file, &bytes).unwrap();
     let v = LogReader::open(dir.path()).unwrap().verify();
@@ -279,7 +288,7 @@ fn a_corrupted_chunk_is_detected_and_the_rest_still_reads() {
     std::fs::write(&file, &bytes).unwrap();
     let v = LogReader::open(dir.path()).unwrap().verify();
     assert!(
-        v.crc_errors >= 1 && v.samples == 200 && v.first_seq == Some(200),
+        v.crc_errors == 1 && v.samples == 200 && v.first_seq == Some(200),
         "{v:?}"
     );
     // a truncated tail (a writer killed mid-chunk) is reported, not fatal
@@ -304,7 +313,7 @@ fn csv_export_round_trips_every_value_exactly() {
     let dir = tempfile::tempdir().unwrap();
     let (mut w, _) = LogWriter::open(
         &dir.path().join("log"),
-        "x",
+        RunInfo::new("x", 1e4),
         Rotation {
             max_bytes: 4096,
             max_secs: 1e9,
@@ -317,8 +326,8 @@ fn csv_export_round_trips_every_value_exactly() {
     }
     w.write_gap(1500, 10).unwrap();
     w.close().unwrap();
-    let log = LogReader::open(&dir.path().join("log")).unwrap();
-    let v = log.verify();
+    let log = LogFiles::open(&dir.path().join("log")).unwrap();
+    let v = log.verify().unwrap();
     assert!(v.files > 5, "rotation by size: {} files", v.files);
     assert_eq!((v.samples, v.gaps.clone()), (500, vec![(1500, 10)]));
     let csv = dir.path().join("x.csv");
@@ -380,7 +389,8 @@ fn csv_export_round_trips_every_value_exactly() {
 #[test]
 fn seq_going_backwards_repeating_or_past_u64_max_is_reported() {
     let dir = tempfile::tempdir().unwrap();
-    let (mut w, _) = LogWriter::open(dir.path(), "x", Rotation::default()).unwrap();
+    let (mut w, _) =
+        LogWriter::open(dir.path(), RunInfo::new("x", 1e4), Rotation::default()).unwrap();
     w.write_rows(&rows(100, 0)).unwrap();
     w.write_rows(&rows(100, 50)).unwrap(); // 50 … 99 again
     let mut last = rows(1, 0);

@@ -276,7 +276,7 @@ pub fn run(cmd: FrdCmd) -> Result<(), Box<dyn std::error::Error>> {
                     f_max,
                     ..Default::default()
                 },
-            );
+            )?;
             print_peaks(&p, json)
         }
         FrdCmd::Estimate {
@@ -334,7 +334,8 @@ pub fn run(cmd: FrdCmd) -> Result<(), Box<dyn std::error::Error>> {
                 },
                 detrend: true,
             };
-            let frd = estimate::h1(fs, &ins, &outs, &opts, (band.f_min, band.f_max))?;
+            let frd = estimate::h1(fs, &ins, &outs, &opts, (band.f_min, band.f_max))
+                .map_err(|e| format!("{}: {e}", data.display()))?;
             frf::write(&frd, &out)?;
             eprintln!(
                 "wrote {} ({} frequencies, {} outputs × {} inputs, with coherence)",
@@ -359,7 +360,8 @@ pub fn run(cmd: FrdCmd) -> Result<(), Box<dyn std::error::Error>> {
                     f_min: band.f_min,
                     f_max: band.f_max,
                 },
-            );
+            )
+            .map_err(|e| format!("{}: {e}", file.display()))?;
             print_peaks(&p, json)
         }
     }

@@ -5,7 +5,8 @@ use modalrt::frf::{
     self,
     estimate::{WelchOptions, Window},
 };
-use modalrt::log::{LogReader, export, identify};
+use modalrt::log::{LogFiles, LogReader, export, identify};
+use modalrt::runtime::args;
 use std::path::PathBuf;
 
 #[derive(Debug, Subcommand)]
@@ -39,20 +40,20 @@ pub enum LogCmd {
         /// Output columns, e.g. sensor1,sensor2,acc.
         #[arg(long, value_delimiter = ',', required = true)]
         outputs: Vec<String>,
-        /// Sample rate [Hz].
-        #[arg(long, default_value_t = 10_000.0)]
-        fs: f64,
-        /// Welch segment length.
-        #[arg(long, default_value_t = 16384)]
-        nperseg: usize,
-        /// Overlap.
-        #[arg(long, default_value_t = 0.5)]
+        /// Sample rate [Hz] (default: the rate recorded in the log; given, it must match it).
+        #[arg(long, value_parser = args::positive)]
+        fs: Option<f64>,
+        /// Welch segment length (16 … 2^22).
+        #[arg(long, default_value_t = 16384, value_parser = clap::value_parser!(u32).range(16..=1 << 22))]
+        nperseg: u32,
+        /// Overlap, a fraction in [0, 1).
+        #[arg(long, default_value_t = 0.5, value_parser = args::fraction)]
         overlap: f64,
         /// Lowest frequency kept [Hz].
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, value_parser = args::non_negative)]
         f_min: f64,
-        /// Highest frequency kept [Hz].
-        #[arg(long, default_value_t = f64::INFINITY)]
+        /// Highest frequency kept [Hz] (default: Nyquist).
+        #[arg(long, default_value_t = f64::INFINITY, value_parser = args::band_edge)]
         f_max: f64,
         /// FRD file to write (.csv or .uff).
         #[arg(long, short)]
@@ -63,44 +64,17 @@ pub enum LogCmd {
 pub fn run(cmd: LogCmd) -> Result<(), Box<dyn std::error::Error>> {
     match cmd {
         LogCmd::Verify { path, json } => {
-            let log = LogReader::open(&path)?;
-            let v = log.verify();
+            let v = LogFiles::open(&path)?.verify()?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&v)?);
             } else {
-                println!(
-                    "{}: {} files, {} samples, seq {} … {}, {} gaps ({} samples), {} CRC errors, {} unaccounted ranges, {} events{}",
-                    path.display(),
-                    v.files,
-                    v.samples,
-                    v.first_seq.map_or("-".into(), |s| s.to_string()),
-                    v.last_seq.map_or("-".into(), |s| s.to_string()),
-                    v.gaps.len(),
-                    v.gaps.iter().map(|g| g.1).sum::<u64>(),
-                    v.crc_errors,
-                    v.unaccounted.len(),
-                    v.events,
-                    if v.truncated_bytes > 0 {
-                        format!(", {} bytes of an incomplete last chunk", v.truncated_bytes)
-                    } else {
-                        String::new()
-                    }
-                );
-                for (f, l) in &v.gaps {
-                    println!("  gap: {l} samples from {f}");
-                }
-                for (f, l) in &v.unaccounted {
-                    println!("  lost (damaged chunk): {l} samples from {f}");
-                }
-                for (s, want) in &v.out_of_order {
-                    println!("  out of order: seq {s} where {want} or later was due");
-                }
+                print_verify(&path, &v);
             }
             if let Some((s, want)) = v.out_of_order.first() {
                 return Err(format!(
                     "{}: seq goes backwards or repeats ({} places, the first: {s} where {want} or later was due): not one run's log",
                     path.display(),
-                    v.out_of_order.len()
+                    v.out_of_order_count
                 )
                 .into());
             }
@@ -110,15 +84,13 @@ pub fn run(cmd: LogCmd) -> Result<(), Box<dyn std::error::Error>> {
             if csv.is_none() && npy.is_none() {
                 return Err("give --csv FILE and/or --npy DIR".into());
             }
-            let log = LogReader::open(&path)?;
+            let log = LogFiles::open(&path)?;
             if let Some(c) = csv {
-                let n = export::csv(&log, &c)
-                    .map_err(|e| format!("cannot write {}: {e}", c.display()))?;
+                let n = export::csv(&log, &c)?;
                 eprintln!("wrote {} ({n} rows)", c.display());
             }
             if let Some(d) = npy {
-                let n = export::npy(&log, &d)
-                    .map_err(|e| format!("cannot write {}: {e}", d.display()))?;
+                let n = export::npy(&log, &d)?;
                 eprintln!("wrote {} ({n} rows, one .npy per column)", d.display());
             }
             Ok(())
@@ -135,12 +107,13 @@ pub fn run(cmd: LogCmd) -> Result<(), Box<dyn std::error::Error>> {
             out,
         } => {
             let log = LogReader::open(&path)?;
+            let fs = sample_rate(&path, fs, log.fs_hz())?;
             let v = log.verify();
             if !v.gaps.is_empty() || !v.unaccounted.is_empty() {
                 eprintln!("warning: the log has gaps; H1 runs over the samples as recorded");
             }
             let opts = WelchOptions {
-                nperseg,
+                nperseg: nperseg as usize,
                 overlap,
                 window: Window::Hann,
                 detrend: true,
@@ -156,5 +129,62 @@ pub fn run(cmd: LogCmd) -> Result<(), Box<dyn std::error::Error>> {
             );
             Ok(())
         }
+    }
+}
+
+/// The sample rate for H1: the log's; an `--fs` that disagrees with it is refused.
+fn sample_rate(
+    path: &std::path::Path,
+    given: Option<f64>,
+    logged: Option<f64>,
+) -> Result<f64, String> {
+    match (given, logged) {
+        (Some(g), Some(l)) if g != l => Err(format!(
+            "{}: recorded at {l} Hz, --fs says {g} Hz",
+            path.display()
+        )),
+        (_, Some(l)) => Ok(l),
+        (Some(g), None) => Ok(g),
+        (None, None) => Err(format!(
+            "{}: the log holds no file header with a sample rate; give --fs",
+            path.display()
+        )),
+    }
+}
+
+fn print_verify(path: &std::path::Path, v: &modalrt::log::Verify) {
+    println!(
+        "{}: run {} (rig '{}', {} Hz), {} files, {} samples, seq {} … {}, {} gaps ({} samples), {} CRC errors, {} unaccounted ranges ({} samples), {} events{}",
+        path.display(),
+        v.run_id.as_deref().unwrap_or("-"),
+        v.rig.as_deref().unwrap_or("-"),
+        v.fs_hz.unwrap_or(f64::NAN),
+        v.files,
+        v.samples,
+        v.first_seq.map_or("-".into(), |s| s.to_string()),
+        v.last_seq.map_or("-".into(), |s| s.to_string()),
+        v.gap_records,
+        v.gap_samples,
+        v.crc_errors,
+        v.unaccounted.len(),
+        v.unaccounted_samples,
+        v.events,
+        if v.truncated_bytes > 0 {
+            format!(", {} bytes of an incomplete last chunk", v.truncated_bytes)
+        } else {
+            String::new()
+        }
+    );
+    for (f, l) in &v.gaps {
+        println!("  gap: {l} samples from {f}");
+    }
+    for (f, l) in &v.unaccounted {
+        println!("  lost (damaged chunk): {l} samples from {f}");
+    }
+    for (s, want) in &v.out_of_order {
+        println!("  out of order: seq {s} where {want} or later was due");
+    }
+    for i in &v.missing_files {
+        println!("  missing file: {}", modalrt::log::writer::file_name(*i));
     }
 }

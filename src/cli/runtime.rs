@@ -4,6 +4,7 @@
 use clap::{Args, Subcommand};
 use modalrt::control::params::ParamSet;
 use modalrt::ipc::Status;
+use modalrt::log::writer::UsedDir;
 use modalrt::rig::RigConfig;
 use modalrt::rt::signals;
 use modalrt::runtime::ParamsClient;
@@ -22,7 +23,7 @@ pub struct UpArgs {
     #[arg(long)]
     rig: Option<String>,
     /// Run this long (lockstep: simulated seconds = N × rate samples); default: until Ctrl-C.
-    #[arg(long)]
+    #[arg(long, value_parser = modalrt::runtime::args::positive)]
     seconds: Option<f64>,
     /// Lockstep: no wall clock, bit-reproducible.
     #[arg(long)]
@@ -43,6 +44,12 @@ pub struct UpArgs {
     /// Start the logger too, recording every sample into this directory.
     #[arg(long)]
     log_dir: Option<PathBuf>,
+    /// When --log-dir holds another run's log: refuse, or log into <dir>.2, <dir>.3, …
+    #[arg(long, value_enum, default_value_t = UsedDir::Refuse)]
+    on_used_log_dir: UsedDir,
+    /// The logger starts a new file after this many MiB (default 256).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1 << 20))]
+    log_rotate_mb: Option<u64>,
 }
 
 /// Parameter sets.
@@ -59,7 +66,7 @@ pub enum ParamsCmd {
         #[arg(long, default_value_t = 0)]
         activate_at: u64,
         /// How long to wait for the loop's verdict [s].
-        #[arg(long, default_value_t = 5.0)]
+        #[arg(long, default_value_t = 5.0, value_parser = modalrt::runtime::args::positive)]
         timeout: f64,
         /// Accept an `--activate-at` sample the loop has already passed (the set is then used
         /// at once).
@@ -100,6 +107,8 @@ pub fn run_up(a: UpArgs) -> Result<(), Box<dyn std::error::Error>> {
         record: a.record,
         run_dir,
         log_dir: a.log_dir,
+        log_dir_used: a.on_used_log_dir,
+        log_rotate_mb: a.log_rotate_mb,
     };
     run.run(signals::termination_flag())?;
     Ok(())

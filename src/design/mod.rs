@@ -20,6 +20,7 @@ pub mod shapes;
 use crate::control::params::{ModalChannel, PARAMS_FORMAT, ParamSet};
 use crate::frf::peaks::{PeakOptions, find_peaks};
 use crate::frf::{Frd, FrdError};
+use crate::linalg::NotConverged;
 use blend::{Blend, blended};
 use nalgebra::{DMatrix, DVector};
 use nullspace::NullSpaceError;
@@ -122,6 +123,9 @@ impl Default for DesignOptions {
 /// Why a design was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DesignError {
+    /// A decomposition did not converge.
+    #[error(transparent)]
+    NotConverged(#[from] NotConverged),
     /// A channel index does not exist in the FRD.
     #[error("{what} {index} does not exist (the FRD has {count})")]
     Channel {
@@ -290,7 +294,7 @@ fn mode_list(g_yu: &Frd, given: &Option<Vec<f64>>) -> Result<Vec<f64>, DesignErr
         Some(v) => v.clone(),
         None => {
             let n = g_yu.ny().min(g_yu.nu());
-            find_peaks(g_yu, &PeakOptions::default())
+            find_peaks(g_yu, &PeakOptions::default())?
                 .iter()
                 .take(n)
                 .map(|p| p.freq_hz)
@@ -310,11 +314,11 @@ fn mode_list(g_yu: &Frd, given: &Option<Vec<f64>>) -> Result<Vec<f64>, DesignErr
 }
 
 /// Largest real part of the eigenvalues of a real square matrix.
-fn max_real_eig(m: &DMatrix<f64>) -> f64 {
-    m.complex_eigenvalues()
+fn max_real_eig(m: &DMatrix<f64>) -> Result<f64, NotConverged> {
+    Ok(crate::linalg::complex_eigenvalues(m.clone())?
         .iter()
         .map(|c| c.re)
-        .fold(f64::NEG_INFINITY, f64::max)
+        .fold(f64::NEG_INFINITY, f64::max))
 }
 
 /// The channels a design uses by default, by name: the performance channel is input
@@ -387,11 +391,11 @@ pub fn design(frd: &Frd, opts: &DesignOptions) -> Result<DesignOutput, DesignErr
             let b: Vec<DVector<f64>> = isolate
                 .iter()
                 .map(|&k| shapes::input_shape(&g_at(modes[k]), method_for(k)))
-                .collect();
+                .collect::<Result<_, _>>()?;
             let c: Vec<DVector<f64>> = isolate
                 .iter()
                 .map(|&k| shapes::output_shape(&g_at(modes[k]), method_for(k)))
-                .collect();
+                .collect::<Result<_, _>>()?;
             (
                 nullspace::null_space(&b, nu, opts.rank_tol)?,
                 nullspace::null_space(&c, ny, opts.rank_tol)?,
@@ -405,7 +409,7 @@ pub fn design(frd: &Frd, opts: &DesignOptions) -> Result<DesignOutput, DesignErr
             ty,
             theta,
             sigma,
-        } = blend::blend(&gi, &n_u, &n_y);
+        } = blend::blend(&gi, &n_u, &n_y)?;
         // sign: positive blended static gain (lowest FRD frequency); if that is too small to
         // tell, a positive modal residue (Im g_m(ω_i) < 0 for a mode with positive static part)
         let g_low = blended(&low, &tu, &ty);
@@ -419,7 +423,7 @@ pub fn design(frd: &Frd, opts: &DesignOptions) -> Result<DesignOutput, DesignErr
             tu = -tu;
         }
         let dc = blended(&low, &tu, &ty).re;
-        let efficiency = sigma / gi.singular_values().max();
+        let efficiency = sigma / crate::linalg::sigma_max(gi.clone())?;
         let others: Vec<usize> = (0..modes.len()).filter(|&k| k != i).collect();
         let isolation: Vec<(usize, f64)> = others
             .iter()
@@ -492,7 +496,7 @@ pub fn design(frd: &Frd, opts: &DesignOptions) -> Result<DesignOutput, DesignErr
         });
     }
     let g0 = low.map(|c| c.re);
-    let static_loop_gain = max_real_eig(&(&g0 * &k0));
+    let static_loop_gain = max_real_eig(&(&g0 * &k0))?;
     if !(static_loop_gain < 1.0) {
         return Err(DesignError::Unstable(static_loop_gain));
     }

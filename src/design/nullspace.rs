@@ -5,6 +5,9 @@ use nalgebra::{DMatrix, DVector};
 /// Why a null space could not be formed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum NullSpaceError {
+    /// The SVD did not converge.
+    #[error(transparent)]
+    NotConverged(#[from] crate::linalg::NotConverged),
     /// As many (or more) shapes as channels: nothing is left to act through.
     #[error("cannot isolate {modes} modes with {channels} channels: at most {} can be isolated (n − 1)", channels.saturating_sub(1))]
     TooManyModes {
@@ -39,7 +42,7 @@ pub fn null_space(
     for (i, r) in rows.iter().enumerate() {
         b.set_row(i, &r.transpose());
     }
-    let svd = b.svd(false, true);
+    let svd = crate::linalg::svd(b, false, true)?;
     let vt = svd.v_t.expect("requested V");
     let smax = svd.singular_values.max();
     let cols: Vec<DVector<f64>> = (0..n)

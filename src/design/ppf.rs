@@ -61,16 +61,34 @@ pub fn labview_order(b: &[f64; 3], a: &[f64; 3]) -> ([f64; 3], [f64; 3]) {
     ([b[2], b[1], b[0]], [a[2], a[1], a[0]])
 }
 
+/// Largest PPF gain g accepted (a modal DC gain of 1e-9 V/V would need ~1e9; beyond it the
+/// closed-loop eigenvalues leave the range f64 represents well).
+pub const MAX_GAIN: f64 = 1e9;
+/// Largest filter damping ζ_f accepted.
+pub const MAX_ZETA: f64 = 100.0;
+
+/// A number as a reader wants it in a message: scientific when very large or small.
+fn short(x: f64) -> String {
+    if x != 0.0 && x.is_finite() && !(1e-4..1e6).contains(&x.abs()) {
+        format!("{x:e}")
+    } else {
+        format!("{x}")
+    }
+}
+
 impl Ppf {
-    /// Checks g > 0, 0 < ζ_f, 0 < ω_f < π·fs.
+    /// Checks 0 < g ≤ [`MAX_GAIN`], 0 < ζ_f ≤ [`MAX_ZETA`], 0 < ω_f < π·fs.
     pub fn validate(&self, fs: f64) -> Result<(), PpfError> {
-        if !(self.g.is_finite() && self.g > 0.0) {
-            return Err(PpfError::Invalid(format!("g = {} must be > 0", self.g)));
-        }
-        if !(self.zeta.is_finite() && self.zeta > 0.0) {
+        if !(self.g.is_finite() && self.g > 0.0 && self.g <= MAX_GAIN) {
             return Err(PpfError::Invalid(format!(
-                "ζ_f = {} must be > 0",
-                self.zeta
+                "g = {} must be in (0, {MAX_GAIN:e}]",
+                short(self.g)
+            )));
+        }
+        if !(self.zeta.is_finite() && self.zeta > 0.0 && self.zeta <= MAX_ZETA) {
+            return Err(PpfError::Invalid(format!(
+                "ζ_f = {} must be in (0, {MAX_ZETA}]",
+                short(self.zeta)
             )));
         }
         if !(self.wf.is_finite() && self.wf > 0.0 && self.wf < PI * fs) {

@@ -5,7 +5,8 @@
 
 use super::nullspace::complement;
 use super::optim::{self, NelderMead};
-use nalgebra::{DMatrix, DVector, SymmetricEigen};
+use crate::linalg::{NotConverged, symmetric_eigen};
+use nalgebra::{DMatrix, DVector};
 use num_complex::Complex64;
 use serde::{Deserialize, Serialize};
 
@@ -68,18 +69,21 @@ pub fn thesis_cost(g: &DMatrix<Complex64>, b: &DVector<f64>) -> f64 {
 }
 
 /// Input shape b_k (unit, real, length n_u) of `g` = G(jω_k).
-pub fn input_shape(g: &DMatrix<Complex64>, method: ShapeMethod) -> DVector<f64> {
+pub fn input_shape(
+    g: &DMatrix<Complex64>,
+    method: ShapeMethod,
+) -> Result<DVector<f64>, NotConverged> {
     let nu = g.ncols();
     if nu == 1 {
-        return DVector::from_element(1, 1.0);
+        return Ok(DVector::from_element(1, 1.0));
     }
     match method {
         ShapeMethod::Svd => {
             let h = (g.adjoint() * g).map(|c| c.re);
             let h = (&h + h.transpose()) * 0.5;
-            let e = SymmetricEigen::new(h);
+            let e = symmetric_eigen(h)?;
             let i = e.eigenvalues.imax();
-            normalise_sign(e.eigenvectors.column(i).into_owned())
+            Ok(normalise_sign(e.eigenvectors.column(i).into_owned()))
         }
         ShapeMethod::Thesis { seed } => {
             let nm = NelderMead {
@@ -89,7 +93,7 @@ pub fn input_shape(g: &DMatrix<Complex64>, method: ShapeMethod) -> DVector<f64> 
             let cost = |phi: &[f64]| thesis_cost(g, &sphere(phi));
             let pi = std::f64::consts::PI;
             let (phi, _) = optim::minimise(&cost, nu - 1, -pi, pi, &nm);
-            normalise_sign(sphere(&phi))
+            Ok(normalise_sign(sphere(&phi)))
         }
     }
 }
@@ -97,6 +101,9 @@ pub fn input_shape(g: &DMatrix<Complex64>, method: ShapeMethod) -> DVector<f64> 
 /// Output shape c_k (unit, real, length n_y): the input shape of Gᵀ. For the thesis method this
 /// is the intended cost Σ|rows 2…n of T_out·G| (the MATLAB `norm(M(2:end),2)` indexed the
 /// matrix linearly, a bug).
-pub fn output_shape(g: &DMatrix<Complex64>, method: ShapeMethod) -> DVector<f64> {
+pub fn output_shape(
+    g: &DMatrix<Complex64>,
+    method: ShapeMethod,
+) -> Result<DVector<f64>, NotConverged> {
     input_shape(&g.transpose(), method)
 }

@@ -84,6 +84,16 @@ pub enum EstimateError {
         /// Sample index.
         index: usize,
     },
+    /// A sample beyond [`MAX_SAMPLE_ABS`] (its spectra would overflow).
+    #[error("signal '{channel}' has sample {value:e} at index {index}, beyond ±{MAX_SAMPLE_ABS:e}")]
+    Range {
+        /// Channel name.
+        channel: String,
+        /// Sample index.
+        index: usize,
+        /// The sample.
+        value: f64,
+    },
     /// The inputs carry no energy at a frequency inside the band (S_uu singular).
     #[error("inputs do not excite {freq_hz:.4} Hz (S_uu is singular there); narrow the band")]
     NoExcitation {
@@ -116,6 +126,10 @@ struct Spectra {
     syy: Vec<f64>,
 }
 
+/// Largest |sample| estimated from: squared and summed over a segment it stays far from
+/// overflow.
+pub const MAX_SAMPLE_ABS: f64 = 1e100;
+
 fn check(sig: &[Signal<'_>]) -> Result<usize, EstimateError> {
     let n = sig.first().map(|s| s.data.len()).unwrap_or(0);
     for s in sig {
@@ -131,6 +145,13 @@ fn check(sig: &[Signal<'_>]) -> Result<usize, EstimateError> {
             return Err(EstimateError::NonFinite {
                 channel: s.channel.name.clone(),
                 index,
+            });
+        }
+        if let Some(index) = s.data.iter().position(|v| v.abs() > MAX_SAMPLE_ABS) {
+            return Err(EstimateError::Range {
+                channel: s.channel.name.clone(),
+                index,
+                value: s.data[index],
             });
         }
     }

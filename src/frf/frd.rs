@@ -46,6 +46,21 @@ pub enum FrdError {
         /// 1-based input.
         input: usize,
     },
+    /// A response value outside the usable range (|re|, |im| 0 or in [1e-100, 1e100]): the
+    /// decompositions of design and peak search lose precision or stall beyond it.
+    #[error(
+        "FRD value {value:e} at frequency #{freq_index}, output {output}, input {input} is out of range (|re|, |im| must be 0 or in [{MIN_ABS:e}, {MAX_ABS:e}]; rescale the units)"
+    )]
+    Range {
+        /// The offending component.
+        value: f64,
+        /// 0-based frequency index.
+        freq_index: usize,
+        /// 1-based output.
+        output: usize,
+        /// 1-based input.
+        input: usize,
+    },
     /// A coherence outside [0, 1] (or not a number).
     #[error(
         "coherence {value} at frequency #{freq_index}, output {output}, input {input} is not in [0, 1]"
@@ -68,6 +83,16 @@ pub enum FrdError {
         /// Channels available.
         count: usize,
     },
+}
+
+/// Smallest non-zero |re| or |im| of an FRD value.
+pub const MIN_ABS: f64 = 1e-100;
+/// Largest |re| or |im| of an FRD value.
+pub const MAX_ABS: f64 = 1e100;
+
+/// Whether a component is 0 or within [`MIN_ABS`, `MAX_ABS`].
+fn in_range(x: f64) -> bool {
+    x == 0.0 || (MIN_ABS..=MAX_ABS).contains(&x.abs())
 }
 
 /// Frequency response data.
@@ -116,6 +141,18 @@ impl Frd {
             .position(|c| !(c.re.is_finite() && c.im.is_finite()))
         {
             return Err(FrdError::NonFinite {
+                freq_index: p / (ny * nu),
+                output: (p / nu) % ny + 1,
+                input: p % nu + 1,
+            });
+        }
+        if let Some(p) = data
+            .iter()
+            .position(|c| !(in_range(c.re) && in_range(c.im)))
+        {
+            let c = data[p];
+            return Err(FrdError::Range {
+                value: if in_range(c.re) { c.im } else { c.re },
                 freq_index: p / (ny * nu),
                 output: (p / nu) % ny + 1,
                 input: p % nu + 1,

@@ -7,6 +7,7 @@
 //! half-power estimate ζ ≈ (f₂ − f₁)/(2 f_n) with −3 dB crossings interpolated linearly.
 
 use super::Frd;
+use crate::linalg::{NotConverged, sigma_max};
 use nalgebra::DMatrix;
 use serde::Serialize;
 
@@ -47,7 +48,7 @@ impl Default for PeakOptions {
 }
 
 /// The peak indicator per frequency: σ_max of the RMS-normalised FRD.
-pub fn indicator(frd: &Frd) -> Vec<f64> {
+pub fn indicator(frd: &Frd) -> Result<Vec<f64>, NotConverged> {
     let (ny, nu, nf) = (frd.ny(), frd.nu(), frd.len());
     let mut row = vec![0.0; ny];
     let mut col = vec![0.0; nu];
@@ -72,14 +73,14 @@ pub fn indicator(frd: &Frd) -> Vec<f64> {
     (0..nf)
         .map(|k| {
             let m = DMatrix::from_fn(ny, nu, |i, j| frd.get(k, i, j) * (row[i] * col[j]));
-            m.singular_values().iter().copied().fold(0.0, f64::max)
+            sigma_max(m)
         })
         .collect()
 }
 
 /// Finds the resonances of an FRD, lowest first.
-pub fn find_peaks(frd: &Frd, opts: &PeakOptions) -> Vec<Peak> {
-    let s = indicator(frd);
+pub fn find_peaks(frd: &Frd, opts: &PeakOptions) -> Result<Vec<Peak>, NotConverged> {
+    let s = indicator(frd)?;
     let f = frd.freqs_hz();
     let n = s.len();
     let db = |x: f64| 20.0 * x.max(1e-300).log10();
@@ -146,5 +147,5 @@ pub fn find_peaks(frd: &Frd, opts: &PeakOptions) -> Vec<Peak> {
             index: k,
         });
     }
-    peaks
+    Ok(peaks)
 }

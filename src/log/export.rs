@@ -1,74 +1,119 @@
-//! Exports: CSV (MATLAB `readtable`, pandas) and NumPy `.npy` (one file per column).
+//! Exports: CSV (MATLAB `readtable`, pandas) and NumPy `.npy` (one file per column), streamed
+//! in constant memory: a first pass counts the rows and finds the widest layout, a second
+//! writes them (no more than counted, so a log still being written exports consistently).
 //! Numbers are written losslessly (shortest round-trip decimal; `.npy` is the raw binary).
 
-use super::format::Row;
-use super::reader::LogReader;
-use std::io::Write;
+use super::format::{Layout, Row};
+use super::reader::{Item, LogFiles, LogReadError};
+use std::io::{BufWriter, Write};
 use std::path::Path;
 
-/// The row's values in export column order, up to the modal channels (`n_modal` each of
-/// modal_y and modal_u, NaN-padded), as f64.
-pub fn row_values(r: &Row, n_modal: usize) -> Vec<f64> {
-    let mut v = vec![r.seq as f64, r.t_sample_ns as f64];
-    v.extend(&r.act);
+/// Why an export failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    /// The log could not be read.
+    #[error(transparent)]
+    Read(#[from] LogReadError),
+    /// An output could not be written.
+    #[error("{path}: {source}")]
+    Write {
+        /// The output.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+}
+
+fn write_err(path: &Path) -> impl Fn(std::io::Error) -> ExportError + '_ {
+    move |source| ExportError::Write {
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+/// The row's signal values in export column order (after seq and t_sample_ns, before
+/// param_version), each channel group padded with NaN to `l`'s counts.
+pub fn signal_values(r: &Row, l: Layout) -> Vec<f64> {
+    let mut v = Vec::with_capacity(l.n_act + l.n_sens + 2 + 2 * l.n_modal);
+    let pad = |v: &mut Vec<f64>, x: &[f64], n: usize| {
+        v.extend((0..n).map(|i| x.get(i).copied().unwrap_or(f64::NAN)));
+    };
+    pad(&mut v, &r.act, l.n_act);
     v.push(r.stack);
-    v.extend(&r.sensors);
+    pad(&mut v, &r.sensors, l.n_sens);
     v.push(r.acc);
-    let m = |x: &[f64], i: usize| x.get(i).copied().unwrap_or(f64::NAN);
-    v.extend((0..n_modal).map(|i| m(&r.modal_y, i)));
-    v.extend((0..n_modal).map(|i| m(&r.modal_u, i)));
+    pad(&mut v, &r.modal_y, l.n_modal);
+    pad(&mut v, &r.modal_u, l.n_modal);
     v
 }
 
-/// Writes every row as CSV with the header of [`super::Layout::columns`] (of the widest row:
-/// rows with fewer modal channels, e.g. before a parameter set was active, get `NaN` there).
-/// Integers (seq, timestamps, version, flags) are written as integers.
-pub fn csv(log: &LogReader, out: &Path) -> std::io::Result<u64> {
-    let mut f = std::io::BufWriter::new(std::fs::File::create(out)?);
-    let Some(layout) = log.layout() else {
-        writeln!(f, "seq")?;
-        return Ok(0);
-    };
-    writeln!(f, "{}", layout.columns().join(","))?;
-    let mut n = 0;
-    let pad = |f: &mut std::io::BufWriter<std::fs::File>, v: &[f64]| -> std::io::Result<()> {
-        for i in 0..layout.n_modal {
-            match v.get(i) {
-                Some(x) => write!(f, ",{x}")?,
-                None => write!(f, ",NaN")?,
-            }
-        }
-        Ok(())
-    };
-    for r in log.rows() {
-        write!(f, "{},{}", r.seq, r.t_sample_ns)?;
-        for v in r
-            .act
-            .iter()
-            .chain(std::iter::once(&r.stack))
-            .chain(&r.sensors)
-            .chain(std::iter::once(&r.acc))
-        {
-            write!(f, ",{v}")?;
-        }
-        pad(&mut f, &r.modal_y)?;
-        pad(&mut f, &r.modal_u)?;
-        writeln!(
-            f,
-            ",{},{},{},{},{}",
-            r.param_version,
-            r.t_cmd_rx_ns,
-            r.t_cmd_tx_ns,
-            r.flags,
-            u8::from(r.has_command)
-        )?;
-        n += 1;
-    }
-    f.flush()?;
-    Ok(n)
+/// The row's values in the order of [`Layout::columns`] of `l`, as f64.
+pub fn row_values(r: &Row, l: Layout) -> Vec<f64> {
+    let mut v = vec![r.seq as f64, r.t_sample_ns as f64];
+    v.extend(signal_values(r, l));
+    v.extend(integer_tail(r).map(|x| x as f64));
+    v
 }
 
-fn npy_header(descr: &str, n: usize) -> Vec<u8> {
+/// param_version, t_cmd_rx_ns, t_cmd_tx_ns, flags, has_command.
+fn integer_tail(r: &Row) -> [u64; 5] {
+    [
+        r.param_version,
+        r.t_cmd_rx_ns,
+        r.t_cmd_tx_ns,
+        r.flags as u64,
+        u64::from(r.has_command),
+    ]
+}
+
+/// Streams at most `n` rows of the log to `f`.
+fn each_row(
+    log: &LogFiles,
+    n: u64,
+    mut f: impl FnMut(&Row) -> Result<(), ExportError>,
+) -> Result<(), ExportError> {
+    let mut s = log.stream();
+    let mut left = n;
+    while left > 0
+        && let Some(item) = s.next_item()?
+    {
+        if let Item::Rows(rows) = item {
+            for r in rows.iter().take(left as usize) {
+                f(r)?;
+                left -= 1;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Writes every row as CSV with the header of [`Layout::columns`] of the widest layout (rows
+/// with fewer modal channels, e.g. before a parameter set was active, get `NaN` there).
+/// Integers (seq, timestamps, version, flags) are written as integers. Returns the rows.
+pub fn csv(log: &LogFiles, out: &Path) -> Result<u64, ExportError> {
+    let v = log.verify()?;
+    let e = write_err(out);
+    let mut f = BufWriter::new(std::fs::File::create(out).map_err(&e)?);
+    let Some(layout) = v.channels else {
+        writeln!(f, "seq").map_err(&e)?;
+        return Ok(0);
+    };
+    writeln!(f, "{}", layout.columns().join(",")).map_err(&e)?;
+    each_row(log, v.samples, |r| {
+        let mut line = format!("{},{}", r.seq, r.t_sample_ns);
+        for x in signal_values(r, layout) {
+            line.push_str(&format!(",{x}"));
+        }
+        for x in integer_tail(r) {
+            line.push_str(&format!(",{x}"));
+        }
+        writeln!(f, "{line}").map_err(&e)
+    })?;
+    f.flush().map_err(&e)?;
+    Ok(v.samples)
+}
+
+fn npy_header(descr: &str, n: u64) -> Vec<u8> {
     let dict = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': ({n},), }}");
     let mut h = dict.into_bytes();
     // magic (6) + version (2) + len (2) + header, padded with spaces to a multiple of 64, ending in \n
@@ -83,41 +128,38 @@ fn npy_header(descr: &str, n: usize) -> Vec<u8> {
 }
 
 /// Writes one `.npy` per column into `dir` (`<column>.npy`): `<u8` for seq, timestamps,
-/// version, flags and has_command, `<f8` for the signals.
-pub fn npy(log: &LogReader, dir: &Path) -> std::io::Result<u64> {
-    std::fs::create_dir_all(dir)?;
-    let Some(layout) = log.layout() else {
+/// version, flags and has_command, `<f8` for the signals. Returns the rows.
+pub fn npy(log: &LogFiles, dir: &Path) -> Result<u64, ExportError> {
+    let v = log.verify()?;
+    std::fs::create_dir_all(dir).map_err(write_err(dir))?;
+    let Some(layout) = v.channels else {
         return Ok(0);
     };
     let cols = layout.columns();
-    let rows: Vec<&Row> = log.rows().collect();
-    let n = rows.len();
-    let nf = cols.len() - 5;
+    let nf = cols.len() - 7; // the f64 signal columns
+    let mut outs = Vec::with_capacity(cols.len());
     for (c, name) in cols.iter().enumerate() {
-        let mut data = Vec::with_capacity(8 * n);
-        if c < nf && c >= 2 {
-            data.extend(npy_header("<f8", n));
-            for r in &rows {
-                data.extend_from_slice(&row_values(r, layout.n_modal)[c].to_le_bytes());
-            }
-        } else {
-            data.extend(npy_header("<u8", n));
-            for r in &rows {
-                let v: u64 = match c {
-                    0 => r.seq,
-                    1 => r.t_sample_ns,
-                    _ => match c - nf {
-                        0 => r.param_version,
-                        1 => r.t_cmd_rx_ns,
-                        2 => r.t_cmd_tx_ns,
-                        3 => r.flags as u64,
-                        _ => u64::from(r.has_command),
-                    },
-                };
-                data.extend_from_slice(&v.to_le_bytes());
-            }
-        }
-        std::fs::write(dir.join(format!("{name}.npy")), data)?;
+        let path = dir.join(format!("{name}.npy"));
+        let mut f = BufWriter::new(std::fs::File::create(&path).map_err(write_err(&path))?);
+        let float = (2..2 + nf).contains(&c);
+        f.write_all(&npy_header(if float { "<f8" } else { "<u8" }, v.samples))
+            .map_err(write_err(&path))?;
+        outs.push((path, f));
     }
-    Ok(n as u64)
+    let mut put = |c: usize, b: [u8; 8]| outs[c].1.write_all(&b).map_err(write_err(&outs[c].0));
+    each_row(log, v.samples, |r| {
+        put(0, r.seq.to_le_bytes())?;
+        put(1, r.t_sample_ns.to_le_bytes())?;
+        for (i, x) in signal_values(r, layout).into_iter().enumerate() {
+            put(2 + i, x.to_le_bytes())?;
+        }
+        for (i, x) in integer_tail(r).into_iter().enumerate() {
+            put(2 + nf + i, x.to_le_bytes())?;
+        }
+        Ok(())
+    })?;
+    for (p, mut f) in outs {
+        f.flush().map_err(write_err(&p))?;
+    }
+    Ok(v.samples)
 }

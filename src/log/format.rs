@@ -1,27 +1,40 @@
-//! The on-disk format, little-endian throughout.
+//! The on-disk format (version 2), little-endian throughout.
 //!
 //! ```text
 //! file   = header chunk*
-//! header = "MRTLOG01" (8) | version u32 = 1 | reserved u32 | created_ns u64 | rig [u8; 32]
+//! header = "MRTLOG01" (8) | version u32 = 2 | header_len u32 = 88 | created_ns u64
+//!          | run_id [u8; 16] | rig [u8; 32] | fs_hz f64 | file_index u32 | crc32 u32
 //! chunk  = "CHNK" (4) | kind u8 | n_act u8 | n_sens u8 | n_modal u8 | payload_len u32
-//!          | first_seq u64 | count u32 | crc32 u32 | payload
+//!          | first_seq u64 | count u32 | header_crc u32 | payload_crc u32 | payload
 //! ```
 //!
-//! `crc32` (crc32fast, IEEE) covers the 24 header bytes before it and the payload. Kinds:
-//! 1 = samples (`count` rows, see [`Row`]), 2 = gap (`count` samples starting at `first_seq`
-//! were never received; no payload), 3 = event (UTF-8 text, `first_seq` = the sample it refers
-//! to). A sample row is, in order: seq u64, t_sample_ns u64, flags u32, has_command u32,
-//! param_version u64, t_cmd_rx_ns u64, t_cmd_tx_ns u64, then f64: act[n_act], stack,
-//! sensor[n_sens], acc, modal_y[n_modal], modal_u[n_modal].
+//! The file header's `crc32` covers its 84 bytes before it. Every file of a log directory
+//! carries the same `run_id` (one run of the logger, kept across its restarts by `modalrt up`):
+//! a log never mixes runs. `header_crc` covers the chunk header's first 24 bytes and
+//! `payload_crc` the payload (crc32fast, IEEE), so a damaged payload is skipped by the length of
+//! its intact header and a reader resynchronises on the next chunk magic only after a damaged
+//! header: reading is linear in the file size whatever the damage. A payload is at most
+//! [`MAX_CHUNK_PAYLOAD`] bytes. Kinds: 1 = samples (`count` rows, see [`Row`]), 2 = gap
+//! (`count` samples starting at `first_seq` were never received; no payload), 3 = event (UTF-8
+//! text, `first_seq` = the sample it refers to). A sample row is, in order: seq u64,
+//! t_sample_ns u64, flags u32, has_command u32, param_version u64, t_cmd_rx_ns u64,
+//! t_cmd_tx_ns u64, then f64: act[n_act], stack, sensor[n_sens], acc, modal_y[n_modal],
+//! modal_u[n_modal].
 
 /// File magic.
 pub const FILE_MAGIC: &[u8; 8] = b"MRTLOG01";
+/// Format version written and read.
+pub const VERSION: u32 = 2;
 /// Chunk magic.
 pub const CHUNK_MAGIC: &[u8; 4] = b"CHNK";
 /// File header length.
-pub const FILE_HEADER_LEN: usize = 56;
+pub const FILE_HEADER_LEN: usize = 88;
 /// Chunk header length.
-pub const CHUNK_HEADER_LEN: usize = 28;
+pub const CHUNK_HEADER_LEN: usize = 32;
+/// Largest chunk payload written or accepted [bytes].
+pub const MAX_CHUNK_PAYLOAD: usize = 8 << 20;
+/// Longest event text [bytes].
+pub const MAX_EVENT_LEN: usize = 64 << 10;
 /// Chunk kind: sample rows.
 pub const KIND_SAMPLES: u8 = 1;
 /// Chunk kind: a gap.
@@ -29,8 +42,198 @@ pub const KIND_GAP: u8 = 2;
 /// Chunk kind: an event text.
 pub const KIND_EVENT: u8 = 3;
 
-/// Channel counts of the rows of a chunk.
+/// The identity of one run of a logger: every file of a log directory carries it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct RunId(pub [u8; 16]);
+
+impl RunId {
+    /// A fresh random id (from the OS's random source; time and pid if that fails).
+    pub fn new() -> RunId {
+        let mut b = [0u8; 16];
+        if std::fs::File::open("/dev/urandom")
+            .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut b))
+            .is_err()
+        {
+            b[..8].copy_from_slice(&crate::rt::now_ns().to_le_bytes());
+            b[8..12].copy_from_slice(&std::process::id().to_le_bytes());
+        }
+        RunId(b)
+    }
+
+    /// Parses the 32 hex digits of [`RunId`]'s `Display`.
+    pub fn parse(s: &str) -> Result<RunId, String> {
+        let bad = || format!("run id '{s}': want 32 hex digits");
+        if s.len() != 32 || !s.is_ascii() {
+            return Err(bad());
+        }
+        let mut b = [0u8; 16];
+        for (i, o) in b.iter_mut().enumerate() {
+            *o = u8::from_str_radix(&s[2 * i..2 * i + 2], 16).map_err(|_| bad())?;
+        }
+        Ok(RunId(b))
+    }
+}
+
+impl Default for RunId {
+    fn default() -> Self {
+        RunId::new()
+    }
+}
+
+impl std::fmt::Display for RunId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.0.iter().try_for_each(|b| write!(f, "{b:02x}"))
+    }
+}
+
+/// A log file's header.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FileHeader {
+    /// When the file was created [ns, CLOCK_REALTIME].
+    pub created_ns: u64,
+    /// The run it belongs to.
+    pub run_id: RunId,
+    /// The rig's name (at most 32 bytes kept).
+    pub rig: String,
+    /// The rig's sample rate [Hz].
+    pub fs_hz: f64,
+    /// The file's index in its directory (`log-<index>.mrtlog`).
+    pub file_index: u32,
+}
+
+/// Why a file header was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum HeaderError {
+    /// Too short, or not our magic.
+    #[error("not a modalrt log (bad file magic)")]
+    NotALog,
+    /// Another format version.
+    #[error("format version {0}; this build reads version {VERSION}")]
+    Version(u32),
+    /// The CRC or a field failed.
+    #[error("damaged file header ({0})")]
+    Damaged(&'static str),
+}
+
+impl FileHeader {
+    /// Encodes the header ([`FILE_HEADER_LEN`] bytes).
+    pub fn encode(&self) -> Vec<u8> {
+        let mut out = Vec::with_capacity(FILE_HEADER_LEN);
+        out.extend_from_slice(FILE_MAGIC);
+        out.extend_from_slice(&VERSION.to_le_bytes());
+        out.extend_from_slice(&(FILE_HEADER_LEN as u32).to_le_bytes());
+        out.extend_from_slice(&self.created_ns.to_le_bytes());
+        out.extend_from_slice(&self.run_id.0);
+        let mut name = [0u8; 32];
+        let b = truncate_utf8(&self.rig, 32).as_bytes();
+        name[..b.len()].copy_from_slice(b);
+        out.extend_from_slice(&name);
+        out.extend_from_slice(&self.fs_hz.to_le_bytes());
+        out.extend_from_slice(&self.file_index.to_le_bytes());
+        let crc = crc32fast::hash(&out);
+        out.extend_from_slice(&crc.to_le_bytes());
+        out
+    }
+
+    /// Decodes and checks a header from the first [`FILE_HEADER_LEN`] bytes of `b`.
+    pub fn decode(b: &[u8]) -> Result<FileHeader, HeaderError> {
+        if b.len() < 12 || &b[..8] != FILE_MAGIC {
+            return Err(HeaderError::NotALog);
+        }
+        let version = u32_at(b, 8);
+        if version != VERSION {
+            return Err(HeaderError::Version(version));
+        }
+        if b.len() < FILE_HEADER_LEN {
+            return Err(HeaderError::Damaged("short"));
+        }
+        if crc32fast::hash(&b[..84]) != u32_at(b, 84) {
+            return Err(HeaderError::Damaged("CRC"));
+        }
+        if u32_at(b, 12) as usize != FILE_HEADER_LEN {
+            return Err(HeaderError::Damaged("length"));
+        }
+        let name = &b[40..72];
+        let end = name.iter().position(|&c| c == 0).unwrap_or(32);
+        let rig = std::str::from_utf8(&name[..end]).map_err(|_| HeaderError::Damaged("rig"))?;
+        let fs_hz = f64::from_le_bytes(b[72..80].try_into().unwrap_or([0; 8]));
+        if !(fs_hz > 0.0 && fs_hz <= 1e7) {
+            return Err(HeaderError::Damaged("sample rate"));
+        }
+        let mut run = [0u8; 16];
+        run.copy_from_slice(&b[24..40]);
+        Ok(FileHeader {
+            created_ns: u64_at(b, 16),
+            run_id: RunId(run),
+            rig: rig.to_string(),
+            fs_hz,
+            file_index: u32_at(b, 80),
+        })
+    }
+}
+
+/// The longest prefix of `s` of at most `n` bytes that ends on a character boundary.
+fn truncate_utf8(s: &str, n: usize) -> &str {
+    let mut end = s.len().min(n);
+    while !s.is_char_boundary(end) {
+        end -= 1;
+    }
+    &s[..end]
+}
+
+fn u32_at(b: &[u8], o: usize) -> u32 {
+    u32::from_le_bytes(b[o..o + 4].try_into().unwrap_or([0; 4]))
+}
+
+fn u64_at(b: &[u8], o: usize) -> u64 {
+    u64::from_le_bytes(b[o..o + 8].try_into().unwrap_or([0; 8]))
+}
+
+/// A chunk header.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ChunkHeader {
+    /// Kind ([`KIND_SAMPLES`], [`KIND_GAP`], [`KIND_EVENT`]).
+    pub kind: u8,
+    /// Row layout (samples; zero otherwise).
+    pub layout: Layout,
+    /// Payload bytes.
+    pub payload_len: usize,
+    /// First seq (rows, gap) or the seq referred to (event).
+    pub first_seq: u64,
+    /// Rows, or samples a gap covers.
+    pub count: u32,
+    /// CRC of the payload.
+    pub payload_crc: u32,
+}
+
+impl ChunkHeader {
+    /// Decodes a chunk header from the first [`CHUNK_HEADER_LEN`] bytes of `h`: `None` when
+    /// the magic, the header CRC or the payload length's bound fails.
+    pub fn decode(h: &[u8]) -> Option<ChunkHeader> {
+        if h.len() < CHUNK_HEADER_LEN
+            || &h[..4] != CHUNK_MAGIC
+            || crc32fast::hash(&h[..24]) != u32_at(h, 24)
+        {
+            return None;
+        }
+        let payload_len = u32_at(h, 8) as usize;
+        (payload_len <= MAX_CHUNK_PAYLOAD).then_some(ChunkHeader {
+            kind: h[4],
+            layout: Layout {
+                n_act: h[5] as usize,
+                n_sens: h[6] as usize,
+                n_modal: h[7] as usize,
+            },
+            payload_len,
+            first_seq: u64_at(h, 12),
+            count: u32_at(h, 20),
+            payload_crc: u32_at(h, 28),
+        })
+    }
+}
+
+/// Channel counts of the rows of a chunk.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub struct Layout {
     /// Actuators.
     pub n_act: usize,
@@ -41,6 +244,22 @@ pub struct Layout {
 }
 
 impl Layout {
+    /// No channels (gap and event chunks).
+    pub const NONE: Layout = Layout {
+        n_act: 0,
+        n_sens: 0,
+        n_modal: 0,
+    };
+
+    /// The larger count of each channel kind.
+    pub fn widest(self, o: Layout) -> Layout {
+        Layout {
+            n_act: self.n_act.max(o.n_act),
+            n_sens: self.n_sens.max(o.n_sens),
+            n_modal: self.n_modal.max(o.n_modal),
+        }
+    }
+
     /// Bytes per row.
     pub fn row_len(&self) -> usize {
         48 + 8 * (self.n_act + 1 + self.n_sens + 1 + 2 * self.n_modal)
@@ -169,8 +388,9 @@ impl Row {
     }
 }
 
-/// Encodes a whole chunk (header + payload).
+/// Encodes a whole chunk (header + payload; the payload at most [`MAX_CHUNK_PAYLOAD`] bytes).
 pub fn chunk(kind: u8, layout: Layout, first_seq: u64, count: u32, payload: &[u8]) -> Vec<u8> {
+    debug_assert!(payload.len() <= MAX_CHUNK_PAYLOAD);
     let mut out = Vec::with_capacity(CHUNK_HEADER_LEN + payload.len());
     out.extend_from_slice(CHUNK_MAGIC);
     out.push(kind);
@@ -180,24 +400,9 @@ pub fn chunk(kind: u8, layout: Layout, first_seq: u64, count: u32, payload: &[u8
     out.extend_from_slice(&(payload.len() as u32).to_le_bytes());
     out.extend_from_slice(&first_seq.to_le_bytes());
     out.extend_from_slice(&count.to_le_bytes());
-    let mut h = crc32fast::Hasher::new();
-    h.update(&out[..24]);
-    h.update(payload);
-    out.extend_from_slice(&h.finalize().to_le_bytes());
+    let header_crc = crc32fast::hash(&out);
+    out.extend_from_slice(&header_crc.to_le_bytes());
+    out.extend_from_slice(&crc32fast::hash(payload).to_le_bytes());
     out.extend_from_slice(payload);
-    out
-}
-
-/// The file header.
-pub fn file_header(rig: &str, created_ns: u64) -> Vec<u8> {
-    let mut out = Vec::with_capacity(FILE_HEADER_LEN);
-    out.extend_from_slice(FILE_MAGIC);
-    out.extend_from_slice(&1u32.to_le_bytes());
-    out.extend_from_slice(&0u32.to_le_bytes());
-    out.extend_from_slice(&created_ns.to_le_bytes());
-    let mut name = [0u8; 32];
-    let b = rig.as_bytes();
-    name[..b.len().min(32)].copy_from_slice(&b[..b.len().min(32)]);
-    out.extend_from_slice(&name);
     out
 }

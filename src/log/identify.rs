@@ -41,7 +41,7 @@ pub fn columns(log: &LogReader, names: &[String]) -> Result<Vec<Vec<f64>>, LogFr
         .collect::<Result<_, _>>()?;
     let mut out: Vec<Vec<f64>> = vec![Vec::new(); names.len()];
     for r in log.rows() {
-        let v = export::row_values(r, layout.n_modal);
+        let v = export::row_values(r, layout);
         for (o, &c) in out.iter_mut().zip(&idx) {
             o.push(v.get(c).copied().unwrap_or(f64::NAN));
         }

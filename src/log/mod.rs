@@ -1,13 +1,17 @@
-//! The lossless log: a chunked binary format with a CRC per chunk ([`format`]), a rotating
-//! writer ([`writer`]), a reader that verifies and survives damage ([`reader`]), and exports
-//! that MATLAB and Python open directly ([`export`]), and H1 from its columns ([`identify`]).
+//! The lossless log: a chunked binary format with CRCs and a run id in every file
+//! ([`format`]), a rotating writer ([`writer`]), a constant-memory reader that survives damage
+//! ([`scan`], [`reader`]), the accounting of `log verify` ([`verify`]), exports that MATLAB and
+//! Python open directly ([`export`]), and H1 from its columns ([`identify`]).
 
 pub mod export;
 pub mod format;
 pub mod identify;
 pub mod reader;
+pub mod scan;
+pub mod verify;
 pub mod writer;
 
-pub use format::{Layout, Row};
-pub use reader::{LogReader, Verify};
+pub use format::{Layout, Row, RunId};
+pub use reader::{LogFiles, LogReader};
+pub use verify::Verify;
 pub use writer::{LogWriter, Rotation};

@@ -1,13 +1,12 @@
-//! Reading and verifying logs: every chunk's CRC is checked; a damaged chunk is skipped (and
-//! counted) and reading resynchronises on the next chunk magic; a truncated tail (a writer
-//! killed mid-chunk) is reported, not fatal.
+//! Reading logs: [`LogFiles`] lists a log's files and checks that their headers belong to one
+//! run; [`LogStream`] yields their items in constant memory ([`super::scan`] checks every
+//! chunk's CRCs and survives damage); [`LogReader`] collects them for small logs and tests.
 
-use super::format::{
-    self, CHUNK_HEADER_LEN, CHUNK_MAGIC, FILE_HEADER_LEN, KIND_EVENT, KIND_GAP, KIND_SAMPLES,
-    Layout, Row,
-};
+use super::format::{FILE_HEADER_LEN, FileHeader, HeaderError, Layout, Row, RunId};
+use super::scan::Scan;
+use super::verify::{Verifier, Verify};
 use super::writer::list_files;
-use serde::Serialize;
+use std::io::Read;
 use std::path::{Path, PathBuf};
 
 /// One record of a log.
@@ -31,192 +30,289 @@ pub enum Item {
     },
 }
 
-/// Why a log could not be read at all.
+/// Why a log could not be read.
 #[derive(Debug, thiserror::Error)]
 pub enum LogReadError {
     /// I/O.
-    #[error("cannot read {path}: {source}")]
+    #[error("{path}: {source}")]
     Io {
         /// Path.
         path: String,
         /// Error.
         source: std::io::Error,
     },
-    /// Not a modalrt log.
-    #[error("{0}: not a modalrt log (bad file magic)")]
-    NotALog(String),
+    /// A file header was refused.
+    #[error("{path}: {source}")]
+    Header {
+        /// The file.
+        path: String,
+        /// Why.
+        source: HeaderError,
+    },
     /// An empty directory.
     #[error("{0}: no log-*.mrtlog files")]
     Empty(String),
+    /// Files of two runs in one directory.
+    #[error(
+        "{second}: belongs to run {second_run}, {first} to run {first_run}: a log directory holds one run"
+    )]
+    MixedRuns {
+        /// The first file.
+        first: String,
+        /// Its run.
+        first_run: RunId,
+        /// A file of another run.
+        second: String,
+        /// That run.
+        second_run: RunId,
+    },
+    /// A file's header names another index than its file name.
+    #[error("{path}: its header says it is file {index} of its run")]
+    Misnumbered {
+        /// The file.
+        path: String,
+        /// The index in its header.
+        index: u32,
+    },
 }
 
-/// The files of a log with their decoded items and damage report.
+/// The files of one log run, their headers checked.
+#[derive(Debug, Clone)]
+pub struct LogFiles {
+    /// Files with a header, in order, with it.
+    pub files: Vec<(PathBuf, FileHeader)>,
+    /// Files too short for a header (a logger killed as it created them) [bytes they hold].
+    pub headerless_bytes: u64,
+    /// File indices missing between the first and the last (deleted or never written).
+    pub missing_files: Vec<u32>,
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> LogReadError + '_ {
+    move |source| LogReadError::Io {
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+/// Reads a file's header: `Ok(None)` for a file shorter than a header.
+fn read_header(path: &Path) -> Result<(Option<FileHeader>, u64), LogReadError> {
+    let mut f = std::fs::File::open(path).map_err(io_err(path))?;
+    let mut b = Vec::with_capacity(FILE_HEADER_LEN);
+    (&mut f)
+        .take(FILE_HEADER_LEN as u64)
+        .read_to_end(&mut b)
+        .map_err(io_err(path))?;
+    let header = |source| LogReadError::Header {
+        path: path.display().to_string(),
+        source,
+    };
+    match FileHeader::decode(&b) {
+        Ok(h) => Ok((Some(h), 0)),
+        Err(HeaderError::Damaged("short")) => Ok((None, b.len() as u64)),
+        Err(HeaderError::NotALog) if b.len() < 8 && super::format::FILE_MAGIC.starts_with(&b) => {
+            Ok((None, b.len() as u64))
+        }
+        Err(e) => Err(header(e)),
+    }
+}
+
+impl LogFiles {
+    /// A log directory (all `log-*.mrtlog` in order) or one file.
+    pub fn open(path: &Path) -> Result<LogFiles, LogReadError> {
+        let name = path.display().to_string();
+        let dir = path.is_dir();
+        let listed: Vec<(Option<u32>, PathBuf)> = if dir {
+            let l = list_files(path).map_err(io_err(path))?;
+            l.into_iter().map(|(i, p)| (Some(i), p)).collect()
+        } else {
+            vec![(None, path.to_path_buf())]
+        };
+        if listed.is_empty() {
+            return Err(LogReadError::Empty(name));
+        }
+        let mut out = LogFiles {
+            files: Vec::new(),
+            headerless_bytes: 0,
+            missing_files: Vec::new(),
+        };
+        for (index, p) in listed {
+            let (h, short) = read_header(&p)?;
+            out.headerless_bytes += short;
+            let Some(h) = h else { continue };
+            out.check(index, &p, &h)?;
+            out.files.push((p, h));
+        }
+        Ok(out)
+    }
+
+    fn check(&mut self, index: Option<u32>, p: &Path, h: &FileHeader) -> Result<(), LogReadError> {
+        if let Some(i) = index
+            && i != h.file_index
+        {
+            return Err(LogReadError::Misnumbered {
+                path: p.display().to_string(),
+                index: h.file_index,
+            });
+        }
+        if let Some((p0, h0)) = self.files.first()
+            && h0.run_id != h.run_id
+        {
+            return Err(LogReadError::MixedRuns {
+                first: p0.display().to_string(),
+                first_run: h0.run_id,
+                second: p.display().to_string(),
+                second_run: h.run_id,
+            });
+        }
+        if index.is_some() {
+            let prev = self.files.last().map_or(0, |(_, h)| h.file_index + 1);
+            let room = super::verify::MAX_ANOMALIES.saturating_sub(self.missing_files.len());
+            self.missing_files.extend((prev..h.file_index).take(room));
+        }
+        Ok(())
+    }
+
+    /// The run's header (of its first file), if any file has one.
+    pub fn header(&self) -> Option<&FileHeader> {
+        self.files.first().map(|(_, h)| h)
+    }
+
+    /// Every item of every file, in order.
+    pub fn stream(&self) -> LogStream<'_> {
+        LogStream {
+            files: self,
+            next_file: 0,
+            scan: None,
+            damaged: 0,
+            truncated_bytes: self.headerless_bytes,
+            work_bytes: 0,
+        }
+    }
+
+    /// The last seq logged or covered by a gap (reading files from the last one back until one
+    /// has a sample or a gap).
+    pub fn last_seq(&self) -> Result<Option<u64>, LogReadError> {
+        for i in (0..self.files.len()).rev() {
+            let mut s = self.stream();
+            s.next_file = i;
+            let mut last = None;
+            while let Some(item) = s.next_in_file()? {
+                last = item_last_seq(&item).or(last);
+            }
+            if last.is_some() {
+                return Ok(last);
+            }
+        }
+        Ok(None)
+    }
+
+    /// The summary `modalrt log verify` prints, reading the log once in constant memory.
+    pub fn verify(&self) -> Result<Verify, LogReadError> {
+        let mut v = Verifier::default();
+        let mut s = self.stream();
+        while let Some(item) = s.next_item()? {
+            v.push(&item);
+        }
+        Ok(v.finish(self, s.damaged, s.truncated_bytes))
+    }
+}
+
+/// The last seq an item covers.
+fn item_last_seq(i: &Item) -> Option<u64> {
+    match i {
+        Item::Rows(r) => r.last().map(|r| r.seq),
+        Item::Gap { first, len } if *len > 0 => first.checked_add(len - 1),
+        _ => None,
+    }
+}
+
+/// The items of a log's files, one chunk in memory at a time.
+pub struct LogStream<'a> {
+    files: &'a LogFiles,
+    next_file: usize,
+    scan: Option<(usize, Scan<std::fs::File>)>,
+    /// Damaged places so far.
+    pub damaged: u64,
+    /// Bytes of incomplete chunks (and headerless files) so far.
+    pub truncated_bytes: u64,
+    /// Bytes the scans examined so far (see [`Scan::work_bytes`]).
+    pub work_bytes: u64,
+}
+
+impl LogStream<'_> {
+    /// The next item of the current file only (`None` at its end).
+    fn next_in_file(&mut self) -> Result<Option<Item>, LogReadError> {
+        if self.scan.is_none() {
+            let Some((p, _)) = self.files.files.get(self.next_file) else {
+                return Ok(None);
+            };
+            let mut f = std::fs::File::open(p).map_err(io_err(p))?;
+            let mut skip = [0u8; FILE_HEADER_LEN];
+            f.read_exact(&mut skip).map_err(io_err(p))?;
+            self.scan = Some((self.next_file, Scan::new(f)));
+            self.next_file += 1;
+        }
+        let Some((i, scan)) = self.scan.as_mut() else {
+            return Ok(None);
+        };
+        let item = scan.next_item().map_err(io_err(&self.files.files[*i].0))?;
+        if item.is_none() {
+            self.damaged += scan.damaged;
+            self.truncated_bytes += scan.truncated_bytes;
+            self.work_bytes += scan.work_bytes;
+            self.scan = None;
+        }
+        Ok(item)
+    }
+
+    /// The next item of the log, `None` at its end.
+    pub fn next_item(&mut self) -> Result<Option<Item>, LogReadError> {
+        while self.next_file < self.files.files.len() || self.scan.is_some() {
+            if let Some(i) = self.next_in_file()? {
+                return Ok(Some(i));
+            }
+        }
+        Ok(None)
+    }
+}
+
+/// A whole log in memory: for logs that fit (tests, the demo, H1 over a run).
 #[derive(Debug, Clone)]
 pub struct LogReader {
+    /// The files and their headers.
+    pub log: LogFiles,
     /// Files read, in order.
     pub files: Vec<PathBuf>,
     /// Items in file order.
     pub items: Vec<Item>,
-    /// Chunks whose CRC (or magic) failed.
+    /// Damaged places (chunks whose CRC failed, bytes that were not a chunk).
     pub crc_errors: u64,
     /// Bytes of incomplete trailing chunks.
     pub truncated_bytes: u64,
 }
 
-/// The summary `modalrt log verify` prints.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Verify {
-    /// Sample rows.
-    pub samples: u64,
-    /// First seq (logged or gap).
-    pub first_seq: Option<u64>,
-    /// Last seq (logged or gap).
-    pub last_seq: Option<u64>,
-    /// Explicit gap records [first, len].
-    pub gaps: Vec<(u64, u64)>,
-    /// Chunks that failed their CRC.
-    pub crc_errors: u64,
-    /// Seq ranges missing without a gap record (lost with a damaged chunk) [first, len].
-    pub unaccounted: Vec<(u64, u64)>,
-    /// Rows without their answering command.
-    pub rows_without_command: u64,
-    /// Event records.
-    pub events: u64,
-    /// Files.
-    pub files: usize,
-    /// Bytes of an incomplete trailing chunk (a writer killed mid-write).
-    pub truncated_bytes: u64,
-    /// (seq, expected at least): rows or gaps that go backwards or repeat a seq, or follow
-    /// seq u64::MAX (at most [`MAX_ANOMALIES`] listed; a log written by one run has none).
-    pub out_of_order: Vec<(u64, u64)>,
-}
-
-/// Most out-of-order places listed by [`LogReader::verify`].
-pub const MAX_ANOMALIES: usize = 1000;
-
 impl LogReader {
-    /// Opens a log directory (all `log-*.mrtlog` in order) or one file.
+    /// Opens and reads a log directory (all `log-*.mrtlog` in order) or one file.
     pub fn open(path: &Path) -> Result<Self, LogReadError> {
-        let name = path.display().to_string();
-        let io = |source| LogReadError::Io {
-            path: name.clone(),
-            source,
-        };
-        let files: Vec<PathBuf> = if path.is_dir() {
-            list_files(path)
-                .map_err(io)?
-                .into_iter()
-                .map(|(_, p)| p)
-                .collect()
-        } else {
-            vec![path.to_path_buf()]
-        };
-        if files.is_empty() {
-            return Err(LogReadError::Empty(name));
+        let log = LogFiles::open(path)?;
+        let mut s = log.stream();
+        let mut items = Vec::new();
+        while let Some(i) = s.next_item()? {
+            items.push(i);
         }
-        let mut r = LogReader {
-            files: files.clone(),
-            items: Vec::new(),
-            crc_errors: 0,
-            truncated_bytes: 0,
-        };
-        for f in &files {
-            let b = std::fs::read(f).map_err(|source| LogReadError::Io {
-                path: f.display().to_string(),
-                source,
-            })?;
-            r.read_file(&b, f)?;
-        }
-        Ok(r)
+        let (crc_errors, truncated_bytes) = (s.damaged, s.truncated_bytes);
+        Ok(LogReader {
+            files: log.files.iter().map(|(p, _)| p.clone()).collect(),
+            log,
+            items,
+            crc_errors,
+            truncated_bytes,
+        })
     }
 
-    fn read_file(&mut self, b: &[u8], path: &Path) -> Result<(), LogReadError> {
-        if b.len() < FILE_HEADER_LEN || &b[..8] != format::FILE_MAGIC {
-            if b.is_empty() {
-                return Ok(());
-            }
-            return Err(LogReadError::NotALog(path.display().to_string()));
-        }
-        let mut p = FILE_HEADER_LEN;
-        let find_magic = |from: usize| {
-            b[from..]
-                .windows(4)
-                .position(|w| w == CHUNK_MAGIC)
-                .map(|i| from + i)
-        };
-        while p < b.len() {
-            if b.len() - p < CHUNK_HEADER_LEN {
-                self.truncated_bytes += (b.len() - p) as u64;
-                break;
-            }
-            let h = &b[p..p + CHUNK_HEADER_LEN];
-            if &h[..4] != CHUNK_MAGIC {
-                self.crc_errors += 1;
-                match find_magic(p + 1) {
-                    Some(q) => {
-                        p = q;
-                        continue;
-                    }
-                    None => break,
-                }
-            }
-            let kind = h[4];
-            let layout = Layout {
-                n_act: h[5] as usize,
-                n_sens: h[6] as usize,
-                n_modal: h[7] as usize,
-            };
-            let plen = u32::from_le_bytes(h[8..12].try_into().unwrap_or([0; 4])) as usize;
-            let first = u64::from_le_bytes(h[12..20].try_into().unwrap_or([0; 8]));
-            let count = u32::from_le_bytes(h[20..24].try_into().unwrap_or([0; 4]));
-            let crc = u32::from_le_bytes(h[24..28].try_into().unwrap_or([0; 4]));
-            let start = p + CHUNK_HEADER_LEN;
-            if b.len() - start < plen {
-                // an incomplete last chunk, or a corrupted length: resync if another chunk follows
-                match find_magic(p + 4) {
-                    Some(q) => {
-                        self.crc_errors += 1;
-                        p = q;
-                        continue;
-                    }
-                    None => {
-                        self.truncated_bytes += (b.len() - p) as u64;
-                        break;
-                    }
-                }
-            }
-            let payload = &b[start..start + plen];
-            let mut hasher = crc32fast::Hasher::new();
-            hasher.update(&h[..24]);
-            hasher.update(payload);
-            if hasher.finalize() != crc {
-                self.crc_errors += 1;
-                p = find_magic(p + 4).unwrap_or(b.len());
-                continue;
-            }
-            match kind {
-                // a CRC-valid chunk whose size disagrees with its layout is damaged too
-                KIND_SAMPLES if plen == count as usize * layout.row_len() => {
-                    let rl = layout.row_len();
-                    self.items.push(Item::Rows(
-                        (0..count as usize)
-                            .map(|i| Row::decode(&payload[i * rl..(i + 1) * rl], layout))
-                            .collect(),
-                    ));
-                }
-                KIND_GAP => self.items.push(Item::Gap {
-                    first,
-                    len: count as u64,
-                }),
-                KIND_EVENT => self.items.push(Item::Event {
-                    seq: first,
-                    text: String::from_utf8_lossy(payload).into_owned(),
-                }),
-                _ => self.crc_errors += 1,
-            }
-            p = start + plen;
-        }
-        Ok(())
+    /// The sample rate the log was recorded at [Hz].
+    pub fn fs_hz(&self) -> Option<f64> {
+        self.log.header().map(|h| h.fs_hz)
     }
 
     /// Every sample row, in order.
@@ -230,85 +326,18 @@ impl LogReader {
     /// The widest layout of all rows (the channel counts are fixed per rig; only the number of
     /// modal channels can change with the parameter set).
     pub fn layout(&self) -> Option<Layout> {
-        self.rows().map(Row::layout).reduce(|a, b| Layout {
-            n_act: a.n_act.max(b.n_act),
-            n_sens: a.n_sens.max(b.n_sens),
-            n_modal: a.n_modal.max(b.n_modal),
-        })
+        self.rows().map(Row::layout).reduce(Layout::widest)
     }
 
     /// The last seq logged or covered by a gap.
     pub fn last_seq(&self) -> Option<u64> {
-        self.items.iter().rev().find_map(|i| match i {
-            Item::Rows(r) => r.last().map(|r| r.seq),
-            Item::Gap { first, len } if *len > 0 => Some(first + len - 1),
-            _ => None,
-        })
+        self.items.iter().rev().find_map(item_last_seq)
     }
 
     /// The verification summary.
     pub fn verify(&self) -> Verify {
-        let mut v = Verify {
-            samples: 0,
-            first_seq: None,
-            last_seq: None,
-            gaps: Vec::new(),
-            crc_errors: self.crc_errors,
-            unaccounted: Vec::new(),
-            rows_without_command: 0,
-            events: 0,
-            files: self.files.len(),
-            truncated_bytes: self.truncated_bytes,
-            out_of_order: Vec::new(),
-        };
-        let mut next: Option<u64> = None;
-        // `next`: the lowest seq that may come next (u64::MAX + 1 as None after the end)
-        let mut ended = false;
-        let mut see = |v: &mut Verify, first: u64, last: u64, next: &mut Option<u64>| {
-            if v.first_seq.is_none() {
-                v.first_seq = Some(first);
-            }
-            let behind = ended || next.is_some_and(|n| first < n);
-            if behind {
-                if v.out_of_order.len() < MAX_ANOMALIES {
-                    v.out_of_order.push((first, next.unwrap_or(u64::MAX)));
-                }
-                return;
-            }
-            if let Some(n) = *next
-                && first > n
-            {
-                v.unaccounted.push((n, first - n));
-            }
-            *next = last.checked_add(1);
-            ended = next.is_none();
-            v.last_seq = Some(last);
-        };
-        for it in &self.items {
-            match it {
-                Item::Rows(rows) => {
-                    for r in rows {
-                        see(&mut v, r.seq, r.seq, &mut next);
-                        v.samples += 1;
-                        if !r.has_command {
-                            v.rows_without_command += 1;
-                        }
-                    }
-                }
-                Item::Gap { first, len } => {
-                    v.gaps.push((*first, *len));
-                    match first.checked_add(len.saturating_sub(1)) {
-                        Some(last) if *len > 0 => see(&mut v, *first, last, &mut next),
-                        Some(_) => {}
-                        None if v.out_of_order.len() < MAX_ANOMALIES => {
-                            v.out_of_order.push((*first, u64::MAX)); // a gap past u64::MAX
-                        }
-                        None => {}
-                    }
-                }
-                Item::Event { .. } => v.events += 1,
-            }
-        }
-        v
+        let mut v = Verifier::default();
+        self.items.iter().for_each(|i| v.push(i));
+        v.finish(&self.log, self.crc_errors, self.truncated_bytes)
     }
 }

@@ -1,12 +1,17 @@
-//! The rotating log writer: files `log-00000.mrtlog`, `log-00001.mrtlog`, … in one directory.
-//! Every chunk goes to the OS in one write (a SIGKILL leaves every complete chunk readable);
-//! files are fsynced on rotation and on close.
+//! The rotating log writer: files `log-00000.mrtlog`, `log-00001.mrtlog`, … in one directory,
+//! all of one run ([`RunId`] in every header). Every chunk goes to the OS in one write (a
+//! SIGKILL leaves every complete chunk readable); a finished file is fsynced off the writing
+//! thread (a rotation never stalls the logger), every file on close.
 
-use super::format::{self, KIND_EVENT, KIND_GAP, KIND_SAMPLES, Layout, Row};
-use super::reader::LogReader;
+use super::format::{
+    self, FileHeader, KIND_EVENT, KIND_GAP, KIND_SAMPLES, Layout, MAX_CHUNK_PAYLOAD, MAX_EVENT_LEN,
+    Row, RunId,
+};
+use super::reader::{LogFiles, LogReadError};
 use std::fs::{File, OpenOptions};
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::thread::JoinHandle;
 
 /// When to start a new file.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -26,16 +31,126 @@ impl Default for Rotation {
     }
 }
 
+/// What a run does with a log directory that holds another run's files.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum UsedDir {
+    /// Refuse to start.
+    #[default]
+    Refuse,
+    /// Log into `<dir>.2`, `<dir>.3`, … (the first that is free or already this run's).
+    New,
+}
+
+/// Why a log directory could not be opened for writing.
+#[derive(Debug, thiserror::Error)]
+pub enum LogOpenError {
+    /// I/O.
+    #[error("{path}: {source}")]
+    Io {
+        /// The directory or file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The directory holds another run's log.
+    #[error(
+        "{dir}: holds the log of another run ({run}, rig '{rig}'); choose another --log-dir or ask for a new directory (--on-used-log-dir new)"
+    )]
+    InUse {
+        /// The directory.
+        dir: String,
+        /// Its run.
+        run: RunId,
+        /// Its rig.
+        rig: String,
+    },
+    /// The directory's log is unreadable (mixed, damaged headers, another version).
+    #[error("cannot append: {0}")]
+    Unreadable(#[from] LogReadError),
+    /// No free directory among `<dir>.2` … `<dir>.999`.
+    #[error("{0}: no free directory from {0}.2 to {0}.999")]
+    NoFreeDir(String),
+}
+
+/// The run a directory's log belongs to (`None`: no log files, or only headerless ones).
+pub fn dir_run(dir: &Path) -> Result<Option<FileHeader>, LogOpenError> {
+    let has_files = dir.is_dir()
+        && !list_files(dir)
+            .map_err(|source| LogOpenError::Io {
+                path: dir.display().to_string(),
+                source,
+            })?
+            .is_empty();
+    if !has_files {
+        return Ok(None);
+    }
+    Ok(LogFiles::open(dir)?.header().cloned())
+}
+
+/// The directory a run logs into: `dir` itself when it is free or already this run's;
+/// otherwise an error ([`UsedDir::Refuse`]) or the first such `<dir>.N` ([`UsedDir::New`]).
+pub fn resolve_dir(dir: &Path, run: RunId, policy: UsedDir) -> Result<PathBuf, LogOpenError> {
+    let mine = |d: &Path| -> Result<Result<(), FileHeader>, LogOpenError> {
+        Ok(match dir_run(d)? {
+            Some(h) if h.run_id != run => Err(h),
+            _ => Ok(()),
+        })
+    };
+    match (mine(dir)?, policy) {
+        (Ok(()), _) => return Ok(dir.to_path_buf()),
+        (Err(h), UsedDir::Refuse) => {
+            return Err(LogOpenError::InUse {
+                dir: dir.display().to_string(),
+                run: h.run_id,
+                rig: h.rig,
+            });
+        }
+        (Err(_), UsedDir::New) => {}
+    }
+    for n in 2..1000 {
+        let mut name = dir.as_os_str().to_owned();
+        name.push(format!(".{n}"));
+        let d = PathBuf::from(name);
+        if mine(&d)?.is_ok() {
+            return Ok(d);
+        }
+    }
+    Err(LogOpenError::NoFreeDir(dir.display().to_string()))
+}
+
+/// What a writer stamps into every file header.
+#[derive(Debug, Clone)]
+pub struct RunInfo {
+    /// The run.
+    pub run_id: RunId,
+    /// The rig's name.
+    pub rig: String,
+    /// Sample rate [Hz].
+    pub fs_hz: f64,
+}
+
+impl RunInfo {
+    /// A new run of rig `rig` at `fs_hz`.
+    pub fn new(rig: &str, fs_hz: f64) -> RunInfo {
+        RunInfo {
+            run_id: RunId::new(),
+            rig: rig.to_string(),
+            fs_hz,
+        }
+    }
+}
+
 /// Appends chunks to a log directory.
 pub struct LogWriter {
     dir: PathBuf,
-    rig: String,
+    run: RunInfo,
     rotation: Rotation,
     file: File,
     index: u32,
     bytes: u64,
     opened: std::time::Instant,
     buf: Vec<u8>,
+    syncs: Vec<JoinHandle<std::io::Result<()>>>,
     /// Bytes written since open (all files).
     pub total_bytes: u64,
 }
@@ -64,41 +179,62 @@ pub fn list_files(dir: &Path) -> std::io::Result<Vec<(u32, PathBuf)>> {
 }
 
 impl LogWriter {
-    /// Opens a new file after any existing ones in `dir` (created if needed). Returns the writer
-    /// and the last sample seq already on disk (logged or covered by a gap), so that a restarted
-    /// logger can record the gap since.
-    pub fn open(dir: &Path, rig: &str, rotation: Rotation) -> std::io::Result<(Self, Option<u64>)> {
-        std::fs::create_dir_all(dir)?;
-        let files = list_files(dir)?;
-        let last = if files.is_empty() {
-            None
-        } else {
-            LogReader::open(dir).ok().and_then(|r| r.last_seq())
+    /// Opens a new file after any existing ones in `dir` (created if needed), which must be
+    /// free or hold this run's log. Returns the writer and the last sample seq already on disk
+    /// (logged or covered by a gap), so that a restarted logger can record the gap since.
+    pub fn open(
+        dir: &Path,
+        run: RunInfo,
+        rotation: Rotation,
+    ) -> Result<(Self, Option<u64>), LogOpenError> {
+        let io = |source| LogOpenError::Io {
+            path: dir.display().to_string(),
+            source,
+        };
+        std::fs::create_dir_all(dir).map_err(io)?;
+        resolve_dir(dir, run.run_id, UsedDir::Refuse)?;
+        let files = list_files(dir).map_err(io)?;
+        let last = match files.is_empty() {
+            true => None,
+            false => LogFiles::open(dir)?.last_seq()?,
         };
         let index = files.last().map_or(0, |(i, _)| i + 1);
-        let file = Self::create(dir, index, rig)?;
-        Ok((
-            LogWriter {
-                dir: dir.to_path_buf(),
-                rig: rig.to_string(),
-                rotation,
-                file,
-                index,
-                bytes: format::FILE_HEADER_LEN as u64,
-                opened: std::time::Instant::now(),
-                buf: Vec::with_capacity(1 << 20),
-                total_bytes: format::FILE_HEADER_LEN as u64,
-            },
-            last,
-        ))
+        let file = Self::create(dir, index, &run).map_err(|source| LogOpenError::Io {
+            path: dir.join(file_name(index)).display().to_string(),
+            source,
+        })?;
+        let header = format::FILE_HEADER_LEN as u64;
+        let w = LogWriter {
+            dir: dir.to_path_buf(),
+            run,
+            rotation,
+            file,
+            index,
+            bytes: header,
+            opened: std::time::Instant::now(),
+            buf: Vec::with_capacity(1 << 20),
+            syncs: Vec::new(),
+            total_bytes: header,
+        };
+        Ok((w, last))
     }
 
-    fn create(dir: &Path, index: u32, rig: &str) -> std::io::Result<File> {
+    fn create(dir: &Path, index: u32, run: &RunInfo) -> std::io::Result<File> {
         let mut f = OpenOptions::new()
             .create_new(true)
             .write(true)
             .open(dir.join(file_name(index)))?;
-        f.write_all(&format::file_header(rig, crate::rt::now_ns()))?;
+        let created_ns = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64);
+        let h = FileHeader {
+            created_ns,
+            run_id: run.run_id,
+            rig: run.rig.clone(),
+            fs_hz: run.fs_hz,
+            file_index: index,
+        };
+        f.write_all(&h.encode())?;
         Ok(f)
     }
 
@@ -107,28 +243,65 @@ impl LogWriter {
         self.dir.join(file_name(self.index))
     }
 
+    /// `e`, naming the file being written.
+    fn named(&self, e: std::io::Error) -> std::io::Error {
+        std::io::Error::new(e.kind(), format!("{}: {e}", self.current_path().display()))
+    }
+
     fn put(&mut self, chunk: Vec<u8>) -> std::io::Result<()> {
-        self.file.write_all(&chunk)?;
+        self.file.write_all(&chunk).map_err(|e| self.named(e))?;
         self.bytes += chunk.len() as u64;
         self.total_bytes += chunk.len() as u64;
         if self.bytes >= self.rotation.max_bytes
             || self.opened.elapsed().as_secs_f64() >= self.rotation.max_secs
         {
-            self.file.sync_all()?;
-            self.index += 1;
-            self.file = Self::create(&self.dir, self.index, &self.rig)?;
-            self.bytes = format::FILE_HEADER_LEN as u64;
-            self.total_bytes += format::FILE_HEADER_LEN as u64;
-            self.opened = std::time::Instant::now();
+            self.rotate()?;
         }
         Ok(())
     }
 
-    /// Writes rows as chunks, one per run of rows with the same layout.
+    /// Starts the next file; the finished one is fsynced on a thread of its own.
+    fn rotate(&mut self) -> std::io::Result<()> {
+        let path = self.dir.join(file_name(self.index + 1));
+        let next = Self::create(&self.dir, self.index + 1, &self.run)
+            .map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", path.display())))?;
+        let done = std::mem::replace(&mut self.file, next);
+        self.index += 1;
+        self.bytes = format::FILE_HEADER_LEN as u64;
+        self.total_bytes += format::FILE_HEADER_LEN as u64;
+        self.opened = std::time::Instant::now();
+        self.reap_syncs(false)?;
+        self.syncs.push(std::thread::spawn(move || done.sync_all()));
+        Ok(())
+    }
+
+    /// Joins the finished fsync threads (all of them with `all`), returning the first error.
+    fn reap_syncs(&mut self, all: bool) -> std::io::Result<()> {
+        let mut first_err = Ok(());
+        let mut keep = Vec::new();
+        for h in self.syncs.drain(..) {
+            if !all && !h.is_finished() {
+                keep.push(h);
+                continue;
+            }
+            let r = h
+                .join()
+                .unwrap_or_else(|_| Err(std::io::Error::other("fsync thread panicked")));
+            if first_err.is_ok() {
+                first_err = r;
+            }
+        }
+        self.syncs = keep;
+        first_err
+    }
+
+    /// Writes rows as chunks, one per run of rows with the same layout (split to stay within
+    /// [`MAX_CHUNK_PAYLOAD`]).
     pub fn write_rows(&mut self, rows: &[Row]) -> std::io::Result<()> {
         let mut start = 0;
         for i in 1..=rows.len() {
-            if i == rows.len() || rows[i].layout() != rows[start].layout() {
+            let fits = |n: usize| (n + 1) * rows[start].layout().row_len() <= MAX_CHUNK_PAYLOAD;
+            if i == rows.len() || rows[i].layout() != rows[start].layout() || !fits(i - start) {
                 let layout = rows[start].layout();
                 self.buf.clear();
                 for r in &rows[start..i] {
@@ -148,31 +321,33 @@ impl LogWriter {
         Ok(())
     }
 
-    /// Records that `len` samples from `first_seq` were never received.
-    pub fn write_gap(&mut self, first_seq: u64, len: u64) -> std::io::Result<()> {
-        let l = Layout {
-            n_act: 0,
-            n_sens: 0,
-            n_modal: 0,
-        };
-        let c = format::chunk(KIND_GAP, l, first_seq, len.min(u32::MAX as u64) as u32, &[]);
-        self.put(c)
+    /// Records that `len` samples from `first_seq` were never received (one record per
+    /// u32::MAX samples).
+    pub fn write_gap(&mut self, mut first_seq: u64, mut len: u64) -> std::io::Result<()> {
+        while len > 0 {
+            let n = len.min(u32::MAX as u64);
+            let c = format::chunk(KIND_GAP, Layout::NONE, first_seq, n as u32, &[]);
+            self.put(c)?;
+            len -= n;
+            first_seq = first_seq.saturating_add(n);
+        }
+        Ok(())
     }
 
-    /// Records an event text at sample `seq`.
+    /// Records an event text at sample `seq` (cut to [`MAX_EVENT_LEN`] bytes).
     pub fn write_event(&mut self, seq: u64, text: &str) -> std::io::Result<()> {
-        let l = Layout {
-            n_act: 0,
-            n_sens: 0,
-            n_modal: 0,
-        };
-        let c = format::chunk(KIND_EVENT, l, seq, 1, text.as_bytes());
+        let mut end = text.len().min(MAX_EVENT_LEN);
+        while !text.is_char_boundary(end) {
+            end -= 1;
+        }
+        let c = format::chunk(KIND_EVENT, Layout::NONE, seq, 1, &text.as_bytes()[..end]);
         self.put(c)
     }
 
-    /// Flushes and fsyncs.
+    /// Flushes and fsyncs every file.
     pub fn close(&mut self) -> std::io::Result<()> {
-        self.file.flush()?;
-        self.file.sync_all()
+        self.file.flush().map_err(|e| self.named(e))?;
+        self.file.sync_all().map_err(|e| self.named(e))?;
+        self.reap_syncs(true)
     }
 }

@@ -148,6 +148,27 @@ pub enum ConfigError {
     /// A value is physically meaningless.
     #[error("invalid rig configuration: {0}")]
     Invalid(String),
+    /// A value of a file is physically meaningless.
+    #[error("{path}: {message}")]
+    InvalidIn {
+        /// File path.
+        path: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+impl ConfigError {
+    /// The error, naming file `origin` when it does not yet.
+    pub fn in_file(self, origin: &str) -> ConfigError {
+        match self {
+            ConfigError::Invalid(message) => ConfigError::InvalidIn {
+                path: origin.to_string(),
+                message,
+            },
+            e => e,
+        }
+    }
 }
 
 /// The thesis rig, compiled in so that `modalrt` runs without any file.
@@ -202,7 +223,7 @@ impl BeamConfig {
             path: origin.to_string(),
             message: toml_error(&e, text),
         })?;
-        cfg.validate()?;
+        cfg.validate().map_err(|e| e.in_file(origin))?;
         Ok(cfg)
     }
 

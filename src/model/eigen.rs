@@ -1,7 +1,7 @@
 //! Generalised symmetric eigenproblem K v = ω² M v via Cholesky of M and a symmetric eigen
 //! solve; modes are mass-normalised (vᵀ M v = 1).
 
-use nalgebra::{DMatrix, DVector, SymmetricEigen};
+use nalgebra::{DMatrix, DVector};
 
 /// Natural frequencies (rad/s, ascending) and mass-normalised mode shapes (columns).
 #[derive(Debug, Clone)]
@@ -15,6 +15,9 @@ pub struct Modes {
 /// Why the eigen-solve failed.
 #[derive(Debug, Clone, thiserror::Error)]
 pub enum EigenError {
+    /// The eigen-decomposition did not converge.
+    #[error(transparent)]
+    NotConverged(#[from] crate::linalg::NotConverged),
     /// M is not positive definite.
     #[error("mass matrix is not positive definite")]
     MassNotPositiveDefinite,
@@ -38,7 +41,7 @@ pub fn solve(k: &DMatrix<f64>, m: &DMatrix<f64>, count: usize) -> Result<Modes, 
         .solve_lower_triangular(&linv_k.transpose())
         .ok_or(EigenError::MassNotPositiveDefinite)?;
     let a = (&a + a.transpose()) * 0.5;
-    let eig = SymmetricEigen::new(a);
+    let eig = crate::linalg::symmetric_eigen(a)?;
     let mut order: Vec<usize> = (0..eig.eigenvalues.len()).collect();
     order.sort_by(|&i, &j| eig.eigenvalues[i].total_cmp(&eig.eigenvalues[j]));
     let count = count.min(order.len());

@@ -14,6 +14,7 @@
 //! Above `design`, `log`, `ipc`, `control` and `rt`; the RT cycles use only `control`, `rt`
 //! and `ipc`.
 
+pub mod args;
 pub mod backend;
 pub mod control_loop;
 pub mod crio_backend;

@@ -3,6 +3,7 @@
 //!
 //! `cargo build --release --workspace && cargo run --release -p modalrt-bench --bin logger -- [--seconds 20] [--json]`
 
+use modalrt::log::writer::RunInfo;
 use modalrt::log::{LogReader, LogWriter, Rotation, Row};
 use modalrt::model::config::DEFAULT_BEAM_TOML;
 use modalrt::rig::service_binary;
@@ -112,7 +113,12 @@ fn run(dir: &Path, tag: &str, beam: &str, rate: f64, seconds: f64) -> Value {
 }
 
 fn raw_throughput(dir: &Path) -> Value {
-    let (mut w, _) = LogWriter::open(&dir.join("raw"), "raw", Rotation::default()).expect("open");
+    let (mut w, _) = LogWriter::open(
+        &dir.join("raw"),
+        RunInfo::new("raw", 10_000.0),
+        Rotation::default(),
+    )
+    .expect("open");
     let n = 1_000_000u64;
     let rows: Vec<Row> = (0..2048)
         .map(|k| Row {

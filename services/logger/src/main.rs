@@ -2,9 +2,10 @@
 //! [`modalrt::runtime::logger`].
 
 use clap::Parser;
-use modalrt::log::Rotation;
+use modalrt::log::writer::UsedDir;
+use modalrt::log::{Rotation, RunId};
 use modalrt::runtime::logger::{self, LoggerOptions};
-use modalrt::runtime::{Service, exit_code};
+use modalrt::runtime::{Service, args, exit_code};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -22,17 +23,24 @@ struct Args {
     #[arg(long)]
     log_dir: PathBuf,
     /// Rotate after this many MiB.
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = 256, value_parser = clap::value_parser!(u64).range(1..=1 << 20))]
     rotate_mb: u64,
     /// Rotate after this many seconds.
-    #[arg(long, default_value_t = 3600.0)]
+    #[arg(long, default_value_t = 3600.0, value_parser = args::positive)]
     rotate_s: f64,
-    /// Rows per chunk.
-    #[arg(long, default_value_t = 2048)]
-    chunk_rows: usize,
-    /// Poll period [ms].
-    #[arg(long, default_value_t = 2)]
+    /// Rows per chunk (1 … 65536).
+    #[arg(long, default_value_t = 2048, value_parser = clap::value_parser!(u32).range(1..=65536))]
+    chunk_rows: u32,
+    /// Poll period [ms] (1 … 1000).
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(1..=1000))]
     poll_ms: u64,
+    /// The run this logger belongs to (32 hex digits; `modalrt up` passes one, kept across
+    /// restarts; default: a new run).
+    #[arg(long, value_parser = RunId::parse)]
+    run_id: Option<RunId>,
+    /// When the log directory holds another run's log: refuse, or log into <dir>.2, <dir>.3, …
+    #[arg(long, value_enum, default_value_t = UsedDir::Refuse)]
+    on_used_log_dir: UsedDir,
 }
 
 fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
@@ -40,11 +48,13 @@ fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     let opts = LoggerOptions {
         log_dir: a.log_dir,
         rotation: Rotation {
-            max_bytes: a.rotate_mb.max(1) << 20,
+            max_bytes: a.rotate_mb << 20,
             max_secs: a.rotate_s,
         },
-        chunk_rows: a.chunk_rows.clamp(1, 1 << 20),
-        poll_ms: a.poll_ms.clamp(1, 1000),
+        chunk_rows: a.chunk_rows as usize,
+        poll_ms: a.poll_ms,
+        run_id: a.run_id.unwrap_or_default(),
+        if_used: a.on_used_log_dir,
     };
     logger::run(&svc, &opts)?;
     Ok(())

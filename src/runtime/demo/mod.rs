@@ -107,6 +107,8 @@ pub fn run(
         record: None,
         run_dir: opts.dir.join("run"),
         log_dir: Some(opts.dir.join("log")),
+        log_dir_used: crate::log::writer::UsedDir::Refuse,
+        log_rotate_mb: None,
     };
     let rig_stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&rig_stop);

@@ -9,7 +9,8 @@ pub mod events;
 
 use crate::ipc::services::STREAM_BUFFER;
 use crate::ipc::{Endpoints, IpcError, Status};
-use crate::log::{LogWriter, Rotation, Row};
+use crate::log::writer::{LogOpenError, RunInfo, UsedDir, resolve_dir};
+use crate::log::{LogWriter, Rotation, Row, RunId};
 use crate::rt::now_ns;
 use crate::runtime::joiner::{Arrival, Joiner};
 use crate::runtime::service::Service;
@@ -31,6 +32,10 @@ pub struct LoggerOptions {
     pub chunk_rows: usize,
     /// Poll period [ms].
     pub poll_ms: u64,
+    /// The run (`modalrt up` keeps one across the logger's restarts).
+    pub run_id: RunId,
+    /// What to do when the log directory holds another run's log.
+    pub if_used: UsedDir,
 }
 
 /// Why the logger stopped with an error.
@@ -40,13 +45,8 @@ pub enum LoggerError {
     #[error(transparent)]
     Ipc(#[from] IpcError),
     /// The log directory could not be opened.
-    #[error("cannot open the log in {path}: {source}")]
-    Open {
-        /// The directory.
-        path: String,
-        /// Why.
-        source: std::io::Error,
-    },
+    #[error("cannot open the log: {0}")]
+    Open(#[from] LogOpenError),
     /// Writing failed.
     #[error("writing the log: {0}")]
     Write(#[from] std::io::Error),
@@ -72,13 +72,16 @@ pub fn run(svc: &Service, opts: &LoggerOptions) -> Result<LoggerReport, LoggerEr
     let status_sub = Endpoints::subscriber(&ep.status()?, 64)?;
     let mut status =
         StatusPublisher::new(&svc.cfg.rig, "modalrt-logger-status", svc.cfg.status_hz)?;
-    let (mut w, last_on_disk) = LogWriter::open(&opts.log_dir, &svc.cfg.rig, opts.rotation)
-        .map_err(|source| LoggerError::Open {
-            path: opts.log_dir.display().to_string(),
-            source,
-        })?;
+    let dir = resolve_dir(&opts.log_dir, opts.run_id, opts.if_used)?;
+    let run = RunInfo {
+        run_id: opts.run_id,
+        rig: svc.cfg.rig.clone(),
+        fs_hz: svc.cfg.rate_hz,
+    };
+    let (mut w, last_on_disk) = LogWriter::open(&dir, run, opts.rotation)?;
+    tracing::info!("run {} logging into {}", opts.run_id, dir.display());
     if let Some(s) = last_on_disk {
-        tracing::info!("appending to {} after sample {s}", opts.log_dir.display());
+        tracing::info!("appending to {} after sample {s}", dir.display());
     }
     let mut join = Joiner::new(last_on_disk.map(|s| s + 1), JOIN_WINDOW);
     let mut events = StatusEvents::default();

@@ -8,6 +8,8 @@ use super::policy::RestartTracker;
 use super::{RunEnd, Supervisor, SupervisorError};
 use crate::control::params::ParamSet;
 use crate::ipc::{Status, cleanup_dead_nodes};
+use crate::log::RunId;
+use crate::log::writer::{UsedDir, resolve_dir};
 use crate::rig::{BackendConfig, RestartPolicy, RigConfig, disturbance_kind, service_binary};
 use crate::runtime::status::StatusReader;
 use std::ffi::OsString;
@@ -37,6 +39,10 @@ pub struct RigRun {
     pub run_dir: PathBuf,
     /// Start the logger into this directory.
     pub log_dir: Option<PathBuf>,
+    /// When the log directory holds another run's log: refuse, or use `<dir>.2`, ….
+    pub log_dir_used: UsedDir,
+    /// The logger's file rotation size [MiB] (none: its default).
+    pub log_rotate_mb: Option<u64>,
 }
 
 /// Time a process gets between SIGTERM and SIGKILL.
@@ -158,8 +164,19 @@ impl RigRun {
         }))
     }
 
-    fn logger_spec(&self, dir: &Path) -> Result<ChildSpec, SupervisorError> {
-        self.spec("modalrt-logger", vec!["--log-dir".into(), dir.into()])
+    /// The logger of run `run` into `dir` (resolved: free or this run's, so that a restarted
+    /// logger appends to it).
+    fn logger_spec(&self, dir: &Path, run: RunId) -> Result<ChildSpec, SupervisorError> {
+        let mut a: Vec<OsString> = vec![
+            "--log-dir".into(),
+            dir.into(),
+            "--run-id".into(),
+            run.to_string().into(),
+        ];
+        if let Some(mb) = self.log_rotate_mb {
+            a.extend(["--rotate-mb".into(), mb.to_string().into()]);
+        }
+        self.spec("modalrt-logger", a)
     }
 
     fn loop_spec(&self) -> Result<ChildSpec, SupervisorError> {
@@ -212,11 +229,16 @@ impl RigRun {
             tracing::info!("removed stale resources of {ok} dead iceoryx2 nodes ({failed} failed)");
         }
         // every spec first: a missing binary fails before anything runs
-        let logger = self
-            .log_dir
-            .as_deref()
-            .map(|d| self.logger_spec(d))
-            .transpose()?;
+        let logger = match &self.log_dir {
+            Some(d) => {
+                let run = RunId::new();
+                let dir = resolve_dir(d, run, self.log_dir_used)
+                    .map_err(|e| SupervisorError::Setup(e.to_string()))?;
+                tracing::info!("run {run}: log in {}", dir.display());
+                Some(self.logger_spec(&dir, run)?)
+            }
+            None => None,
+        };
         let (lp, io, emu) = (self.loop_spec()?, self.io_spec()?, self.emulator_spec()?);
         let designer = self.designer_spec()?;
         let sup_cfg = &self.cfg.supervise;

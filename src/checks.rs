@@ -117,7 +117,9 @@ pub fn param_set(data: &[u8]) {
 }
 
 /// Log files: the header decodes or is refused; an accepted header re-encodes to its bytes;
-/// the chunks scan to the end with work linear in the size, every item accounted once.
+/// the chunks scan to the end with work linear in the size: chunk magics are at least 4 bytes
+/// apart and each costs one 32-byte header check, every other byte is searched or hashed once,
+/// so at most 10 bytes are examined per byte of the file.
 pub fn log_file(data: &[u8]) {
     if let Ok(h) = FileHeader::decode(data) {
         assert_eq!(h.encode(), data[..FILE_HEADER_LEN], "header round trip");
@@ -136,7 +138,7 @@ pub fn log_file(data: &[u8]) {
         body.len()
     );
     assert!(
-        scan.work_bytes <= 3 * body.len() as u64 + 64,
+        scan.work_bytes <= 10 * body.len() as u64 + 64,
         "{} bytes examined for {}",
         scan.work_bytes,
         body.len()

@@ -13,6 +13,7 @@
 //! optional (written by estimators). Columns may come in any order; every (output, input) pair
 //! must have both `_re` and `_im`. Numbers are written in shortest round-trip form (lossless).
 
+use super::frd::FrdError;
 use super::{Channel, Frd, ReadError};
 use num_complex::Complex64;
 use std::fmt::Write;
@@ -278,9 +279,22 @@ pub fn parse(text: &str, path: &str) -> Result<Frd, ReadError> {
     };
     let outputs = name_or(outputs, ny, "y", "outputs")?;
     let inputs = name_or(inputs, nu, "u", "inputs")?;
-    let frd = Frd::new(freqs, outputs, inputs, data).map_err(|e| err(0, e.to_string()))?;
+    // a value's error names the line of its frequency
+    let at = |e: FrdError| {
+        let k = match e {
+            FrdError::NonFinite { freq_index, .. }
+            | FrdError::Range { freq_index, .. }
+            | FrdError::Coherence { freq_index, .. } => Some(freq_index),
+            _ => None,
+        };
+        err(
+            k.and_then(|k| rows.get(k)).map_or(0, |r| r.0),
+            e.to_string(),
+        )
+    };
+    let frd = Frd::new(freqs, outputs, inputs, data).map_err(at)?;
     if has_coh {
-        frd.with_coherence(coh).map_err(|e| err(0, e.to_string()))
+        frd.with_coherence(coh).map_err(at)
     } else {
         Ok(frd)
     }

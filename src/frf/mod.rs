@@ -29,7 +29,7 @@ pub enum ReadError {
         source: std::io::Error,
     },
     /// The contents are malformed.
-    #[error("{path}:{line}: {message}")]
+    #[error("{path}{}: {message}", if *line > 0 { format!(":{line}") } else { String::new() })]
     Parse {
         /// File path.
         path: String,

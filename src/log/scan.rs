@@ -25,8 +25,9 @@ pub struct Scan<R: Read> {
     pub damaged: u64,
     /// Bytes of an incomplete last chunk.
     pub truncated_bytes: u64,
-    /// Bytes examined (hashed or searched for a magic): at most a small multiple of the file
-    /// size whatever its content.
+    /// Bytes examined (hashed or searched for a magic): at most 10 × the file size whatever
+    /// its content (magics are ≥ 4 bytes apart and each costs one 32-byte header check; every
+    /// other byte is searched or hashed once).
     pub work_bytes: u64,
 }
 

@@ -182,11 +182,18 @@ fn bad_input_is_a_clear_error_not_a_panic() {
     let beam =
         std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/beam.toml")).unwrap();
     let neg = dir.path().join("neg.toml");
-    std::fs::write(&neg, beam.replacen("thickness = ", "thickness = -1.0 # ", 1)).unwrap();
+    std::fs::write(
+        &neg,
+        beam.replacen("thickness = ", "thickness = -1.0 # ", 1),
+    )
+    .unwrap();
     let out = modalrt(&["beam", "modes", "--config", neg.to_str().unwrap()]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
-    assert!(err.contains("neg.toml: ") && err.contains("thickness"), "{err}");
+    assert!(
+        err.contains("neg.toml: ") && err.contains("thickness"),
+        "{err}"
+    );
     // a closed stdout ends a command quietly
     let mut child = Command::new(env!("CARGO_BIN_EXE_modalrt"))
         .args(["beam", "modes", "--json"])

@@ -1,7 +1,9 @@
 //! Latency histograms (HdrHistogram, ns) per stage, their percentiles, and the files written on
 //! exit: one HdrHistogram percentile-distribution text file (`.hgrm`) per stage and a JSON
-//! summary.
+//! summary; with a latency directory also an interval log per stage
+//! ([`super::interval_log`]).
 
+use super::interval_log::IntervalLog;
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -272,13 +274,15 @@ impl Probe {
     }
 }
 
-/// The non-RT side: drains the probe into histograms.
+/// The non-RT side: drains the probe into histograms (and, when asked, interval logs).
 pub struct Collector {
     rx: rtrb::Consumer<CycleTimes>,
     /// The histograms.
     pub set: StageSet,
     /// Per-stage deadline [ns] (`u64::MAX`: none).
     pub deadlines: [u64; 4],
+    /// The `.hlog` files, when a latency directory was given ([`Collector::log_intervals`]).
+    pub intervals: Option<IntervalLog>,
 }
 
 impl Collector {
@@ -289,11 +293,37 @@ impl Collector {
             for (i, st) in self.set.stages.iter_mut().enumerate().take(4) {
                 if t.values[i] > 0 {
                     st.record_with_deadline(t.values[i], self.deadlines[i]);
+                    if let Some(l) = self.intervals.as_mut() {
+                        l.record(i, t.values[i]);
+                    }
                 }
             }
             n += 1;
         }
+        if let Some(l) = self.intervals.as_mut()
+            && let Err(e) = l.roll(std::time::Instant::now())
+        {
+            tracing::warn!("latency interval log: {e}; no more intervals");
+            self.intervals = None;
+        }
         n
+    }
+
+    /// Starts an interval log (`<process>_<stage>.hlog`) per stage in `dir`.
+    pub fn log_intervals(&mut self, dir: &Path) {
+        let names: Vec<&str> = self.set.stages.iter().map(|s| s.name.as_str()).collect();
+        match IntervalLog::create(dir, &self.set.process, &names) {
+            Ok(l) => self.intervals = Some(l),
+            Err(e) => tracing::warn!("cannot write latency intervals to {}: {e}", dir.display()),
+        }
+    }
+
+    /// Writes the last interval and the `.hgrm` files and summary (if `dir`).
+    pub fn finish(&mut self, dir: Option<&Path>) -> std::io::Result<()> {
+        if let Some(l) = self.intervals.as_mut() {
+            l.finish(std::time::Instant::now())?;
+        }
+        dir.map_or(Ok(()), |d| self.set.write(d))
     }
 }
 
@@ -306,6 +336,7 @@ pub fn channel(process: &str, names: &[&str], capacity: usize) -> (Probe, Collec
             rx,
             set: StageSet::new(process, &names[..names.len().min(4)]),
             deadlines: [u64::MAX; 4],
+            intervals: None,
         },
     )
 }

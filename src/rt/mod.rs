@@ -4,6 +4,7 @@
 
 pub mod clock;
 pub mod floor;
+pub mod interval_log;
 pub mod latency;
 pub mod setup;
 pub mod signals;

@@ -6,7 +6,7 @@
 use crate::ipc::{Endpoints, IpcError, cleanup_dead_nodes};
 use crate::model::config::ConfigError;
 use crate::rig::RigConfig;
-use crate::rt::latency::StageSet;
+use crate::rt::latency::Collector;
 use crate::rt::{RtSettings, setup, signals};
 use std::path::Path;
 use std::process::ExitCode;
@@ -128,12 +128,12 @@ where
     }
 }
 
-/// Writes a process's latency histograms into `dir` (if given); a failure is a warning.
-pub fn write_latency(set: &StageSet, dir: Option<&Path>) {
-    if let Some(d) = dir
-        && let Err(e) = set.write(d)
-    {
-        tracing::warn!("cannot write latency files to {}: {e}", d.display());
+/// Writes a process's latency histograms and the last latency interval into `dir` (if given);
+/// a failure is a warning.
+pub fn write_latency(collector: &mut Collector, dir: Option<&Path>) {
+    if let Err(e) = collector.finish(dir) {
+        let d = dir.map_or("the latency directory".into(), |d| d.display().to_string());
+        tracing::warn!("cannot write latency files to {d}: {e}");
     }
 }
 

@@ -150,7 +150,7 @@ impl Manager {
             std::thread::sleep(std::time::Duration::from_millis(10));
         }
         self.collector.set.cycles = self.live.cycles.load(Ordering::Relaxed);
-        write_latency(&self.collector.set, self.latency_dir.as_deref());
+        write_latency(&mut self.collector, self.latency_dir.as_deref());
     }
 
     /// Validates and prepares one received set; the verdict goes into `v`.

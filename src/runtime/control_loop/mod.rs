@@ -129,7 +129,10 @@ pub fn run(svc: &Service, opts: &LoopOptions) -> Result<LoopReport, LoopError> {
     live.active_version.store(start.version, Ordering::Relaxed);
     let (to_cycle, from_manager) = rtrb::RingBuffer::<Prepared>::new(4);
     let (activated_tx, activated) = rtrb::RingBuffer::<(u64, u64)>::new(16);
-    let (probe, collector) = latency::channel("loop", &STAGES, 1 << 16);
+    let (probe, mut collector) = latency::channel("loop", &STAGES, 1 << 16);
+    if let Some(d) = &opts.latency_dir {
+        collector.log_intervals(d);
+    }
     let (keeper, mut runner) = excite::channel(
         ch.actuators,
         cfg.rate_hz,

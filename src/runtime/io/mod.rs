@@ -218,6 +218,9 @@ fn spawn_status(
 ) -> Result<(Probe, std::thread::JoinHandle<()>), IoError> {
     let cfg = &svc.cfg;
     let (probe, mut collector) = latency::channel("io", &stages, 1 << 16);
+    if let Some(d) = &opts.latency_dir {
+        collector.log_intervals(d);
+    }
     let period = (1e9 / cfg.rate_hz) as u64;
     collector.deadlines[1] = period;
     if stages == LINK_STAGES {

@@ -149,7 +149,7 @@ impl StatusTask {
         set.cycles = self.live.cycles.load(Ordering::Relaxed);
         set.misses = self.live.misses.load(Ordering::Relaxed);
         set.watchdog_trips = self.live.trips.load(Ordering::Relaxed);
-        write_latency(set, self.latency_dir.as_deref());
+        write_latency(&mut self.collector, self.latency_dir.as_deref());
     }
 
     fn status(&self) -> Status {

@@ -462,3 +462,66 @@ fn numerical_extremes_end_in_one_line_errors_not_hangs() {
     );
     one_line(o, "g = 1e308 must be in (0, 1e9]");
 }
+
+#[test]
+fn frd_plot_shows_the_coherence_and_design_warns_where_it_is_low() {
+    use modalrt::frf;
+    let dir = tempfile::tempdir().unwrap();
+    let m = dir.path().join("m.csv");
+    ok(&["frd", "model", "--out", m.to_str().unwrap()]);
+    let frd = frf::read(&m).unwrap();
+    // γ² = 0.5 at and around 150 Hz (mode 3), 0.99 elsewhere
+    let n = frd.ny() * frd.nu();
+    let coh: Vec<f64> = frd
+        .freqs_hz()
+        .iter()
+        .flat_map(|f| std::iter::repeat_n(if (f - 150.0).abs() < 5.0 { 0.5 } else { 0.99 }, n))
+        .collect();
+    let c = dir.path().join("c.csv");
+    frf::write(&frd.with_coherence(coh).unwrap(), &c).unwrap();
+    let svg = dir.path().join("c.svg");
+    let args = [
+        "frd",
+        "plot",
+        c.to_str().unwrap(),
+        "--out",
+        svg.to_str().unwrap(),
+    ];
+    ok(&[&args[..], &["--outputs", "acc,1", "--inputs", "stack"]].concat());
+    let text = std::fs::read_to_string(&svg).unwrap();
+    assert!(
+        text.contains("acc ← stack") && text.contains("sensor1 ← stack"),
+        "labels"
+    );
+    assert!(text.contains("coherence γ²"), "the coherence panel");
+    let o = modalrt(&[&args[..], &["--outputs", "nope"]].concat());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        o.status.code() == Some(1) && err.contains("no output 'nope' (have sensor1"),
+        "{err}"
+    );
+    let p = dir.path().join("p.toml");
+    let o = modalrt(&[
+        "design",
+        "--frd",
+        c.to_str().unwrap(),
+        "--target",
+        "3",
+        "--out",
+        p.to_str().unwrap(),
+    ]);
+    let (out, err) = (
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr),
+    );
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("warning") && err.contains("coherence 0.500 at mode 3"),
+        "{err}"
+    );
+    assert!(!err.contains("at mode 1 "), "only where it is low: {err}");
+    assert!(
+        out.contains("3: 0.500") && out.contains("1: 0.990"),
+        "{out}"
+    );
+}

@@ -6,7 +6,7 @@ use modalrt::design::ppf::{Ppf, labview_order};
 use modalrt::design::predict::blended_channel;
 use modalrt::design::shapes::ShapeMethod;
 use modalrt::design::{DesignOptions, DesignOutput, default_channels, design, parse_ppf};
-use modalrt::frf;
+use modalrt::frf::{self, Frd};
 use nalgebra::DVector;
 use plotters::style::RGBColor;
 use serde_json::json;
@@ -82,6 +82,22 @@ pub struct DesignArgs {
     /// Print one JSON object instead of the report.
     #[arg(long)]
     json: bool,
+    /// Warn when the coherence (lowest over the actuator → sensor entries) at a listed mode is
+    /// below this.
+    #[arg(long, default_value_t = 0.9, value_parser = modalrt::runtime::args::non_negative)]
+    min_coherence: f64,
+}
+
+/// The lowest actuator → sensor coherence at each listed mode (none without coherence).
+fn mode_coherence(frd: &Frd, opts: &DesignOptions, modes_hz: &[f64]) -> Vec<(usize, f64, f64)> {
+    modes_hz
+        .iter()
+        .enumerate()
+        .filter_map(|(k, &f)| {
+            frd.min_coherence_at(f, &opts.sensors, &opts.actuators)
+                .map(|c| (k + 1, f, c))
+        })
+        .collect()
 }
 
 fn one_based(v: &[usize], what: &str) -> Result<Vec<usize>, String> {
@@ -128,6 +144,14 @@ pub fn run_design(a: DesignArgs) -> Result<(), Box<dyn std::error::Error>> {
         ..Default::default()
     };
     let d = design(&frd, &opts)?;
+    let coherence = mode_coherence(&frd, &opts, &d.modes_hz);
+    for &(k, f, c) in coherence.iter().filter(|m| m.2 < a.min_coherence) {
+        eprintln!(
+            "warning: {}: coherence {c:.3} at mode {k} ({f:.2} Hz) is below {}: the FRD there is noisy, the design may not hold",
+            a.frd.display(),
+            a.min_coherence
+        );
+    }
     // a set the loop would refuse (with its default limits) is not written
     let p = &d.params;
     p.validate(p.n_actuators, p.n_sensors, a.fs, &Default::default(), None)
@@ -138,9 +162,26 @@ pub fn run_design(a: DesignArgs) -> Result<(), Box<dyn std::error::Error>> {
         plot(&d, p)?;
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&report_json(&d))?);
+        let mut j = report_json(&d);
+        j["coherence"] = json!(
+            coherence
+                .iter()
+                .map(|(k, f, c)| json!({"mode": k, "hz": f, "min_coherence": c}))
+                .collect::<Vec<_>>()
+        );
+        println!("{}", serde_json::to_string_pretty(&j)?);
     } else {
         print_report(&d);
+        if !coherence.is_empty() {
+            let c: Vec<String> = coherence
+                .iter()
+                .map(|(k, _, c)| format!("{k}: {c:.3}"))
+                .collect();
+            println!(
+                "\ncoherence at the modes (lowest actuator → sensor entry): {}",
+                c.join(", ")
+            );
+        }
         eprintln!("wrote {}", a.out.display());
         if let Some(p) = &a.plot {
             eprintln!("wrote {}", p.display());

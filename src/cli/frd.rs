@@ -110,6 +110,41 @@ pub enum FrdCmd {
         #[arg(long)]
         json: bool,
     },
+    /// Bode plot (SVG) of an FRD file: magnitude and phase per channel, coherence underneath.
+    Plot {
+        /// FRD file (.csv, .uff or .unv).
+        file: PathBuf,
+        /// SVG to write.
+        #[arg(long, short)]
+        out: PathBuf,
+        /// Outputs to plot, by name or 1-based index (default: all).
+        #[arg(long, value_delimiter = ',')]
+        outputs: Vec<String>,
+        /// Inputs to plot, by name or 1-based index (default: all).
+        #[arg(long, value_delimiter = ',')]
+        inputs: Vec<String>,
+    },
+}
+
+/// The 0-based indices of `wanted` (names or 1-based numbers) among `chs` (all when empty).
+fn pick(wanted: &[String], chs: &[Channel], what: &str) -> Result<Vec<usize>, String> {
+    if wanted.is_empty() {
+        return Ok((0..chs.len()).collect());
+    }
+    wanted
+        .iter()
+        .map(|w| {
+            let by_name = chs.iter().position(|c| c.name == *w);
+            let by_number = w
+                .parse::<usize>()
+                .ok()
+                .filter(|n| (1..=chs.len()).contains(n));
+            by_name.or(by_number.map(|n| n - 1)).ok_or_else(|| {
+                let have: Vec<&str> = chs.iter().map(|c| c.name.as_str()).collect();
+                format!("no {what} '{w}' (have {})", have.join(", "))
+            })
+        })
+        .collect()
 }
 
 #[derive(Debug, Clone, Args)]
@@ -343,6 +378,34 @@ pub fn run(cmd: FrdCmd) -> Result<(), Box<dyn std::error::Error>> {
                 frd.len(),
                 frd.ny(),
                 frd.nu()
+            );
+            Ok(())
+        }
+        FrdCmd::Plot {
+            file,
+            out,
+            outputs,
+            inputs,
+        } => {
+            let frd = frf::read(&file)?;
+            let named = |e: String| format!("{}: {e}", file.display());
+            let o = pick(&outputs, frd.outputs(), "output").map_err(named)?;
+            let i = pick(&inputs, frd.inputs(), "input").map_err(named)?;
+            let pairs: Vec<(usize, usize)> = o
+                .iter()
+                .flat_map(|&a| i.iter().map(move |&b| (a, b)))
+                .collect();
+            frf::plot::frd_svg(&out, &frd, &pairs)
+                .map_err(|e| format!("{}: {e}", out.display()))?;
+            eprintln!(
+                "wrote {} ({} channel pairs{})",
+                out.display(),
+                pairs.len(),
+                if frd.has_coherence() {
+                    ", with coherence"
+                } else {
+                    ""
+                }
             );
             Ok(())
         }

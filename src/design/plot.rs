@@ -1,6 +1,7 @@
 //! Bode plots of a design (plotters, SVG): the blended channel against the performance channel
 //! (the thesis's Fig. 3.6 / 4.1) and the predicted open vs closed performance channel.
 
+use crate::frf::plot::{db, decimate, phase_deg};
 use num_complex::Complex64;
 use plotters::prelude::*;
 use std::path::Path;
@@ -13,42 +14,6 @@ pub struct Curve<'a> {
     pub values: &'a [Complex64],
     /// Colour.
     pub color: RGBColor,
-}
-
-/// Peak-preserving decimation for plotting: at most `bins` log-spaced frequency bins, in each
-/// the point of largest magnitude.
-fn decimate<'a>(freqs: &'a [f64], v: &'a [Complex64], bins: usize) -> Vec<(f64, Complex64)> {
-    let (f0, f1) = (freqs[0].max(1e-3), freqs[freqs.len() - 1].max(1e-3));
-    let span = (f1 / f0).ln().max(1e-12);
-    let mut out: Vec<(f64, Complex64)> = Vec::with_capacity(bins);
-    let mut cur: Option<(usize, f64, Complex64)> = None;
-    for (f, c) in freqs.iter().zip(v) {
-        let b = (((f.max(f0) / f0).ln() / span) * bins as f64) as usize;
-        match cur {
-            Some((cb, _, cc)) if cb == b => {
-                if c.norm() > cc.norm() {
-                    cur = Some((b, *f, *c));
-                }
-            }
-            Some((_, cf, cc)) => {
-                out.push((cf, cc));
-                cur = Some((b, *f, *c));
-            }
-            None => cur = Some((b, *f, *c)),
-        }
-    }
-    if let Some((_, cf, cc)) = cur {
-        out.push((cf, cc));
-    }
-    out
-}
-
-fn db(c: &Complex64) -> f64 {
-    20.0 * c.norm().max(1e-300).log10()
-}
-
-fn phase_deg(c: &Complex64) -> f64 {
-    c.arg().to_degrees()
 }
 
 /// Writes an SVG with, per panel, magnitude [dB] and phase [deg] over log frequency.

@@ -286,6 +286,18 @@ impl Frd {
             .map(|c| c[(k * self.ny() + i) * self.nu() + j])
     }
 
+    /// The lowest coherence over the (output, input) pairs (0-based) at the bin nearest `f_hz`;
+    /// `None` without coherence.
+    pub fn min_coherence_at(&self, f_hz: f64, outputs: &[usize], inputs: &[usize]) -> Option<f64> {
+        let k = self.nearest(f_hz);
+        let all = outputs
+            .iter()
+            .flat_map(|&i| inputs.iter().map(move |&j| (i, j)))
+            .filter(|&(i, j)| i < self.ny() && j < self.nu());
+        all.filter_map(|(i, j)| self.coherence(k, i, j))
+            .reduce(f64::min)
+    }
+
     /// Whether coherence is attached.
     pub fn has_coherence(&self) -> bool {
         self.coherence.is_some()

@@ -9,6 +9,7 @@ pub mod excite;
 pub mod frd;
 pub mod identify;
 pub mod peaks;
+pub mod plot;
 pub mod timedata;
 pub mod uff58;
 

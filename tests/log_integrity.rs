@@ -339,3 +339,92 @@ fn exports_of_mixed_layouts_stay_aligned_and_gaps_of_any_length_are_whole() {
         assert_eq!(b.len(), 10 + hl + 8 * 5, "every column has 5 values");
     }
 }
+
+#[test]
+fn the_h5_export_reads_back_exactly_with_rate_names_units_gaps_events_and_versions() {
+    use hdf5_pure::{AttrValue, File};
+    let t = tempfile::tempdir().unwrap();
+    let dir = t.path().join("log");
+    let run = RunInfo::new("h5rig", 10_000.0);
+    let (mut w, _) = LogWriter::open(&dir, run.clone(), Rotation::default()).unwrap();
+    let mut rows: Vec<Row> = (0..70_000u64).map(|s| row(s, 4)).collect(); // > 2 chunks
+    for r in rows.iter_mut().skip(40_000) {
+        r.param_version = 2;
+        r.sensors[1] = (r.seq as f64).sin() / 3.0;
+    }
+    rows[0].has_command = false; // before the first command
+    w.write_rows(&rows[..50_000]).unwrap();
+    w.write_gap(50_000, 7).unwrap();
+    w.write_event(50_007, "parameter set version 2 published")
+        .unwrap();
+    let rest: Vec<Row> = rows[50_000..]
+        .iter()
+        .cloned()
+        .map(|mut r| {
+            r.seq += 7;
+            r
+        })
+        .collect();
+    w.write_rows(&rest).unwrap();
+    w.close().unwrap();
+    let out = t.path().join("a.h5");
+    assert_eq!(
+        modalrt::log::h5::h5(&LogFiles::open(&dir).unwrap(), &out).unwrap(),
+        70_000
+    );
+    let f = File::open(&out).unwrap();
+    let attrs = f.root().attrs().unwrap();
+    assert!(matches!(attrs.get("rate_hz"), Some(AttrValue::F64(x)) if *x == 10_000.0));
+    assert!(matches!(attrs.get("rig"), Some(AttrValue::String(s)) if s == "h5rig"));
+    assert!(
+        matches!(attrs.get("run_id"), Some(AttrValue::String(s)) if *s == run.run_id.to_string())
+    );
+    let s2 = f.dataset("sensor2").unwrap();
+    assert!(matches!(s2.attrs().unwrap().get("unit"), Some(AttrValue::String(u)) if u == "V"));
+    let got = s2.read_f64().unwrap();
+    let want: Vec<f64> = rows.iter().map(|r| r.sensors[1]).collect();
+    assert_eq!(got.len(), want.len());
+    assert!(
+        got.iter()
+            .zip(&want)
+            .all(|(a, b)| a.to_bits() == b.to_bits()),
+        "bit-exact"
+    );
+    let seq = f.dataset("seq").unwrap().read_u64().unwrap();
+    assert_eq!(
+        (seq[49_999], seq[50_000], seq[69_999]),
+        (49_999, 50_007, 70_006)
+    );
+    let read = |p: &str| f.dataset(p).unwrap().read_u64().unwrap();
+    assert_eq!(
+        (read("gaps/first"), read("gaps/length")),
+        (vec![50_000], vec![7])
+    );
+    assert_eq!(read("events/seq"), vec![50_007]);
+    let text = f.dataset("events/text").unwrap().read_string().unwrap();
+    assert_eq!(text, vec!["parameter set version 2 published".to_string()]);
+    assert_eq!(read("params/version"), vec![1, 2]);
+    assert_eq!(read("params/active_from_seq"), vec![1, 40_000]);
+    // the reference HDF5 library (h5py) reads it too, where it is installed
+    let py = "import h5py,sys; f=h5py.File(sys.argv[1]); s=f['sensor2']; \
+              assert s.fletcher32 and s.compression=='gzip' and f.attrs['rate_hz']==1e4; \
+              print(len(s), s[-1])";
+    match Command::new("python3").args(["-c", py]).arg(&out).output() {
+        Ok(o) if o.status.success() => {
+            let text = String::from_utf8_lossy(&o.stdout);
+            assert_eq!(text.split_whitespace().next(), Some("70000"), "{text}");
+            assert_eq!(
+                text.split_whitespace()
+                    .nth(1)
+                    .unwrap()
+                    .parse::<f64>()
+                    .unwrap(),
+                want[69_999]
+            );
+        }
+        Ok(o) if String::from_utf8_lossy(&o.stderr).contains("No module named 'h5py'") => {
+            eprintln!("skipped the h5py check: no h5py here");
+        }
+        other => panic!("h5py could not read the export: {other:?}"),
+    }
+}

@@ -19,7 +19,8 @@ pub enum LogCmd {
         #[arg(long)]
         json: bool,
     },
-    /// Export to CSV (MATLAB readtable, pandas) or NumPy (.npy per column).
+    /// Export to CSV (MATLAB readtable, pandas), NumPy (.npy per column) or HDF5 (MATLAB
+    /// h5read, h5py: a dataset per column, rate, names, units, gaps, events, parameter versions).
     Export {
         /// Log directory (or one .mrtlog file).
         path: PathBuf,
@@ -29,6 +30,9 @@ pub enum LogCmd {
         /// Directory for one .npy per column.
         #[arg(long)]
         npy: Option<PathBuf>,
+        /// HDF5 file to write.
+        #[arg(long)]
+        h5: Option<PathBuf>,
     },
     /// H1 estimate (Welch) from a logged run.
     Frd {
@@ -80,9 +84,9 @@ pub fn run(cmd: LogCmd) -> Result<(), Box<dyn std::error::Error>> {
             }
             Ok(())
         }
-        LogCmd::Export { path, csv, npy } => {
-            if csv.is_none() && npy.is_none() {
-                return Err("give --csv FILE and/or --npy DIR".into());
+        LogCmd::Export { path, csv, npy, h5 } => {
+            if csv.is_none() && npy.is_none() && h5.is_none() {
+                return Err("give --csv FILE, --npy DIR and/or --h5 FILE".into());
             }
             let log = LogFiles::open(&path)?;
             if let Some(c) = csv {
@@ -92,6 +96,10 @@ pub fn run(cmd: LogCmd) -> Result<(), Box<dyn std::error::Error>> {
             if let Some(d) = npy {
                 let n = export::npy(&log, &d)?;
                 eprintln!("wrote {} ({n} rows, one .npy per column)", d.display());
+            }
+            if let Some(h) = h5 {
+                let n = modalrt::log::h5::h5(&log, &h)?;
+                eprintln!("wrote {} ({n} rows, one dataset per column)", h.display());
             }
             Ok(())
         }

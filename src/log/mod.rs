@@ -1,10 +1,11 @@
 //! The lossless log: a chunked binary format with CRCs and a run id in every file
 //! ([`format`]), a rotating writer ([`writer`]), a constant-memory reader that survives damage
 //! ([`scan`], [`reader`]), the accounting of `log verify` ([`verify`]), exports that MATLAB and
-//! Python open directly ([`export`]), and H1 from its columns ([`identify`]).
+//! Python open directly ([`export`], [`h5`]), and H1 from its columns ([`identify`]).
 
 pub mod export;
 pub mod format;
+pub mod h5;
 pub mod identify;
 pub mod reader;
 pub mod scan;

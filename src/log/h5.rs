@@ -1,0 +1,211 @@
+//! HDF5 export for MATLAB (`h5read("a.h5", "/sensor1")`) and Python (`h5py`): one dataset per
+//! column at the root (chunked, deflate with shuffle, Fletcher-32 checksums), attributes for
+//! the sample rate, rig, run, creation time, and each column's name and unit; `/gaps/first`,
+//! `/gaps/length`; `/events/seq`, `/events/text`; `/params/version`, `/params/active_from_seq`
+//! (every parameter version that answered a sample, and the first sample it answered).
+//! Written with the pure-Rust `hdf5-pure` (nothing to install), streamed: the metadata pass
+//! first, then the rows in blocks of one chunk per column, so memory stays constant with the
+//! log's length.
+
+use super::export::{ExportError, signal_values};
+use super::format::{Layout, Row};
+use super::reader::{Item, LogFiles};
+use hdf5_pure::{AttrValue, File, FileBuilder, MaxExtent};
+use std::path::Path;
+
+/// Rows per chunk and per append (256 KiB of f64; hdf5-pure 0.47 encodes a chunk of exactly
+/// 65 536 elements so that libhdf5 refuses to open it — checked with h5py).
+pub const CHUNK: usize = 32_768;
+/// Most event records exported (they are held in memory for `/events`).
+pub const MAX_EVENTS: usize = 1_000_000;
+
+/// What the first pass gathers besides the rows.
+#[derive(Debug, Default)]
+struct Meta {
+    rows: u64,
+    layout: Option<Layout>,
+    gaps: Vec<(u64, u64)>,
+    events: Vec<(u64, String)>,
+    params: Vec<(u64, u64)>,
+}
+
+fn h5_err(path: &Path) -> impl Fn(hdf5_pure::Error) -> ExportError + '_ {
+    move |e| ExportError::Write {
+        path: path.display().to_string(),
+        source: std::io::Error::other(e.to_string()),
+    }
+}
+
+fn meta(log: &LogFiles) -> Result<Meta, ExportError> {
+    let mut m = Meta::default();
+    let mut s = log.stream();
+    while let Some(item) = s.next_item()? {
+        match item {
+            Item::Rows(rows) => rows.iter().for_each(|r| m.row(r)),
+            Item::Gap { first, len } => m.gaps.push((first, len)),
+            Item::Event { seq, text } if m.events.len() < MAX_EVENTS => m.events.push((seq, text)),
+            Item::Event { .. } => {}
+        }
+    }
+    Ok(m)
+}
+
+impl Meta {
+    fn row(&mut self, r: &Row) {
+        self.rows += 1;
+        let l = r.layout();
+        self.layout = Some(self.layout.map_or(l, |w| w.widest(l)));
+        let seen = self.params.iter().any(|p| p.0 == r.param_version);
+        if r.has_command && !seen {
+            self.params.push((r.param_version, r.seq));
+        }
+    }
+}
+
+/// A column's unit.
+fn unit(name: &str) -> &'static str {
+    match name {
+        "seq" | "flags" | "has_command" | "param_version" => "",
+        n if n.ends_with("_ns") => "ns",
+        _ => "V",
+    }
+}
+
+fn column_datasets(b: &mut FileBuilder, cols: &[String]) -> Result<(), hdf5_pure::Error> {
+    let nf = cols.len() - 7;
+    for (c, name) in cols.iter().enumerate() {
+        let d = b.create_dataset(name);
+        if (2..2 + nf).contains(&c) {
+            d.with_f64_data(&[]);
+        } else {
+            d.with_u64_data(&[]);
+        }
+        d.with_shape(&[0])
+            .with_maxshape(&[MaxExtent::Unlimited])
+            .with_chunks(&[CHUNK as u64])
+            .with_shuffle()
+            .with_deflate(4)
+            .with_fletcher32()
+            .set_attr("name", AttrValue::String(name.clone()))
+            .set_attr("unit", AttrValue::String(unit(name).into()));
+    }
+    Ok(())
+}
+
+fn metadata_groups(b: &mut FileBuilder, m: &Meta) -> Result<(), hdf5_pure::Error> {
+    let mut g = b.create_group("gaps");
+    let (first, len): (Vec<u64>, Vec<u64>) = m.gaps.iter().copied().unzip();
+    g.create_dataset("first")
+        .with_u64_data(&first)
+        .with_shape(&[first.len() as u64]);
+    g.create_dataset("length")
+        .with_u64_data(&len)
+        .with_shape(&[len.len() as u64]);
+    b.add_group(g.finish());
+    let mut g = b.create_group("events");
+    let seq: Vec<u64> = m.events.iter().map(|e| e.0).collect();
+    g.create_dataset("seq")
+        .with_u64_data(&seq)
+        .with_shape(&[seq.len() as u64]);
+    let texts: Vec<&str> = m.events.iter().map(|e| e.1.as_str()).collect();
+    if !texts.is_empty() {
+        g.create_dataset("text").with_strings(&texts)?;
+    }
+    b.add_group(g.finish());
+    let mut g = b.create_group("params");
+    let (v, at): (Vec<u64>, Vec<u64>) = m.params.iter().copied().unzip();
+    g.create_dataset("version")
+        .with_u64_data(&v)
+        .with_shape(&[v.len() as u64]);
+    g.create_dataset("active_from_seq")
+        .with_u64_data(&at)
+        .with_shape(&[at.len() as u64]);
+    b.add_group(g.finish());
+    Ok(())
+}
+
+/// Writes the log as HDF5 to `out`; returns the rows.
+pub fn h5(log: &LogFiles, out: &Path) -> Result<u64, ExportError> {
+    let m = meta(log)?;
+    let e = h5_err(out);
+    let layout = m.layout.unwrap_or(Layout::NONE);
+    let cols = layout.columns();
+    let mut b = FileBuilder::new();
+    if let Some(h) = log.header() {
+        b.set_attr("rate_hz", AttrValue::F64(h.fs_hz));
+        b.set_attr("rig", AttrValue::String(h.rig.clone()));
+        b.set_attr("run_id", AttrValue::String(h.run_id.to_string()));
+        b.set_attr("created_unix_ns", AttrValue::U64(h.created_ns));
+    }
+    b.set_attr("samples", AttrValue::U64(m.rows));
+    b.set_attr("columns", AttrValue::String(cols.join(",")));
+    column_datasets(&mut b, &cols).map_err(&e)?;
+    metadata_groups(&mut b, &m).map_err(&e)?;
+    b.write(out).map_err(&e)?;
+    write_rows(log, out, &cols, layout, m.rows)?;
+    Ok(m.rows)
+}
+
+/// Appends the rows, one block of [`CHUNK`] per column at a time.
+fn write_rows(
+    log: &LogFiles,
+    out: &Path,
+    cols: &[String],
+    layout: Layout,
+    n: u64,
+) -> Result<(), ExportError> {
+    let e = h5_err(out);
+    let file = File::open_rw(out).map_err(&e)?;
+    let nf = cols.len() - 7;
+    let mut ints: Vec<Vec<u64>> = vec![Vec::with_capacity(CHUNK); 7];
+    let mut floats: Vec<Vec<f64>> = vec![Vec::with_capacity(CHUNK); nf];
+    let flush = |ints: &mut Vec<Vec<u64>>, floats: &mut Vec<Vec<f64>>| {
+        for (c, name) in cols.iter().enumerate() {
+            let mut d = file.dataset(name).map_err(&e)?;
+            match c {
+                0 | 1 => d.append(&ints[c]),
+                c if c < 2 + nf => d.append(&floats[c - 2]),
+                c => d.append(&ints[c - nf]),
+            }
+            .map_err(&e)?;
+        }
+        ints.iter_mut().for_each(Vec::clear);
+        floats.iter_mut().for_each(Vec::clear);
+        Ok::<(), ExportError>(())
+    };
+    let mut s = log.stream();
+    let mut left = n;
+    while left > 0
+        && let Some(item) = s.next_item()?
+    {
+        let Item::Rows(rows) = item else { continue };
+        for r in rows.iter().take(left as usize) {
+            ints[0].push(r.seq);
+            ints[1].push(r.t_sample_ns);
+            for (i, x) in signal_values(r, layout).into_iter().enumerate() {
+                floats[i].push(x);
+            }
+            let tail = [
+                r.param_version,
+                r.t_cmd_rx_ns,
+                r.t_cmd_tx_ns,
+                r.flags as u64,
+            ];
+            for (i, x) in tail
+                .into_iter()
+                .chain([u64::from(r.has_command)])
+                .enumerate()
+            {
+                ints[2 + i].push(x);
+            }
+            left -= 1;
+            if ints[0].len() == CHUNK {
+                flush(&mut ints, &mut floats)?;
+            }
+        }
+    }
+    if !ints[0].is_empty() {
+        flush(&mut ints, &mut floats)?;
+    }
+    file.close().map_err(&e)
+}

@@ -86,26 +86,12 @@ fn frd_estimate_from_time_data_csv() {
     }
     std::fs::write(&data, &text).unwrap();
     let out = dir.path().join("h.csv");
-    ok(&[
-        "frd",
-        "estimate",
-        "--data",
-        data.to_str().unwrap(),
-        "--fs",
-        "10000",
-        "--inputs",
-        "u1",
-        "--outputs",
-        "y1,y2",
-        "--nperseg",
-        "2048",
-        "--f-min",
-        "10",
-        "--f-max",
-        "3000",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let (d, o) = (data.to_str().unwrap(), out.to_str().unwrap());
+    let estimate = [
+        "frd", "estimate", "--data", d, "--fs", "10000", "--inputs", "u1", "--out", o,
+    ];
+    let band = ["--nperseg", "2048", "--f-min", "10", "--f-max", "3000"];
+    ok(&[&estimate[..], &["--outputs", "y1,y2"], &band].concat());
     let frd = modalrt::frf::read(&out).unwrap();
     assert!(frd.has_coherence());
     assert_eq!(frd.outputs()[1].name, "y2");
@@ -127,20 +113,7 @@ fn frd_estimate_from_time_data_csv() {
         })
         .collect();
     std::fs::write(&data, big).unwrap();
-    let o = modalrt(&[
-        "frd",
-        "estimate",
-        "--data",
-        data.to_str().unwrap(),
-        "--fs",
-        "10000",
-        "--inputs",
-        "u1",
-        "--outputs",
-        "y1",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = modalrt(&[&estimate[..], &["--outputs", "y1"]].concat());
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{err}");
     assert!(

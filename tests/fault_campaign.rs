@@ -41,17 +41,7 @@ fn rig(tag: &str, extra: &str) -> Rig {
 }
 
 fn up(r: &Rig, extra: &[&str]) -> common::Reap {
-    common::Reap(
-        Command::new(bin("modalrt"))
-            .arg("up")
-            .arg(&r.config)
-            .args(["--lockstep", "--latency-dir"])
-            .arg(r.dir.path().join("run"))
-            .args(extra)
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    )
+    common::up_lockstep(&r.config, r.dir.path(), extra)
 }
 
 /// The cycle a fault strikes at: drawn from the campaign's seed and the fault's name.

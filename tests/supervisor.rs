@@ -10,7 +10,7 @@ use modalrt::frf::timedata;
 use modalrt::log::LogReader;
 use modalrt::model::config::DEFAULT_BEAM_TOML;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 
 struct Rig {
     dir: tempfile::TempDir,
@@ -32,17 +32,7 @@ fn rig(tag: &str, extra: &str) -> Rig {
 }
 
 fn up(r: &Rig, extra: &[&str]) -> common::Reap {
-    common::Reap(
-        Command::new(bin("modalrt"))
-            .arg("up")
-            .arg(&r.config)
-            .args(["--lockstep", "--latency-dir"])
-            .arg(r.dir.path().join("run"))
-            .args(extra)
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    )
+    common::up_lockstep(&r.config, r.dir.path(), extra)
 }
 
 /// Kills `name` and waits until the supervisor has started a new one; returns the new pid.

@@ -157,8 +157,8 @@ fn write_rows(
     let e = h5_err(out);
     let file = File::open_rw(out).map_err(&e)?;
     let nf = cols.len() - 7;
-    let mut ints: Vec<Vec<u64>> = vec![Vec::with_capacity(CHUNK); 7];
-    let mut floats: Vec<Vec<f64>> = vec![Vec::with_capacity(CHUNK); nf];
+    let mut ints: Vec<Vec<u64>> = (0..7).map(|_| Vec::with_capacity(CHUNK)).collect();
+    let mut floats: Vec<Vec<f64>> = (0..nf).map(|_| Vec::with_capacity(CHUNK)).collect();
     let flush = |ints: &mut Vec<Vec<u64>>, floats: &mut Vec<Vec<f64>>| {
         for (c, name) in cols.iter().enumerate() {
             let mut d = file.dataset(name).map_err(&e)?;

@@ -96,6 +96,21 @@ impl Drop for Reap {
     }
 }
 
+/// `modalrt up CONFIG --lockstep --latency-dir DIR/run EXTRA…`, its stderr piped, reaped on drop.
+pub fn up_lockstep(config: &std::path::Path, dir: &std::path::Path, extra: &[&str]) -> Reap {
+    Reap(
+        std::process::Command::new(bin("modalrt"))
+            .arg("up")
+            .arg(config)
+            .args(["--lockstep", "--latency-dir"])
+            .arg(dir.join("run"))
+            .args(extra)
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap(),
+    )
+}
+
 /// Pids of the live processes whose command line carries `rig` as an argument (the rig's
 /// children carry `--rig <name>`; zombies have no command line and do not count).
 pub fn rig_pids(rig: &str) -> Vec<u32> {

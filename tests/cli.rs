@@ -177,7 +177,13 @@ fn bad_input_is_a_clear_error_not_a_panic() {
     drop(child.stdout.take()); // the reader is gone before the first line
     let out = child.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success() && !err.contains("panicked"), "{err}");
+    // as `cat` does: done writing (exit 0) or ended by SIGPIPE, never a panic or an error line
+    let sigpipe = std::os::unix::process::ExitStatusExt::signal(&out.status) == Some(libc::SIGPIPE);
+    assert!(
+        (out.status.success() || sigpipe) && err.is_empty(),
+        "{:?}: {err}",
+        out.status
+    );
 }
 
 #[test]

@@ -171,7 +171,7 @@ fn malformed_csv_files_name_file_and_line() {
             "bad.csv",
             "names 2 channels",
         ),
-        ("", "bad.csv:0:", "no header"),
+        ("", "bad.csv: ", "no header"),
     ];
     for (text, loc, what) in cases {
         let e = csv_err(text);

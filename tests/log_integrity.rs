@@ -355,8 +355,11 @@ fn the_h5_export_reads_back_exactly_with_rate_names_units_gaps_events_and_versio
     rows[0].has_command = false; // before the first command
     w.write_rows(&rows[..50_000]).unwrap();
     w.write_gap(50_000, 7).unwrap();
-    w.write_event(50_007, "parameter set version 2 published")
-        .unwrap();
+    w.write_event(
+        50_007,
+        "parameter set version 2 published (activate at 0)\nversion = 2\n",
+    )
+    .unwrap();
     let rest: Vec<Row> = rows[50_000..]
         .iter()
         .cloned()
@@ -402,7 +405,16 @@ fn the_h5_export_reads_back_exactly_with_rate_names_units_gaps_events_and_versio
     );
     assert_eq!(read("events/seq"), vec![50_007]);
     let text = f.dataset("events/text").unwrap().read_string().unwrap();
-    assert_eq!(text, vec!["parameter set version 2 published".to_string()]);
+    assert_eq!(
+        text,
+        vec!["parameter set version 2 published (activate at 0)\nversion = 2\n".to_string()]
+    );
+    let sets = f.dataset("params/set").unwrap().read_string().unwrap();
+    assert_eq!(
+        sets,
+        vec!["".to_string(), "version = 2\n".to_string()],
+        "v1 was never published here"
+    );
     assert_eq!(read("params/version"), vec![1, 2]);
     assert_eq!(read("params/active_from_seq"), vec![1, 40_000]);
     // the reference HDF5 library (h5py) reads it too, where it is installed

@@ -1,8 +1,9 @@
 //! HDF5 export for MATLAB (`h5read("a.h5", "/sensor1")`) and Python (`h5py`): one dataset per
 //! column at the root (chunked, deflate with shuffle, Fletcher-32 checksums), attributes for
 //! the sample rate, rig, run, creation time, and each column's name and unit; `/gaps/first`,
-//! `/gaps/length`; `/events/seq`, `/events/text`; `/params/version`, `/params/active_from_seq`
-//! (every parameter version that answered a sample, and the first sample it answered).
+//! `/gaps/length`; `/events/seq`, `/events/text`; `/params/version`, `/params/active_from_seq`,
+//! `/params/set` (every parameter version that answered a sample, the first sample it answered,
+//! and the set itself as TOML, as the logger recorded it when it was published).
 //! Written with the pure-Rust `hdf5-pure` (nothing to install), streamed: the metadata pass
 //! first, then the rows in blocks of one chunk per column, so memory stays constant with the
 //! log's length.
@@ -51,6 +52,16 @@ fn meta(log: &LogFiles) -> Result<Meta, ExportError> {
 }
 
 impl Meta {
+    /// The TOML of version `v` as the logger recorded it when it was published ("" if not).
+    fn set_text(&self, v: u64) -> &str {
+        let head = format!("parameter set version {v} published");
+        self.events
+            .iter()
+            .rev()
+            .find_map(|(_, t)| t.strip_prefix(&head).and_then(|r| r.split_once('\n')))
+            .map_or("", |(_, toml)| toml)
+    }
+
     fn row(&mut self, r: &Row) {
         self.rows += 1;
         let l = r.layout();
@@ -120,6 +131,10 @@ fn metadata_groups(b: &mut FileBuilder, m: &Meta) -> Result<(), hdf5_pure::Error
     g.create_dataset("active_from_seq")
         .with_u64_data(&at)
         .with_shape(&[at.len() as u64]);
+    let sets: Vec<&str> = v.iter().map(|&v| m.set_text(v)).collect();
+    if !sets.is_empty() {
+        g.create_dataset("set").with_strings(&sets)?;
+    }
     b.add_group(g.finish());
     Ok(())
 }

@@ -8,8 +8,10 @@ use crate::ipc::{ParamsMsg, Status};
 /// The event for a published parameter set.
 pub fn params_event(m: &ParamsMsg) -> String {
     format!(
-        "parameter set version {} published (activate at {})",
-        m.version, m.activate_at_seq
+        "parameter set version {} published (activate at {})\n{}",
+        m.version,
+        m.activate_at_seq,
+        m.to_params().to_toml()
     )
 }
 

@@ -8,12 +8,10 @@
 
 mod common;
 
-use common::{bin, kill9, rig_pid, rig_pids, wait_for};
+use common::{await_seq, bin, kill9, rig_pid, rig_pids, wait_for};
 use modalrt::frf::timedata;
-use modalrt::ipc::Status;
 use modalrt::log::LogFiles;
 use modalrt::model::config::DEFAULT_BEAM_TOML;
-use modalrt::runtime::status::StatusReader;
 use rand::{RngExt, SeedableRng};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -56,19 +54,6 @@ fn cycle(fault: &str) -> u64 {
     let c = rand_chacha::ChaCha8Rng::seed_from_u64(salt).random_range(5_000..40_000);
     eprintln!("fault campaign: seed {seed}, {fault} at cycle {c}");
     c
-}
-
-/// Waits until io's status reports sample `seq` (≤ 60 s).
-fn await_seq(rig: &str, seq: u64) {
-    let mut r = StatusReader::new(rig, &format!("fault-{}", std::process::id())).unwrap();
-    let reached = wait_for(60.0, || {
-        r.poll(|_| {}).ok()?;
-        r.board
-            .get(Status::IO)
-            .filter(|s| s.last_seq >= seq)
-            .map(|_| ())
-    });
-    assert!(reached.is_some(), "{rig}: io never reached sample {seq}");
 }
 
 fn finish(mut child: common::Reap) -> (std::process::ExitStatus, String) {

@@ -240,7 +240,7 @@ fn children_die_with_a_sigkilled_up() {
 fn a_second_up_on_the_same_rig_refuses_with_the_pid_of_the_first() {
     let r = rig("twice", "");
     let first = up(&r, &["--seconds", "100000"]);
-    wait_for(20.0, || rig_pid(&r.name, "modalrt-io")).expect("the first rig runs");
+    common::await_seq(&r.name, 1000); // the first rig runs, past its start-up
     let out = Command::new(bin("modalrt"))
         .arg("up")
         .arg(&r.config)
@@ -256,7 +256,11 @@ fn a_second_up_on_the_same_rig_refuses_with_the_pid_of_the_first() {
         !r.dir.path().join("run2").exists(),
         "refused before anything started"
     );
-    assert!(first.stop(), "the first rig was not disturbed");
+    let (status, err) = common::stop_with_stderr(first);
+    assert!(
+        status.success(),
+        "the first rig was not disturbed: {status:?} {err}"
+    );
 }
 
 #[test]

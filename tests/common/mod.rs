@@ -96,6 +96,32 @@ impl Drop for Reap {
     }
 }
 
+/// Waits until io's status reports sample `seq` (≤ 60 s): the rig runs, past its start-up.
+pub fn await_seq(rig: &str, seq: u64) {
+    use modalrt::ipc::Status;
+    let name = format!("await-{}-{rig}", std::process::id());
+    let mut r = modalrt::runtime::status::StatusReader::new(rig, &name).unwrap();
+    let reached = wait_for(60.0, || {
+        r.poll(|_| {}).ok()?;
+        r.board
+            .get(Status::IO)
+            .filter(|s| s.last_seq >= seq)
+            .map(|_| ())
+    });
+    assert!(reached.is_some(), "{rig}: io never reached sample {seq}");
+}
+
+/// SIGTERM to a child whose stderr is piped; its exit status and everything it wrote there.
+pub fn stop_with_stderr(mut child: Reap) -> (std::process::ExitStatus, String) {
+    // SAFETY: kill(2) on our own child
+    unsafe { libc::kill(child.0.id() as i32, libc::SIGTERM) };
+    let mut err = String::new();
+    if let Some(e) = child.0.stderr.as_mut() {
+        let _ = std::io::Read::read_to_string(e, &mut err);
+    }
+    (child.0.wait().unwrap(), err)
+}
+
 /// `modalrt up CONFIG --lockstep --latency-dir DIR/run EXTRA…`, its stderr piped, reaped on drop.
 pub fn up_lockstep(config: &std::path::Path, dir: &std::path::Path, extra: &[&str]) -> Reap {
     Reap(

@@ -56,7 +56,7 @@ pub fn row_values(r: &Row, l: Layout) -> Vec<f64> {
 }
 
 /// param_version, t_cmd_rx_ns, t_cmd_tx_ns, flags, has_command.
-fn integer_tail(r: &Row) -> [u64; 5] {
+pub(super) fn integer_tail(r: &Row) -> [u64; 5] {
     [
         r.param_version,
         r.t_cmd_rx_ns,
@@ -67,7 +67,7 @@ fn integer_tail(r: &Row) -> [u64; 5] {
 }
 
 /// Streams at most `n` rows of the log to `f`.
-fn each_row(
+pub(super) fn each_row(
     log: &LogFiles,
     n: u64,
     mut f: impl FnMut(&Row) -> Result<(), ExportError>,

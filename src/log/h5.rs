@@ -8,7 +8,7 @@
 //! first, then the rows in blocks of one chunk per column, so memory stays constant with the
 //! log's length.
 
-use super::export::{ExportError, signal_values};
+use super::export::{ExportError, each_row, integer_tail, signal_values};
 use super::format::{Layout, Row};
 use super::reader::{Item, LogFiles};
 use hdf5_pure::{AttrValue, File, FileBuilder, MaxExtent};
@@ -188,37 +188,20 @@ fn write_rows(
         floats.iter_mut().for_each(Vec::clear);
         Ok::<(), ExportError>(())
     };
-    let mut s = log.stream();
-    let mut left = n;
-    while left > 0
-        && let Some(item) = s.next_item()?
-    {
-        let Item::Rows(rows) = item else { continue };
-        for r in rows.iter().take(left as usize) {
-            ints[0].push(r.seq);
-            ints[1].push(r.t_sample_ns);
-            for (i, x) in signal_values(r, layout).into_iter().enumerate() {
-                floats[i].push(x);
-            }
-            let tail = [
-                r.param_version,
-                r.t_cmd_rx_ns,
-                r.t_cmd_tx_ns,
-                r.flags as u64,
-            ];
-            for (i, x) in tail
-                .into_iter()
-                .chain([u64::from(r.has_command)])
-                .enumerate()
-            {
-                ints[2 + i].push(x);
-            }
-            left -= 1;
-            if ints[0].len() == CHUNK {
-                flush(&mut ints, &mut floats)?;
-            }
+    each_row(log, n, |r| {
+        ints[0].push(r.seq);
+        ints[1].push(r.t_sample_ns);
+        for (i, x) in signal_values(r, layout).into_iter().enumerate() {
+            floats[i].push(x);
         }
-    }
+        for (i, x) in integer_tail(r).into_iter().enumerate() {
+            ints[2 + i].push(x);
+        }
+        if ints[0].len() == CHUNK {
+            flush(&mut ints, &mut floats)?;
+        }
+        Ok(())
+    })?;
     if !ints[0].is_empty() {
         flush(&mut ints, &mut floats)?;
     }

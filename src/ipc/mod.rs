@@ -3,6 +3,7 @@
 //! the numerics never do.
 
 pub mod designer_msg;
+pub mod layout;
 pub mod payload;
 pub mod services;
 

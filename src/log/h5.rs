@@ -52,14 +52,14 @@ fn meta(log: &LogFiles) -> Result<Meta, ExportError> {
 }
 
 impl Meta {
-    /// The TOML of version `v` as the logger recorded it when it was published ("" if not).
+    /// The TOML of version `v` as the logger recorded it when it was published or loaded at
+    /// start ("" if not).
     fn set_text(&self, v: u64) -> &str {
-        let head = format!("parameter set version {v} published");
         self.events
             .iter()
             .rev()
-            .find_map(|(_, t)| t.strip_prefix(&head).and_then(|r| r.split_once('\n')))
-            .map_or("", |(_, toml)| toml)
+            .find_map(|(_, t)| super::param_events::set_toml(t, v))
+            .unwrap_or("")
     }
 
     fn row(&mut self, r: &Row) {

@@ -7,6 +7,7 @@ pub mod export;
 pub mod format;
 pub mod h5;
 pub mod identify;
+pub mod param_events;
 pub mod reader;
 pub mod scan;
 pub mod verify;

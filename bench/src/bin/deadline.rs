@@ -1,7 +1,8 @@
 //! Does the full rig (io + loop + logger, real time, 10 kHz) hold its deadline — per wait
 //! strategy and placement, under standard loads — compared with the machine's own floor (a
 //! bare SCHED_FIFO 10 kHz timer thread with no IPC) measured right after each run under the
-//! same load? Reports misses, watchdog trips, e2e and tick jitter, and misses / floor.
+//! same load? Loads: idle, two CPU hogs, observers (status + a Rust subscriber), designer numerics,
+//! a Python `modalrt.live` subscriber. Reports misses, watchdog trips, e2e and tick jitter, and misses / floor.
 //!
 //! `cargo run --release -p modalrt-bench --bin deadline -- [--seconds 10] [--json]
 //!  [--only default,spin] [--loads idle,hogs]`
@@ -68,7 +69,7 @@ const STRATEGIES: &[Strategy] = &[
     },
 ];
 
-const LOADS: &[&str] = &["idle", "hogs", "observers", "designer"];
+const LOADS: &[&str] = &["idle", "hogs", "observers", "designer", "python"];
 
 /// A background load, running until dropped.
 struct Load {
@@ -133,6 +134,23 @@ fn start_load(kind: &str, rig: &str, modalrt: &Path) -> Load {
                 }
                 std::hint::black_box(n);
             }));
+        }
+        "python" => {
+            // modalrt.live (the official iceoryx2 Python binding) taking every sample
+            let py = "import modalrt.live, sys\n\
+                      for b in modalrt.live.subscribe(sys.argv[1], wait_s=30, timeout_s=None): pass";
+            let c = Command::new("python3")
+                .args(["-c", py, rig])
+                .env(
+                    "PYTHONPATH",
+                    Path::new(env!("CARGO_MANIFEST_DIR")).join("../python"),
+                )
+                .stdout(Stdio::null())
+                .spawn();
+            match c {
+                Ok(c) => load.children.push(c),
+                Err(e) => eprintln!("no python3 ({e}): the python load is idle"),
+            }
         }
         "designer" => {
             // an FRD estimate on 60 s of 10 kHz data (1 input, 5 outputs) every 2 s

@@ -2,6 +2,7 @@
 //! [`modalrt::runtime::logger`].
 
 use clap::Parser;
+use modalrt::control::params::ParamSet;
 use modalrt::log::writer::UsedDir;
 use modalrt::log::{Rotation, RunId};
 use modalrt::runtime::logger::{self, LoggerOptions};
@@ -41,10 +42,18 @@ struct Args {
     /// When the log directory holds another run's log: refuse, or log into <dir>.2, <dir>.3, …
     #[arg(long, value_enum, default_value_t = UsedDir::Refuse)]
     on_used_log_dir: UsedDir,
+    /// The parameter set the loop starts with (`modalrt up --params`): recorded at the start
+    /// of a new log, as published sets are.
+    #[arg(long)]
+    start_params: Option<PathBuf>,
 }
 
 fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     let svc = Service::start("modalrt-logger", &a.config, a.rig.as_deref())?;
+    let start_params = match &a.start_params {
+        Some(p) => ParamSet::load(p).map(|s| Some((s.version, s.to_toml())))?,
+        None => None,
+    };
     let opts = LoggerOptions {
         log_dir: a.log_dir,
         rotation: Rotation {
@@ -55,6 +64,7 @@ fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         poll_ms: a.poll_ms,
         run_id: a.run_id.unwrap_or_default(),
         if_used: a.on_used_log_dir,
+        start_params,
     };
     logger::run(&svc, &opts)?;
     Ok(())

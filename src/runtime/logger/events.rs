@@ -7,12 +7,7 @@ use crate::ipc::{ParamsMsg, Status};
 
 /// The event for a published parameter set.
 pub fn params_event(m: &ParamsMsg) -> String {
-    format!(
-        "parameter set version {} published (activate at {})\n{}",
-        m.version,
-        m.activate_at_seq,
-        m.to_params().to_toml()
-    )
+    crate::log::param_events::published(m.version, m.activate_at_seq, &m.to_params().to_toml())
 }
 
 /// Remembers what status last said, to turn changes into events.

@@ -36,6 +36,9 @@ pub struct LoggerOptions {
     pub run_id: RunId,
     /// What to do when the log directory holds another run's log.
     pub if_used: UsedDir,
+    /// The set the loop starts with (version, TOML): recorded as an event at the start of a
+    /// new log, so the log's parameter history has it (a restarted logger does not repeat it).
+    pub start_params: Option<(u64, String)>,
 }
 
 /// Why the logger stopped with an error.
@@ -80,8 +83,12 @@ pub fn run(svc: &Service, opts: &LoggerOptions) -> Result<LoggerReport, LoggerEr
     };
     let (mut w, last_on_disk) = LogWriter::open(&dir, run, opts.rotation)?;
     tracing::info!("run {} logging into {}", opts.run_id, dir.display());
-    if let Some(s) = last_on_disk {
-        tracing::info!("appending to {} after sample {s}", dir.display());
+    match (last_on_disk, &opts.start_params) {
+        (Some(s), _) => tracing::info!("appending to {} after sample {s}", dir.display()),
+        (None, Some((v, toml))) => {
+            w.write_event(0, &crate::log::param_events::loaded_at_start(*v, toml))?
+        }
+        (None, None) => {}
     }
     let mut join = Joiner::new(last_on_disk.map(|s| s + 1), JOIN_WINDOW);
     let mut events = StatusEvents::default();

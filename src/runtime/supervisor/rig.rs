@@ -176,6 +176,9 @@ impl RigRun {
         if let Some(mb) = self.log_rotate_mb {
             a.extend(["--rotate-mb".into(), mb.to_string().into()]);
         }
+        if let Some(p) = &self.params {
+            a.extend(["--start-params".into(), p.into()]);
+        }
         self.spec("modalrt-logger", a)
     }
 

@@ -1,0 +1,20 @@
+"""modalrt from Python.
+
+- ``modalrt.read_log(path)`` — a log directory or ``.mrtlog`` file as numpy arrays by column
+  name, with gaps, events and parameter sets (CRC checked);
+- ``modalrt.read_frd(path)`` / ``modalrt.to_control(frd)`` — an FRD CSV as arrays, and as a
+  python-control ``FrequencyResponseData``;
+- ``modalrt.live.subscribe(rig)`` — blocks of live samples of a running rig over iceoryx2
+  (``import modalrt.live``; needs the ``iceoryx2`` package of the Rust crate's version).
+
+The ctypes payloads (``modalrt.payload``) are checked against the Rust build's layout file
+when this package is imported.
+"""
+
+from . import payload
+from .frd import Frd, FrdError, read_frd, to_control
+from .log import Log, LogError, read_log
+
+__version__ = "0.1.0"
+__all__ = ["Frd", "FrdError", "Log", "LogError", "payload", "read_frd", "read_log",
+           "to_control"]

@@ -1,0 +1,150 @@
+"""Live samples of a running rig, read zero-copy from its iceoryx2 services.
+
+``subscribe(rig)`` opens ``modalrt/<rig>/samples`` (or ``…/commands``) — it never creates a
+service, so a rig that is not running is an error, not a silent wait — and yields
+:class:`Block` s of numpy arrays. iceoryx2 drops the oldest samples when a reader falls behind
+(the rig's services use safe overflow, 16 384 samples of buffer); every sample carries its seq,
+so each block lists the samples it missed as gaps: nothing is lost silently.
+"""
+
+import ctypes
+import os
+import time
+
+import numpy as np
+
+from . import payload
+
+SERVICES = {"samples": payload.Sample, "commands": payload.Command}
+"""The services a subscriber may open, with their payloads."""
+
+
+class RigNotRunning(Exception):
+    """The rig's service does not exist (or speaks another layout)."""
+
+
+class Block:
+    """Consecutive received samples: ``block["sensor1"]`` etc. as numpy arrays (the log's
+    column names), ``seq``, and ``gaps`` [(first seq, length)] missed since the previous block
+    (or within this one). ``restarted``: seq went backwards before this block (a new run of
+    io), so the gaps count from there."""
+
+    def __init__(self, kind, rows, gaps, restarted):
+        self.kind, self.raw, self.gaps, self.restarted = kind, rows, gaps, restarted
+        self.columns = _columns(kind, rows)
+
+    @property
+    def seq(self):
+        """Sample seq of each row."""
+        return self.columns["seq"]
+
+    @property
+    def missed(self):
+        """Samples missed (the gaps' total)."""
+        return sum(n for _, n in self.gaps)
+
+    def __getitem__(self, name):
+        return self.columns[name]
+
+    def __len__(self):
+        return len(self.raw)
+
+    def __repr__(self):
+        s = self.seq
+        return f"<modalrt.live.Block {self.kind} seq {s[0]}…{s[-1]}, {self.missed} missed>"
+
+
+def _columns(kind, rows):
+    """Named columns of a structured array of payloads, channels cut to those in use."""
+    out = {"seq": rows["seq"].copy()}
+    if kind == "samples":
+        ns, na = int(rows["n_sensors"][0]), int(rows["n_actuators"][0])
+        out.update({f"sensor{i + 1}": rows["sensors"][:, i].copy() for i in range(ns)})
+        out.update({f"act{i + 1}": rows["actuators"][:, i].copy() for i in range(na)})
+        names = ("acc", "stack", "t_sample_ns", "t_pub_ns", "flags", "applied_param_version")
+    else:
+        na, nm = int(rows["n_actuators"][0]), int(rows["n_modal"][0])
+        out.update({f"act{i + 1}": rows["actuators"][:, i].copy() for i in range(na)})
+        out.update({f"excitation{i + 1}": rows["excitation"][:, i].copy() for i in range(na)})
+        for m in ("modal_y", "modal_u"):
+            out.update({f"{m}{i + 1}": rows[m][:, i].copy() for i in range(nm)})
+        names = ("param_version", "excitation_id", "t_rx_ns", "t_tx_ns")
+    out.update({n: rows[n].copy() for n in names})
+    return out
+
+
+def _open(rig, service, wait_s):
+    """The rig's port factory (open only), retried for ``wait_s`` seconds."""
+    import iceoryx2 as iox2
+
+    iox2.set_log_level_from_env_or(iox2.LogLevel.Error)
+    node = (iox2.NodeBuilder.new()
+            .name(iox2.NodeName.new(f"modalrt-py-{os.getpid()}"))
+            .signal_handling_mode(iox2.SignalHandlingMode.Disabled)
+            .create(iox2.ServiceType.Ipc))
+    name = f"modalrt/{rig}/{service}"
+    end = time.monotonic() + wait_s
+    while True:
+        try:
+            builder = node.service_builder(iox2.ServiceName.new(name))
+            return node, builder.publish_subscribe(SERVICES[service]).open()
+        except iox2.PublishSubscribeOpenError as e:
+            if time.monotonic() >= end:
+                raise RigNotRunning(
+                    f"rig '{rig}': cannot open {name} ({e!r}): is `modalrt up` running on it, "
+                    "with the same modalrt version as this package?") from None
+            time.sleep(0.05)
+
+
+def subscribe(rig, service="samples", block=1000, wait_s=0.0, timeout_s=5.0):
+    """An iterator of :class:`Block` s of ``block`` samples from the rig's ``service``
+    (``"samples"`` or ``"commands"``), opened now: :class:`RigNotRunning` if the rig does not
+    come up within ``wait_s`` seconds. Iterating raises :class:`TimeoutError` after
+    ``timeout_s`` seconds without a sample (None: waits for ever)."""
+    if service not in SERVICES:
+        raise ValueError(f"service '{service}': one of {', '.join(SERVICES)}")
+    if not 1 <= block <= 1_000_000:
+        raise ValueError(f"block {block}: 1 … 1000000 samples")
+    node, factory = _open(rig, service, wait_s)
+    return _blocks(node, factory.subscriber_builder().create(), service, block, timeout_s, rig)
+
+
+def _blocks(node, sub, kind, block, timeout_s, rig):
+    """The receive loop: copies each payload into a block buffer, tracking seq; the subscriber
+    (and the node, which the generator keeps alive) go when it is closed."""
+    try:
+        yield from _receive(sub, kind, block, timeout_s, rig)
+    finally:
+        sub.delete()
+        del node
+
+
+def _receive(sub, kind, block, timeout_s, rig):
+    """Blocks from `sub`, each sample's payload copied in, gaps found from the seq."""
+    ctype = SERVICES[kind]
+    size, dtype = ctypes.sizeof(ctype), np.dtype(ctype)
+    buf = np.zeros(block, dtype)
+    base, n, last, gaps, restarted = buf.ctypes.data, 0, None, [], False
+    quiet_since = time.monotonic()
+    while True:
+        s = sub.receive()
+        if s is None:
+            if timeout_s is not None and time.monotonic() - quiet_since > timeout_s:
+                raise TimeoutError(f"rig '{rig}': no {kind} for {timeout_s} s")
+            time.sleep(0.0005)
+            continue
+        quiet_since = time.monotonic()
+        seq = ctypes.c_uint64.from_address(s.payload_ptr + ctype.seq.offset).value
+        if last is not None and seq <= last:
+            if n:  # a new run of io: end the block here
+                yield Block(kind, buf[:n].copy(), gaps, restarted)
+                n, gaps = 0, []
+            restarted, last = True, None
+        if last is not None and seq > last + 1:
+            gaps.append((last + 1, seq - last - 1))
+        ctypes.memmove(base + n * size, s.payload_ptr, size)
+        s.delete()
+        last, n = seq, n + 1
+        if n == block:
+            yield Block(kind, buf.copy(), gaps, restarted)
+            n, gaps, restarted = 0, [], False

@@ -419,3 +419,27 @@ fn seq_going_backwards_repeating_or_past_u64_max_is_reported() {
         "{err}"
     );
 }
+
+#[test]
+fn the_set_up_starts_the_loop_with_is_in_the_log_with_its_toml() {
+    let (dir, _, cfg) = rig("startset", "");
+    let params = common::mode3_params(dir.path());
+    let log = dir.path().join("log");
+    let p = params.to_str().unwrap();
+    let mut up = common::up_lockstep(
+        &cfg,
+        dir.path(),
+        &["--seconds", "0.5", "--params", p, "--log-dir", log.to_str().unwrap()],
+    );
+    assert!(up.0.wait().unwrap().success());
+    let events = common::events(&log);
+    let toml = events
+        .iter()
+        .find_map(|e| modalrt::log::param_events::set_toml(e, 1))
+        .unwrap_or_else(|| panic!("no event with set 1: {events:?}"));
+    assert!(events[0].starts_with("parameter set version 1 loaded at start (activate at 0)\n"));
+    let set = modalrt::control::params::ParamSet::from_toml_str(toml, "the event").unwrap();
+    let want = modalrt::control::params::ParamSet::load(&params).unwrap();
+    assert_eq!(set.to_toml(), want.to_toml());
+    assert_eq!(set.channels[0].b, want.channels[0].b);
+}

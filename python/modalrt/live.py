@@ -106,7 +106,15 @@ def subscribe(rig, service="samples", block=1000, wait_s=0.0, timeout_s=5.0):
     if not 1 <= block <= 1_000_000:
         raise ValueError(f"block {block}: 1 … 1000000 samples")
     node, factory = _open(rig, service, wait_s)
-    return _blocks(node, factory.subscriber_builder().create(), service, block, timeout_s, rig)
+    import iceoryx2 as iox2
+
+    try:
+        sub = factory.subscriber_builder().create()
+    except iox2.SubscriberCreateError as e:
+        raise RuntimeError(f"rig '{rig}': cannot subscribe to modalrt/{rig}/{service} ({e!r}): "
+                           "each stream takes 4 subscribers and the rig's own processes use "
+                           "up to 3") from None
+    return _blocks(node, sub, service, block, timeout_s, rig)
 
 
 def _blocks(node, sub, kind, block, timeout_s, rig):

@@ -80,6 +80,10 @@ class Live(unittest.TestCase):
         subs = {k: live.subscribe(name, service=k, block=500, wait_s=60, timeout_s=10)
                 for k in ("samples", "commands")}
         got = {k: [] for k in subs}
+        got["samples"].append(next(subs["samples"]))
+        # loop, logger and designer take three of the stream's four subscribers, we the fourth
+        with self.assertRaisesRegex(RuntimeError, "cannot subscribe to modalrt/.*/samples"):
+            live.subscribe(name, service="samples")
         while any(sum(len(b) + b.missed for b in got[k]) < n for k in subs):
             for k, s in subs.items():
                 got[k].append(next(s))

@@ -429,7 +429,14 @@ fn the_set_up_starts_the_loop_with_is_in_the_log_with_its_toml() {
     let mut up = common::up_lockstep(
         &cfg,
         dir.path(),
-        &["--seconds", "0.5", "--params", p, "--log-dir", log.to_str().unwrap()],
+        &[
+            "--seconds",
+            "0.5",
+            "--params",
+            p,
+            "--log-dir",
+            log.to_str().unwrap(),
+        ],
     );
     assert!(up.0.wait().unwrap().success());
     let events = common::events(&log);

@@ -39,14 +39,12 @@ pub struct TypeLayout {
 /// An element type a payload field is made of.
 trait Elem {
     fn name() -> &'static str;
-    fn size() -> usize;
 }
 
 macro_rules! scalar {
     ($($t:ty),*) => {$(
         impl Elem for $t {
             fn name() -> &'static str { stringify!($t) }
-            fn size() -> usize { size_of::<$t>() }
         }
     )*};
 }
@@ -58,15 +56,28 @@ macro_rules! nested {
             // SAFETY: `type_name` is `unsafe` only because implementing it wrongly breaks
             // iceoryx2's type check; calling it is harmless
             fn name() -> &'static str { unsafe { <$t as ZeroCopySend>::type_name() } }
-            fn size() -> usize { size_of::<$t>() }
         }
     )*};
 }
 nested!(StageStats, LinkCounters, ParamsChannel);
 
-/// The size of the field `get` returns.
-fn field_size<T, F>(_get: fn(&T) -> &F) -> usize {
-    size_of::<F>()
+/// A field's type is `E` or an array of `E`: checked by the compiler, so the layout cannot
+/// name a wrong element type.
+trait MadeOf<E> {
+    const COUNT: usize;
+}
+
+impl<E: Elem> MadeOf<E> for E {
+    const COUNT: usize = 1;
+}
+
+impl<E: Elem, const N: usize> MadeOf<E> for [E; N] {
+    const COUNT: usize = N;
+}
+
+/// The element count of the field `get` returns, whose elements are `E`.
+fn count<T, F: MadeOf<E>, E>(_get: fn(&T) -> &F) -> usize {
+    F::COUNT
 }
 
 macro_rules! layout {
@@ -80,7 +91,7 @@ macro_rules! layout {
                 name: stringify!($f),
                 offset: offset_of!($t, $f),
                 elem: <$e as Elem>::name(),
-                count: field_size(|s: &$t| &s.$f) / <$e as Elem>::size(),
+                count: count::<$t, _, $e>(|s: &$t| &s.$f),
             }),*],
         }
     };

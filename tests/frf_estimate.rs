@@ -304,6 +304,36 @@ fn schroeder_multisine_is_flat_in_band_with_low_crest_factor() {
 }
 
 #[test]
+fn schroeder_multisine_is_the_sum_of_its_cosines_with_and_without_a_nyquist_line() {
+    for (n, f_max) in [(1000, 5000.0), (999, 5000.0), (1024, 3000.0)] {
+        let (fs, rms) = (10_000.0, 0.7);
+        let x = schroeder_multisine(100.0, f_max, n, fs, rms);
+        // the definition: Σ_k cos(2π b_k t/n + φ_k), φ_k = −π k(k−1)/K over the K band lines
+        let lines: Vec<usize> = (1..=n / 2)
+            .filter(|&b| (100.0..=f_max).contains(&(b as f64 * fs / n as f64)))
+            .collect();
+        let kk = lines.len() as f64;
+        let mut want: Vec<f64> = (0..n)
+            .map(|t| {
+                (lines.iter().enumerate())
+                    .map(|(m, &b)| {
+                        let k = (m + 1) as f64;
+                        (2.0 * PI * (b * t) as f64 / n as f64 - PI * k * (k - 1.0) / kk).cos()
+                    })
+                    .sum()
+            })
+            .collect();
+        let r = (want.iter().map(|v| v * v).sum::<f64>() / n as f64).sqrt();
+        want.iter_mut().for_each(|v| *v *= rms / r);
+        let err = x
+            .iter()
+            .zip(&want)
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        assert!(err < 1e-12, "n = {n}: {err}");
+    }
+}
+
+#[test]
 fn band_limited_random_is_seeded_band_limited_and_scaled() {
     let a = band_limited_random(100.0, 200.0, 8192, 1000.0, 0.3, 7);
     let b = band_limited_random(100.0, 200.0, 8192, 1000.0, 0.3, 7);

@@ -95,17 +95,30 @@ fn band_bins(f_min: f64, f_max: f64, n: usize, fs: f64) -> std::ops::RangeInclus
 /// One period of a Schroeder-phase multisine: equal amplitudes on every FFT line k·fs/n in
 /// [f_min, f_max], phases φ_k = −π k(k−1)/K (low crest factor), scaled to `rms`.
 /// Repeat the period for periodic excitation (leakage-free H1 with a rectangular window).
+/// Built by one inverse FFT, O(n log n): the rig's 32 768-sample period with 3 276 lines
+/// took a few seconds as a sum of cosines, during which io could not answer a SIGTERM.
 pub fn schroeder_multisine(f_min: f64, f_max: f64, n: usize, fs: f64, rms: f64) -> Vec<f64> {
+    if n == 0 {
+        return Vec::new();
+    }
     let bins: Vec<usize> = band_bins(f_min, f_max, n, fs).collect();
     let kk = bins.len().max(1) as f64;
-    let mut x = vec![0.0; n];
+    let inv = RealFftPlanner::<f64>::new().plan_fft_inverse(n);
+    let mut spec = inv.make_input_vec();
     for (m, &b) in bins.iter().enumerate() {
         let k = (m + 1) as f64;
         let phi = -PI * k * (k - 1.0) / kk;
-        let w = 2.0 * PI * b as f64 / n as f64;
-        for (t, v) in x.iter_mut().enumerate() {
-            *v += (w * t as f64 + phi).cos();
-        }
+        // x[t] = Σ_b X_b e^{j2πbt/n} + conj: ½e^{jφ} gives cos(2πbt/n + φ); the Nyquist line
+        // (b = n/2, n even) is real: cos(πt + φ) = cos φ · (−1)^t
+        spec[b] = if 2 * b == n {
+            num_complex::Complex64::new(phi.cos(), 0.0)
+        } else {
+            num_complex::Complex64::from_polar(0.5, phi)
+        };
+    }
+    let mut x = vec![0.0; n];
+    if inv.process(&mut spec, &mut x).is_err() {
+        return vec![0.0; n];
     }
     scale_to_rms(&mut x, rms);
     x

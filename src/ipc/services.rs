@@ -89,6 +89,23 @@ fn ice<E: std::fmt::Debug>(what: &'static str, name: &str) -> impl FnOnce(E) -> 
     }
 }
 
+/// Retries `f` while iceoryx2 says a signal interrupted it (a SIGTERM arriving while a service
+/// is being created): the process then goes on to see its stop flag and ends cleanly, rather
+/// than failing with "Interrupt". At most 100 tries.
+fn retry_interrupted<T, E>(
+    mut f: impl FnMut() -> Result<T, E>,
+    interrupted: impl Fn(&E) -> bool,
+) -> Result<T, E> {
+    let mut r = f();
+    for _ in 1..100 {
+        match &r {
+            Err(e) if interrupted(e) => r = f(),
+            _ => break,
+        }
+    }
+    r
+}
+
 /// A process's node and the rig's services.
 #[derive(Debug)]
 pub struct Endpoints {
@@ -131,18 +148,31 @@ impl Endpoints {
         publishers: usize,
         subscribers: usize,
     ) -> Result<Factory<T>, IpcError> {
+        use iceoryx2::service::builder::publish_subscribe::{
+            PublishSubscribeCreateError as C, PublishSubscribeOpenError as O,
+            PublishSubscribeOpenOrCreateError as E,
+        };
         let (name, sn) = self.name(kind)?;
-        self.node
-            .service_builder(&sn)
-            .publish_subscribe::<T>()
-            .history_size(history)
-            .subscriber_max_buffer_size(buffer)
-            .max_publishers(publishers)
-            .max_subscribers(subscribers)
-            .max_nodes(16)
-            .enable_safe_overflow(true)
-            .open_or_create()
-            .map_err(ice("open_or_create", &name))
+        let open = || {
+            self.node
+                .service_builder(&sn)
+                .publish_subscribe::<T>()
+                .history_size(history)
+                .subscriber_max_buffer_size(buffer)
+                .max_publishers(publishers)
+                .max_subscribers(subscribers)
+                .max_nodes(16)
+                .enable_safe_overflow(true)
+                .open_or_create()
+        };
+        let interrupted = |e: &E| {
+            matches!(
+                e,
+                E::PublishSubscribeOpenError(O::Interrupt)
+                    | E::PublishSubscribeCreateError(C::Interrupt)
+            )
+        };
+        retry_interrupted(open, interrupted).map_err(ice("open_or_create", &name))
     }
 
     /// `…/samples`.
@@ -192,15 +222,26 @@ impl Endpoints {
 
     /// `…/sample_event`: io notifies, the loop listens.
     pub fn sample_event(&self) -> Result<EventFactory, IpcError> {
+        use iceoryx2::service::builder::event::{
+            EventCreateError as C, EventOpenError as O, EventOpenOrCreateError as E,
+        };
         let (name, sn) = self.name(ServiceKind::SampleEvent)?;
-        self.node
-            .service_builder(&sn)
-            .event()
-            .max_notifiers(2)
-            .max_listeners(4)
-            .max_nodes(16)
-            .open_or_create()
-            .map_err(ice("open_or_create", &name))
+        let open = || {
+            self.node
+                .service_builder(&sn)
+                .event()
+                .max_notifiers(2)
+                .max_listeners(4)
+                .max_nodes(16)
+                .open_or_create()
+        };
+        let interrupted = |e: &E| {
+            matches!(
+                e,
+                E::EventOpenError(O::Interrupt) | E::EventCreateError(C::Interrupt)
+            )
+        };
+        retry_interrupted(open, interrupted).map_err(ice("open_or_create", &name))
     }
 
     /// A notifier on an event factory.
@@ -253,4 +294,40 @@ pub fn cleanup_dead_nodes() -> Result<(usize, usize), NodeListFailure> {
         CallbackProgression::Continue
     })?;
     Ok((ok, failed))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::retry_interrupted;
+
+    #[test]
+    fn an_interrupted_creation_is_tried_again_a_bounded_number_of_times() {
+        let mut calls = 0;
+        let r: Result<u32, &str> = retry_interrupted(
+            || {
+                calls += 1;
+                if calls < 4 { Err("interrupt") } else { Ok(7) }
+            },
+            |e| *e == "interrupt",
+        );
+        assert_eq!((r, calls), (Ok(7), 4));
+        let mut calls = 0;
+        let r: Result<u32, &str> = retry_interrupted(
+            || {
+                calls += 1;
+                Err("interrupt")
+            },
+            |e| *e == "interrupt",
+        );
+        assert_eq!((r, calls), (Err("interrupt"), 100));
+        let mut calls = 0;
+        let r: Result<u32, &str> = retry_interrupted(
+            || {
+                calls += 1;
+                Err("other")
+            },
+            |e| *e == "interrupt",
+        );
+        assert_eq!((r, calls), (Err("other"), 1));
+    }
 }

@@ -226,6 +226,27 @@ fn sigterm_during_start_up_leaves_no_process() {
 }
 
 #[test]
+fn sigterm_while_io_and_the_designer_start_is_a_clean_stop() {
+    // the simulated rig's start-up work: a 32 768-sample multisine disturbance for io (once a
+    // sum of 10⁸ cosines, seconds under load: SIGTERM outlasted the grace) and a designer
+    // creating its services (a signal then interrupted iceoryx2: exit 1)
+    let extra = "[io]\ndisturbance = { kind = \"multisine\", rms = 0.2, f_min = 1.0, \
+                 f_max = 1000.0, period_s = 3.2768 }\n[designer]\n";
+    for (i, after_ms) in [0u64, 20, 60].into_iter().enumerate() {
+        let r = rig(&format!("startup{i}"), extra);
+        let child = up(&r, &["--seconds", "100000"]);
+        wait_for(20.0, || rig_pid(&r.name, "modalrt-io")).expect("io starts");
+        std::thread::sleep(std::time::Duration::from_millis(after_ms));
+        let (status, err) = common::stop_with_stderr(child);
+        assert!(
+            status.success(),
+            "SIGTERM {after_ms} ms into io's start-up: {err}"
+        );
+        assert!(rig_pids(&r.name).is_empty(), "{:?} left", rig_pids(&r.name));
+    }
+}
+
+#[test]
 fn children_die_with_a_sigkilled_up() {
     let r = rig("orphan", "");
     let mut child = up(&r, &["--seconds", "100000"]);

@@ -363,19 +363,27 @@ fn kill_9_of_the_designer_at_any_step_changes_nothing_for_the_loop_and_the_jobs_
     );
     let changes = track.finish();
     eprintln!("(seq, excitation id, version) changes: {changes:?}");
-    // the excitation running at the kill stopped by itself within its lease
-    let (at, lapsed) = changes
+    // the excitation running at the kill ended within its lease: it lapsed (0), or — when
+    // the host is so loaded that the lease's samples take longer than the supervisor's
+    // wall-clock restart — the restarted designer's new identification replaced it (a
+    // higher id); the lapse itself is tests/excite.rs's
+    let before = changes
+        .iter()
+        .rev()
+        .find(|c| c.0 <= killed_at)
+        .map_or(0, |c| c.1);
+    let (at, next) = changes
         .iter()
         .find(|c| c.0 > killed_at)
         .map(|c| (c.0, c.1))
         .expect("a change after the kill");
-    assert_eq!(
-        lapsed, 0,
-        "the excitation stopped (not replaced) after the kill"
+    assert!(
+        next == 0 || next > before,
+        "excitation {before} was followed by {next}"
     );
     assert!(
         at <= killed_at + LEASE + 5_000,
-        "stopped at {at}, killed at {killed_at}"
+        "excitation {before} ended at {at}, killed at {killed_at}"
     );
     // the loop's set changed once, 0 → 2: no set of a killed designer ever ran
     let versions: Vec<u64> = changes.iter().map(|c| c.2).collect();

@@ -1,5 +1,7 @@
 //! The `modalrt` command line, end to end.
 
+mod common;
+
 use std::path::Path;
 use std::process::{Command, Output};
 
@@ -503,4 +505,40 @@ fn frd_plot_shows_the_coherence_and_design_warns_where_it_is_low() {
         out.contains("3: 0.500") && out.contains("1: 0.990"),
         "{out}"
     );
+}
+
+#[test]
+fn a_wrong_option_is_one_line_and_exit_1_in_the_cli_and_the_services() {
+    let cases: [(&str, &[&str], &str); 4] = [
+        (
+            "modalrt",
+            &["frd", "model", "--f-max", "abc"],
+            "'--f-max <F_MAX>'",
+        ),
+        ("modalrt", &["nosuchcmd"], "'nosuchcmd'"),
+        ("modalrt-io", &["--bogus"], "'--bogus'"),
+        (
+            "modalrt-logger",
+            &["rig.toml", "--rotate-mb", "0"],
+            "--rotate-mb",
+        ),
+    ];
+    for (program, args, names) in cases {
+        let o = Command::new(common::bin(program))
+            .args(args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{program} {args:?}: {err}");
+        assert_eq!(err.lines().count(), 1, "{program} {args:?}: {err}");
+        assert!(err.starts_with("error: ") && err.contains(names), "{err}");
+    }
+    // help and version are not errors
+    for args in [["--help"], ["--version"]] {
+        let o = Command::new(common::bin("modalrt"))
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(o.status.success() && !o.stdout.is_empty(), "{args:?}");
+    }
 }

@@ -55,3 +55,35 @@ mod tests {
         assert!(band_edge("nan").is_err());
     }
 }
+
+/// Parses the command line like `T::parse()`, except that a wrong option or value is one line
+/// on stderr (clap's first line, with a pointer to `--help`) and exit code 1, as every other
+/// refused input; `--help` and `--version` print as usual.
+pub fn parse<T: clap::Parser>() -> T {
+    use clap::error::ErrorKind;
+    match T::try_parse() {
+        Ok(a) => a,
+        Err(e)
+            if matches!(
+                e.kind(),
+                ErrorKind::DisplayHelp
+                    | ErrorKind::DisplayVersion
+                    | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+            ) =>
+        {
+            e.exit()
+        }
+        Err(e) => {
+            eprintln!("{} (see --help)", one_line(&e.to_string()));
+            std::process::exit(1)
+        }
+    }
+}
+
+/// The first line of a clap error.
+fn one_line(text: &str) -> &str {
+    text.lines()
+        .find(|l| !l.trim().is_empty())
+        .unwrap_or("error: invalid arguments")
+        .trim_end()
+}

@@ -7,6 +7,7 @@ use modalrt::crio::emulator::{self, EmulatorOptions, Faults};
 use modalrt::crio::watchdog::WatchdogSpec;
 use modalrt::model::BeamConfig;
 use modalrt::rt::signals;
+use modalrt::runtime::args;
 use modalrt::runtime::service::{exit_code, init_tracing_as};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -129,5 +130,5 @@ fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
 }
 
 fn main() -> ExitCode {
-    exit_code("modalrt-crio-emu", run(Args::parse()))
+    exit_code("modalrt-crio-emu", run(args::parse()))
 }

@@ -4,7 +4,7 @@
 
 use clap::Parser;
 use modalrt::runtime::designer::{self, DesignerOptions};
-use modalrt::runtime::{Service, exit_code};
+use modalrt::runtime::{Service, args, exit_code};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -39,5 +39,5 @@ fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
 }
 
 fn main() -> ExitCode {
-    exit_code("modalrt-designer", run(Args::parse()))
+    exit_code("modalrt-designer", run(args::parse()))
 }

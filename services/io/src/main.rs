@@ -4,7 +4,7 @@
 use clap::Parser;
 use modalrt::rig::disturbance_kind;
 use modalrt::runtime::io::{self, IoOptions};
-use modalrt::runtime::{Service, exit_code};
+use modalrt::runtime::{Service, args, exit_code};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -51,5 +51,5 @@ fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
 }
 
 fn main() -> ExitCode {
-    exit_code("modalrt-io", run(Args::parse()))
+    exit_code("modalrt-io", run(args::parse()))
 }

@@ -71,5 +71,5 @@ fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
 }
 
 fn main() -> ExitCode {
-    exit_code("modalrt-logger", run(Args::parse()))
+    exit_code("modalrt-logger", run(args::parse()))
 }

@@ -3,7 +3,7 @@
 
 use clap::Parser;
 use modalrt::runtime::control_loop::{self, LoopOptions};
-use modalrt::runtime::{Service, exit_code};
+use modalrt::runtime::{Service, args, exit_code};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -45,5 +45,5 @@ fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
 }
 
 fn main() -> ExitCode {
-    exit_code("modalrt-loop", run(Args::parse()))
+    exit_code("modalrt-loop", run(args::parse()))
 }

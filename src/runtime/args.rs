@@ -38,24 +38,6 @@ fn in_range(s: &str, lo: f64, hi: f64) -> Result<f64, String> {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn refuses_nan_infinities_and_out_of_range() {
-        assert_eq!(positive("2.5"), Ok(2.5));
-        for bad in ["nan", "inf", "-inf", "0", "-1", "x", "1e309"] {
-            assert!(positive(bad).is_err(), "{bad}");
-        }
-        assert_eq!(non_negative("0"), Ok(0.0));
-        assert!(fraction("1").is_err() && fraction("-0.1").is_err() && fraction("nan").is_err());
-        assert_eq!(fraction("0.5"), Ok(0.5));
-        assert_eq!(band_edge("inf"), Ok(f64::INFINITY));
-        assert!(band_edge("nan").is_err());
-    }
-}
-
 /// Parses the command line like `T::parse()`, except that a wrong option or value is one line
 /// on stderr (clap's first line, with a pointer to `--help`) and exit code 1, as every other
 /// refused input; `--help` and `--version` print as usual.
@@ -86,4 +68,22 @@ fn one_line(text: &str) -> &str {
         .find(|l| !l.trim().is_empty())
         .unwrap_or("error: invalid arguments")
         .trim_end()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn refuses_nan_infinities_and_out_of_range() {
+        assert_eq!(positive("2.5"), Ok(2.5));
+        for bad in ["nan", "inf", "-inf", "0", "-1", "x", "1e309"] {
+            assert!(positive(bad).is_err(), "{bad}");
+        }
+        assert_eq!(non_negative("0"), Ok(0.0));
+        assert!(fraction("1").is_err() && fraction("-0.1").is_err() && fraction("nan").is_err());
+        assert_eq!(fraction("0.5"), Ok(0.5));
+        assert_eq!(band_edge("inf"), Ok(f64::INFINITY));
+        assert!(band_edge("nan").is_err());
+    }
 }

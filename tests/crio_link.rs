@@ -245,17 +245,23 @@ fn killing_io_lets_the_box_watchdog_ramp_the_outputs_to_zero() {
         .lines()
         .rfind(|l| l.starts_with("modalrt-crio-emu: ") && l.contains("ended at its sample"))
         .unwrap_or_else(|| panic!("no session end in: {err}"));
+    // io's death stops its commands and closes the control connection at once: the box's
+    // watchdog trips within K ticks, unless its connection check (every 1024 ticks) comes
+    // first — then it ramps the same way without a trip. Either way the outputs ramp.
     assert!(
-        ended.contains("the watchdog had ramped the outputs to zero"),
+        ended.contains("the watchdog had ramped the outputs to zero")
+            || ended.contains("(connection closed); the outputs ramped to zero"),
         "{ended}\n{err}"
     );
-    // consecutive misses, or (on a loaded machine, first) too many late ones in the window
-    assert!(
-        err.lines().any(|l| l.starts_with("modalrt-crio-emu: ")
-            && l.contains(": watchdog: ")
-            && l.contains("outputs ramped to zero")),
-        "{err}"
-    );
+    if ended.contains("watchdog") {
+        // consecutive misses, or (on a loaded machine, first) too many late ones in the window
+        assert!(
+            err.lines().any(|l| l.starts_with("modalrt-crio-emu: ")
+                && l.contains(": watchdog: ")
+                && l.contains("outputs ramped to zero")),
+            "{err}"
+        );
+    }
 }
 
 #[test]

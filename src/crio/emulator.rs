@@ -245,12 +245,26 @@ impl Session {
         let mut applied_ack = u64::MAX;
         let t0 = now_ns() + 1_000_000;
         let (mut k, mut last_tick, mut waited_out) = (0u64, 0u64, false);
+        let mut lost: Option<&'static str> = None;
         let end = loop {
             if stop.load(Ordering::Relaxed) {
                 break "stopped";
             }
-            if let Some(why) = self.ended(k, report.samples, waited_out, opts) {
-                break why;
+            match lost {
+                Some(why) if self.watchdog.scale() == 0.0 => break why,
+                Some(_) => {}
+                None => match self.ended(k, report.samples, waited_out, opts) {
+                    // real time: STOP or a vanished client ramps the outputs to zero over
+                    // the watchdog's ramp first (§ 6), so an ending session never steps them
+                    Some(why @ ("STOP" | "connection closed" | "protocol error"))
+                        if !self.lockstep =>
+                    {
+                        self.watchdog.close();
+                        lost = Some(why)
+                    }
+                    Some(why) => break why,
+                    None => {}
+                },
             }
             if self.lockstep {
                 waited_out = !self.wait_for_answer(k, opts.lockstep_timeout, stop);
@@ -307,6 +321,8 @@ impl Session {
             self.id,
             if self.watchdog.tripped().is_some() {
                 "the watchdog had ramped the outputs to zero"
+            } else if lost.is_some() {
+                "the outputs ramped to zero"
             } else {
                 "outputs to zero"
             }

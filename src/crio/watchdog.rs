@@ -49,6 +49,7 @@ pub struct BoxWatchdog {
     at: usize,
     filled: u32,
     tripped: Option<Trip>,
+    closing: bool,
     scale: f64,
 }
 
@@ -64,6 +65,7 @@ impl BoxWatchdog {
             at: 0,
             filled: 0,
             tripped: None,
+            closing: false,
             scale: 1.0,
         }
     }
@@ -78,7 +80,7 @@ impl BoxWatchdog {
         self.at = (self.at + 1) % self.ring.len();
         self.filled = (self.filled + 1).min(self.spec.window);
         self.run = if bad { self.run + 1 } else { 0 };
-        if self.tripped.is_some() {
+        if self.tripped.is_some() || self.closing {
             self.scale = (self.scale - 1.0 / self.spec.ramp.max(1) as f64).max(0.0);
             return None;
         }
@@ -112,6 +114,12 @@ impl BoxWatchdog {
     /// A new `START`: clears the latch and the history.
     pub fn reset(&mut self) {
         *self = BoxWatchdog::new(self.spec);
+    }
+
+    /// The session is closing (`STOP` or the control connection closed): from the next tick
+    /// the outputs ramp to zero as on a trip, without a trip (§ 6).
+    pub fn close(&mut self) {
+        self.closing = true;
     }
 }
 
@@ -170,5 +178,26 @@ mod tests {
         // exactly 5 % never trips (more than P is needed)
         let mut w = BoxWatchdog::new(spec);
         assert!((0..1000).all(|k| w.tick(k % 20 != 0).is_none()));
+    }
+
+    #[test]
+    fn closing_ramps_to_zero_over_the_ramp_without_a_trip() {
+        let spec = WatchdogSpec {
+            ramp: 4,
+            ..WatchdogSpec::default()
+        };
+        let mut w = BoxWatchdog::new(spec);
+        assert_eq!(w.tick(true), None);
+        w.close();
+        let scales: Vec<f64> = (0..6)
+            .map(|_| {
+                assert_eq!(w.tick(false), None);
+                w.scale()
+            })
+            .collect();
+        assert_eq!(scales, [0.75, 0.5, 0.25, 0.0, 0.0, 0.0]);
+        assert_eq!(w.tripped(), None);
+        w.reset();
+        assert_eq!((w.scale(), w.tick(true)), (1.0, None));
     }
 }

@@ -206,7 +206,7 @@ fn identify_design_switch_on_verify_and_roll_back() {
             assert!(meas <= -15.0, "mode 3 damped by {meas} dB");
             assert!(
                 (meas - pred).abs() <= 3.0,
-                "mode 3: {meas} vs predicted {pred}"
+                "mode 3: {meas} vs predicted {pred}; the whole reply: {a}"
             );
         } else {
             assert!(meas.abs() <= 1.0, "mode {} moved by {meas} dB", m["mode"]);

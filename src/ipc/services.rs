@@ -300,34 +300,24 @@ pub fn cleanup_dead_nodes() -> Result<(usize, usize), NodeListFailure> {
 mod tests {
     use super::retry_interrupted;
 
+    /// The result and the number of calls when call n (from 1) returns `outcome(n)`.
+    fn tries(outcome: fn(u32) -> Result<u32, &'static str>) -> (Result<u32, &'static str>, u32) {
+        let mut calls = 0;
+        let r = retry_interrupted(
+            || {
+                calls += 1;
+                outcome(calls)
+            },
+            |e| *e == "interrupt",
+        );
+        (r, calls)
+    }
+
     #[test]
     fn an_interrupted_creation_is_tried_again_a_bounded_number_of_times() {
-        let mut calls = 0;
-        let r: Result<u32, &str> = retry_interrupted(
-            || {
-                calls += 1;
-                if calls < 4 { Err("interrupt") } else { Ok(7) }
-            },
-            |e| *e == "interrupt",
-        );
-        assert_eq!((r, calls), (Ok(7), 4));
-        let mut calls = 0;
-        let r: Result<u32, &str> = retry_interrupted(
-            || {
-                calls += 1;
-                Err("interrupt")
-            },
-            |e| *e == "interrupt",
-        );
-        assert_eq!((r, calls), (Err("interrupt"), 100));
-        let mut calls = 0;
-        let r: Result<u32, &str> = retry_interrupted(
-            || {
-                calls += 1;
-                Err("other")
-            },
-            |e| *e == "interrupt",
-        );
-        assert_eq!((r, calls), (Err("other"), 1));
+        let fourth_time = |n| if n < 4 { Err("interrupt") } else { Ok(7) };
+        assert_eq!(tries(fourth_time), (Ok(7), 4));
+        assert_eq!(tries(|_| Err("interrupt")), (Err("interrupt"), 100));
+        assert_eq!(tries(|_| Err("other")), (Err("other"), 1));
     }
 }

@@ -63,8 +63,12 @@ def _list_files(path):
     """[(index or None, file)] of a directory or one file."""
     if not os.path.isdir(path):
         return [(None, path)]
+    try:
+        names = os.listdir(path)
+    except OSError as e:
+        raise LogError(f"{path}: {e.strerror}") from None
     found = []
-    for name in os.listdir(path):
+    for name in names:
         mid = name[4:-7] if name.startswith("log-") and name.endswith(".mrtlog") else ""
         if mid.isdigit() and int(mid) < 1 << 32:
             found.append((int(mid), os.path.join(path, name)))
@@ -140,7 +144,8 @@ class _Scan:
                 self.truncated_bytes += n - self.pos
                 return
             layout = (n_act, n_sens, n_modal)
-            ok = zlib.crc32(memoryview(data)[start:end]) == pcrc and _sizes_fit(kind, plen, count, layout)
+            ok = (zlib.crc32(memoryview(data)[start:end]) == pcrc
+                  and _sizes_fit(kind, plen, count, layout))
             self.pos = end
             self._in_damage = False
             if ok:

@@ -207,6 +207,8 @@ class Synthetic(Exported):
             modalrt.read_log(path)
         with self.assertRaisesRegex(modalrt.LogError, "no log-\\*.mrtlog files"):
             modalrt.read_log(self.tmp)
+        with self.assertRaisesRegex(modalrt.LogError, "nothing.mrtlog: No such file"):
+            modalrt.read_log(os.path.join(self.tmp, "nothing.mrtlog"))
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@
 use super::export::{ExportError, each_row, integer_tail, signal_values};
 use super::format::{Layout, Row};
 use super::reader::{Item, LogFiles};
-use hdf5_pure::{AttrValue, File, FileBuilder, MaxExtent};
+use hdf5_pure::{AttrValue, File, FileBuilder, GroupBuilder, MaxExtent};
 use std::path::Path;
 
 /// Rows per chunk and per append (256 KiB of f64; hdf5-pure 0.47 encodes a chunk of exactly
@@ -103,38 +103,39 @@ fn column_datasets(b: &mut FileBuilder, cols: &[String]) -> Result<(), hdf5_pure
     Ok(())
 }
 
+/// A one-dimensional u64 dataset `name` of `g`.
+fn u64_dataset(g: &mut GroupBuilder, name: &str, data: &[u64]) {
+    g.create_dataset(name)
+        .with_u64_data(data)
+        .with_shape(&[data.len() as u64]);
+}
+
+/// A string dataset `name` of `g`, left out when there are no strings.
+fn text_dataset(g: &mut GroupBuilder, name: &str, texts: &[&str]) -> Result<(), hdf5_pure::Error> {
+    if !texts.is_empty() {
+        g.create_dataset(name).with_strings(texts)?;
+    }
+    Ok(())
+}
+
 fn metadata_groups(b: &mut FileBuilder, m: &Meta) -> Result<(), hdf5_pure::Error> {
     let mut g = b.create_group("gaps");
     let (first, len): (Vec<u64>, Vec<u64>) = m.gaps.iter().copied().unzip();
-    g.create_dataset("first")
-        .with_u64_data(&first)
-        .with_shape(&[first.len() as u64]);
-    g.create_dataset("length")
-        .with_u64_data(&len)
-        .with_shape(&[len.len() as u64]);
+    u64_dataset(&mut g, "first", &first);
+    u64_dataset(&mut g, "length", &len);
     b.add_group(g.finish());
     let mut g = b.create_group("events");
     let seq: Vec<u64> = m.events.iter().map(|e| e.0).collect();
-    g.create_dataset("seq")
-        .with_u64_data(&seq)
-        .with_shape(&[seq.len() as u64]);
+    u64_dataset(&mut g, "seq", &seq);
     let texts: Vec<&str> = m.events.iter().map(|e| e.1.as_str()).collect();
-    if !texts.is_empty() {
-        g.create_dataset("text").with_strings(&texts)?;
-    }
+    text_dataset(&mut g, "text", &texts)?;
     b.add_group(g.finish());
     let mut g = b.create_group("params");
     let (v, at): (Vec<u64>, Vec<u64>) = m.params.iter().copied().unzip();
-    g.create_dataset("version")
-        .with_u64_data(&v)
-        .with_shape(&[v.len() as u64]);
-    g.create_dataset("active_from_seq")
-        .with_u64_data(&at)
-        .with_shape(&[at.len() as u64]);
+    u64_dataset(&mut g, "version", &v);
+    u64_dataset(&mut g, "active_from_seq", &at);
     let sets: Vec<&str> = v.iter().map(|&v| m.set_text(v)).collect();
-    if !sets.is_empty() {
-        g.create_dataset("set").with_strings(&sets)?;
-    }
+    text_dataset(&mut g, "set", &sets)?;
     b.add_group(g.finish());
     Ok(())
 }

@@ -30,7 +30,8 @@ class Block:
     io), so the gaps count from there."""
 
     def __init__(self, kind, rows, gaps, restarted):
-        self.kind, self.raw, self.gaps, self.restarted = kind, rows, gaps, restarted
+        """``rows``: the receive buffer's payloads; the columns are copied out of it."""
+        self.kind, self.gaps, self.restarted = kind, gaps, restarted
         self.columns = _columns(kind, rows)
 
     @property
@@ -47,7 +48,7 @@ class Block:
         return self.columns[name]
 
     def __len__(self):
-        return len(self.raw)
+        return len(self.columns["seq"])
 
     def __repr__(self):
         s = self.seq
@@ -58,12 +59,14 @@ def _columns(kind, rows):
     """Named columns of a structured array of payloads, channels cut to those in use."""
     out = {"seq": rows["seq"].copy()}
     if kind == "samples":
-        ns, na = int(rows["n_sensors"][0]), int(rows["n_actuators"][0])
+        ns = min(int(rows["n_sensors"][0]), payload.MAX_CHANNELS)
+        na = min(int(rows["n_actuators"][0]), payload.MAX_CHANNELS)
         out.update({f"sensor{i + 1}": rows["sensors"][:, i].copy() for i in range(ns)})
         out.update({f"act{i + 1}": rows["actuators"][:, i].copy() for i in range(na)})
         names = ("acc", "stack", "t_sample_ns", "t_pub_ns", "flags", "applied_param_version")
     else:
-        na, nm = int(rows["n_actuators"][0]), int(rows["n_modal"][0])
+        na = min(int(rows["n_actuators"][0]), payload.MAX_CHANNELS)
+        nm = min(int(rows["n_modal"][0]), payload.MAX_MODAL)
         out.update({f"act{i + 1}": rows["actuators"][:, i].copy() for i in range(na)})
         out.update({f"excitation{i + 1}": rows["excitation"][:, i].copy() for i in range(na)})
         for m in ("modal_y", "modal_u"):
@@ -73,8 +76,9 @@ def _columns(kind, rows):
     return out
 
 
-def _open(rig, service, wait_s):
-    """The rig's port factory (open only), retried for ``wait_s`` seconds."""
+def _connect(rig, service, wait_s):
+    """A node and a subscriber on the rig's service (opened, never created; the opening
+    retried for ``wait_s`` seconds)."""
     import iceoryx2 as iox2
 
     iox2.set_log_level_from_env_or(iox2.LogLevel.Error)
@@ -87,13 +91,19 @@ def _open(rig, service, wait_s):
     while True:
         try:
             builder = node.service_builder(iox2.ServiceName.new(name))
-            return node, builder.publish_subscribe(SERVICES[service]).open()
+            factory = builder.publish_subscribe(SERVICES[service]).open()
+            break
         except iox2.PublishSubscribeOpenError as e:
             if time.monotonic() >= end:
                 raise RigNotRunning(
                     f"rig '{rig}': cannot open {name} ({e!r}): is `modalrt up` running on it, "
                     "with the same modalrt version as this package?") from None
             time.sleep(0.05)
+    try:
+        return node, factory.subscriber_builder().create()
+    except iox2.SubscriberCreateError as e:
+        raise RuntimeError(f"rig '{rig}': cannot subscribe to {name} ({e!r}): each stream "
+                           "takes 4 subscribers and the rig's own processes use up to 3") from None
 
 
 def subscribe(rig, service="samples", block=1000, wait_s=0.0, timeout_s=5.0):
@@ -105,15 +115,7 @@ def subscribe(rig, service="samples", block=1000, wait_s=0.0, timeout_s=5.0):
         raise ValueError(f"service '{service}': one of {', '.join(SERVICES)}")
     if not 1 <= block <= 1_000_000:
         raise ValueError(f"block {block}: 1 … 1000000 samples")
-    node, factory = _open(rig, service, wait_s)
-    import iceoryx2 as iox2
-
-    try:
-        sub = factory.subscriber_builder().create()
-    except iox2.SubscriberCreateError as e:
-        raise RuntimeError(f"rig '{rig}': cannot subscribe to modalrt/{rig}/{service} ({e!r}): "
-                           "each stream takes 4 subscribers and the rig's own processes use "
-                           "up to 3") from None
+    node, sub = _connect(rig, service, wait_s)
     return _blocks(node, sub, service, block, timeout_s, rig)
 
 
@@ -145,7 +147,7 @@ def _receive(sub, kind, block, timeout_s, rig):
         seq = ctypes.c_uint64.from_address(s.payload_ptr + ctype.seq.offset).value
         if last is not None and seq <= last:
             if n:  # a new run of io: end the block here
-                yield Block(kind, buf[:n].copy(), gaps, restarted)
+                yield Block(kind, buf[:n], gaps, restarted)
                 n, gaps = 0, []
             restarted, last = True, None
         if last is not None and seq > last + 1:
@@ -154,5 +156,5 @@ def _receive(sub, kind, block, timeout_s, rig):
         s.delete()
         last, n = seq, n + 1
         if n == block:
-            yield Block(kind, buf.copy(), gaps, restarted)
+            yield Block(kind, buf, gaps, restarted)
             n, gaps, restarted = 0, [], False

@@ -80,10 +80,10 @@ fn measure(cmd: &mut Command) -> Result<(f64, f64), String> {
     Ok((ru.ru_maxrss as f64 / 1024.0, wall))
 }
 
-fn size_of(p: &Path) -> u64 {
+fn disk_bytes(p: &Path) -> u64 {
     if p.is_dir() {
         std::fs::read_dir(p)
-            .map(|d| d.flatten().map(|e| size_of(&e.path())).sum())
+            .map(|d| d.flatten().map(|e| disk_bytes(&e.path())).sum())
             .unwrap_or(0)
     } else {
         std::fs::metadata(p).map(|m| m.len()).unwrap_or(0)
@@ -146,7 +146,7 @@ fn main() {
     for (name, mut cmd, out) in jobs {
         eprintln!("{name} …");
         let (rss, wall) = measure(&mut cmd).unwrap_or_else(|e| panic!("{e}"));
-        let out_bytes = out.as_deref().map_or(0, size_of);
+        let out_bytes = out.as_deref().map_or(0, disk_bytes);
         if let Some(o) = out {
             let _ = std::fs::remove_dir_all(&o).or_else(|_| std::fs::remove_file(&o));
         }

@@ -1,9 +1,14 @@
 //! The lossless logger: every sample of a 60 s lockstep run, an exact gap after a SIGKILL and
-//! restart, damaged chunks detected with the rest readable, exact CSV export, H1 from a log.
+//! restart, a starved logger holding lockstep io instead of losing samples, damaged chunks
+//! detected with the rest readable, exact CSV export, H1 from a log.
 
 mod common;
 
 use common::bin;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::ipc;
+use modalrt::ipc::services::LOCKSTEP_LAG;
+use modalrt::ipc::{Endpoints, Sample};
 use modalrt::log::format::{CHUNK_HEADER_LEN, FILE_HEADER_LEN};
 use modalrt::log::reader::Item;
 use modalrt::log::writer::RunInfo;
@@ -217,6 +222,73 @@ fn a_sigkilled_logger_restarts_with_exactly_one_gap_of_the_right_length() {
         }
     });
     assert_eq!(before, Some(gfirst - 1));
+}
+
+/// The newest sample seq on `sub` (or `seen`, if nothing arrived).
+fn newest(sub: &Subscriber<ipc::Service, Sample, ()>, seen: u64) -> u64 {
+    let mut n = seen;
+    while let Ok(Some(s)) = sub.receive() {
+        n = n.max(s.seq);
+    }
+    n
+}
+
+#[test]
+fn a_starved_logger_holds_lockstep_io_instead_of_losing_samples() {
+    let (dir, name, cfg) = rig("pace", "");
+    let logdir = dir.path().join("log");
+    let rec = dir.path().join("io.csv");
+    let ld = logdir.to_str().unwrap();
+    let logger = common::Reap(spawn("modalrt-logger", &cfg, &["--log-dir", ld]));
+    std::thread::sleep(Duration::from_millis(400));
+    let lp = common::Reap(spawn("modalrt-loop", &cfg, &["--lockstep"]));
+    let r = rec.to_str().unwrap();
+    let mut io = spawn(
+        "modalrt-io",
+        &cfg,
+        &["--lockstep", "--seconds", "30", "--record", r],
+    );
+    // the test watches the stream itself (its own buffer may overflow: only the newest counts)
+    let ep = Endpoints::new(&name, &format!("pace-watch-{}", std::process::id())).unwrap();
+    let sub = Endpoints::subscriber(&ep.samples().unwrap(), 64).unwrap();
+    let mut seen = 0;
+    assert!(
+        common::wait_for(60.0, || {
+            seen = newest(&sub, seen);
+            (seen >= 5000).then_some(())
+        })
+        .is_some(),
+        "the rig runs"
+    );
+    let pid = logger.0.id() as i32;
+    let before = newest(&sub, seen);
+    // SAFETY: kill(2) on our own child: the logger is not scheduled for 1.4 s (< SILENT_NS)
+    unsafe { libc::kill(pid, libc::SIGSTOP) };
+    let end = std::time::Instant::now() + Duration::from_millis(1400);
+    let mut during = before;
+    while std::time::Instant::now() < end {
+        during = newest(&sub, during);
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    // SAFETY: as above
+    unsafe { libc::kill(pid, libc::SIGCONT) };
+    assert!(io.wait().unwrap().success(), "io ran its 30 s");
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(logger.stop(), "the logger stops cleanly");
+    assert!(lp.stop(), "the loop stops cleanly");
+    // while the logger was stopped io went on only up to the lag (plus what it published
+    // between our look and the signal): without the hold, 1.4 s of lockstep is > 16 384
+    let ahead = during - before;
+    assert!(
+        ahead <= LOCKSTEP_LAG + 2048,
+        "io published {ahead} samples while the logger was stopped"
+    );
+    let published = std::fs::read_to_string(&rec).unwrap().lines().count() as u64 - 1;
+    assert_eq!(published, 300_000);
+    let v = verify_json(&logdir);
+    assert_eq!(v["samples"], 300_000, "{v}");
+    assert_eq!(v["gaps"].as_array().unwrap().len(), 0, "{v}");
+    assert_eq!(v["rows_without_command"], 0, "{v}");
 }
 
 fn rows(n: u64, start: u64) -> Vec<Row> {

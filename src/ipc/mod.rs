@@ -9,6 +9,6 @@ pub mod services;
 
 pub use designer_msg::{DesignerReply, DesignerRequest};
 pub use payload::{
-    Command, Excite, LinkCounters, MAX_CHANNELS, MAX_MODAL, ParamsMsg, Sample, Status,
+    Command, Excite, LinkCounters, Logged, MAX_CHANNELS, MAX_MODAL, ParamsMsg, Sample, Status,
 };
 pub use services::{Endpoints, IpcError, ServiceKind, cleanup_dead_nodes, service_name};

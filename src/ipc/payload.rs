@@ -541,3 +541,22 @@ impl Excite {
         }
     }
 }
+
+/// How far the logger has read the sample stream, logger → io on `…/logged` (no history), sent
+/// after every poll. In lockstep io holds the next sample while the logger is more than
+/// [`LOCKSTEP_LAG`](crate::ipc::services::LOCKSTEP_LAG) samples behind, so a logger that the
+/// host starves slows the simulation instead of losing samples; in real time io never waits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("modalrt::Logged_v1")]
+#[repr(C)]
+pub struct Logged {
+    /// The newest sample seq the logger has taken, or [`Logged::NONE`] before its first one.
+    pub taken: u64,
+    /// When it was sent (CLOCK_MONOTONIC) [ns].
+    pub t_ns: u64,
+}
+
+impl Logged {
+    /// No sample taken yet (a logger that has just started, or restarted).
+    pub const NONE: u64 = u64::MAX;
+}

@@ -1,14 +1,14 @@
 //! Service names and the port settings every modalrt process agrees on.
 //!
 //! Every service lives under a rig name, `modalrt/<rig>/samples|commands|params|status` (and
-//! the event `…/sample_event` that wakes the loop), so
+//! the event `…/sample_event` that wakes the loop, and `…/logged`, the logger's progress), so
 //! parallel tests and several rigs on one host never collide. Parameter sets use
 //! publish-subscribe with history 1 (not the Blackboard, whose writer cannot be re-created after
 //! a SIGKILL: upstream issue #2008); a publisher calls `update_connections()` so that a late
 //! subscriber still gets the last set.
 
 use super::designer_msg::{DesignerReply, DesignerRequest};
-use super::payload::{Command, Excite, ParamsMsg, Sample, Status};
+use super::payload::{Command, Excite, Logged, ParamsMsg, Sample, Status};
 use iceoryx2::node::NodeListFailure;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -37,6 +37,8 @@ pub enum ServiceKind {
     DesignerRequests,
     /// designer → CLI: progress and results by request id.
     DesignerReplies,
+    /// logger → io: the newest sample the logger has taken (lockstep backpressure).
+    Logged,
 }
 
 impl ServiceKind {
@@ -50,6 +52,7 @@ impl ServiceKind {
             ServiceKind::Excite => "excite",
             ServiceKind::DesignerRequests => "designer_requests",
             ServiceKind::DesignerReplies => "designer_replies",
+            ServiceKind::Logged => "logged",
         }
     }
 }
@@ -61,6 +64,10 @@ pub fn service_name(rig: &str, kind: ServiceKind) -> String {
 
 /// Subscriber buffer of the sample and command services: ≥ 1 s of lag at 10 kHz.
 pub const STREAM_BUFFER: usize = 16_384;
+
+/// In lockstep io publishes sample k only while the logger has taken sample k − this or later
+/// (half the logger's buffer: the rest is slack for the messages' delay).
+pub const LOCKSTEP_LAG: u64 = STREAM_BUFFER as u64 / 2;
 
 /// Why an IPC endpoint could not be set up.
 #[derive(Debug, thiserror::Error)]
@@ -208,6 +215,11 @@ impl Endpoints {
     /// `…/status`.
     pub fn status(&self) -> Result<Factory<Status>, IpcError> {
         self.open(ServiceKind::Status, 4, 64, 8, 8)
+    }
+
+    /// `…/logged`: the logger's progress, no history (a dead logger's last word is stale).
+    pub fn logged(&self) -> Result<Factory<Logged>, IpcError> {
+        self.open(ServiceKind::Logged, 0, 16, 4, 4)
     }
 
     /// `modalrt/<rig>/<kind>` as text and as an iceoryx2 service name.

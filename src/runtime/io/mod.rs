@@ -8,6 +8,7 @@
 mod boxed;
 pub mod clock;
 pub mod output;
+pub mod pace;
 pub mod record;
 pub mod status;
 
@@ -25,6 +26,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::ipc;
 use output::Outputs;
+use pace::{Hold, Pacer};
 use record::Recorder;
 use status::{LINK_STAGES, Live, STAGES, StatusTask};
 use std::path::PathBuf;
@@ -85,6 +87,8 @@ pub struct IoReport {
     pub late: u64,
     /// Watchdog trips.
     pub watchdog_trips: u64,
+    /// Lockstep samples held until the logger caught up.
+    pub logger_holds: u64,
     /// Latency records the collector missed.
     pub dropped: u64,
 }
@@ -139,6 +143,10 @@ pub fn run(svc: &Service, opts: &IoOptions) -> Result<IoReport, IoError> {
         live: &live,
         probe,
         recorder: recorder.as_mut(),
+        pacer: match (opts.lockstep, backend.clocking()) {
+            (true, Clocking::Ticked) => Some(Pacer::new(&svc.endpoints)?),
+            _ => None,
+        },
     };
     let ports = Ports {
         publisher: &publisher,
@@ -164,17 +172,20 @@ pub fn run(svc: &Service, opts: &IoOptions) -> Result<IoReport, IoError> {
         misses: live.misses.load(Ordering::Relaxed),
         late: live.late.load(Ordering::Relaxed),
         watchdog_trips: live.trips.load(Ordering::Relaxed),
+        logger_holds: live.logger_holds.load(Ordering::Relaxed),
         dropped,
     };
     if let (Some(r), Some(path)) = (&recorder, &opts.record) {
         write_record(r, path, cfg.channels())?;
     }
     tracing::info!(
-        "{} samples, {} misses, {} late commands, {} watchdog trips, {} latency records dropped",
+        "{} samples, {} misses, {} late commands, {} watchdog trips, {} held for the logger, \
+         {} latency records dropped",
         report.samples,
         report.misses,
         report.late,
         report.watchdog_trips,
+        report.logger_holds,
         report.dropped
     );
     result?;
@@ -271,6 +282,8 @@ struct Cycle<'a> {
     live: &'a Live,
     probe: Probe,
     recorder: Option<&'a mut Recorder>,
+    /// Lockstep with io's own clock: the logger's backpressure.
+    pacer: Option<Pacer>,
 }
 
 impl Cycle<'_> {
@@ -305,6 +318,7 @@ impl Cycle<'_> {
                 break;
             };
             poll(); // a sleeping clock does not poll while it waits
+            self.hold_for_logger(k, publisher);
             let (mut flags, event) = self.outputs.tick(answer.as_ref().map(|a| &a.0));
             self.note(event, flags);
             if self.lockstep {
@@ -335,6 +349,28 @@ impl Cycle<'_> {
             k += 1;
         }
         Ok(())
+    }
+
+    /// Lockstep: holds sample `k` while the logger is too far behind ([`pace`]).
+    fn hold_for_logger(&mut self, k: u64, publisher: &Pub) {
+        let Some(p) = self.pacer.as_mut() else {
+            return;
+        };
+        let svc = self.svc;
+        let mut idle = || {
+            let _ = publisher.update_connections();
+        };
+        let l = self.live;
+        match p.hold(k, &mut idle, &|| svc.stopping()) {
+            Hold::Free | Hold::Stopping => {}
+            Hold::Waited => {
+                l.logger_holds.fetch_add(1, Ordering::Relaxed);
+            }
+            Hold::GaveUp => {
+                l.logger_holds.fetch_add(1, Ordering::Relaxed);
+                l.logger_lost.fetch_add(1, Ordering::Relaxed);
+            }
+        }
     }
 
     /// Counters for the status thread (which does the reporting).
@@ -421,8 +457,6 @@ fn take_answer(
     }
     answer.is_some()
 }
-
-impl Cycle<'_> {}
 
 #[inline]
 fn publish(publisher: &Pub, sample: Sample) -> Result<(), IoError> {

@@ -75,6 +75,10 @@ pub struct Live {
     pub applied_version: AtomicU64,
     /// Commands that came too late or answered another sample.
     pub late: AtomicU64,
+    /// Lockstep samples held until the logger caught up.
+    pub logger_holds: AtomicU64,
+    /// Times a silent logger was given up on (lockstep).
+    pub logger_lost: AtomicU64,
     /// Set by the RT thread when it ends.
     pub done: AtomicBool,
     /// The hardware link's counters (all zero without one).
@@ -109,7 +113,7 @@ impl StatusTask {
                 None
             }
         };
-        let (mut watchdog, mut sessions) = (false, 0);
+        let (mut watchdog, mut sessions, mut lost) = (false, 0, 0);
         loop {
             let done = self.live.done.load(Ordering::Relaxed);
             self.collector.drain();
@@ -127,6 +131,15 @@ impl StatusTask {
                 if let Some(p) = publisher.as_mut() {
                     p.hurry();
                 }
+            }
+            let now_lost = self.live.logger_lost.load(Ordering::Relaxed);
+            if now_lost != lost {
+                lost = now_lost;
+                tracing::warn!(
+                    "the logger has been silent for {} s: lockstep goes on without it \
+                     (its log will show the gap)",
+                    super::pace::SILENT_NS / 1_000_000_000
+                );
             }
             let now_sessions = self.live.link.load().sessions;
             if now_sessions != sessions {

@@ -2,13 +2,15 @@
 //! command that answered it from `…/commands` ([`Joiner`]), plus parameter-set and status
 //! events ([`events`]), into the chunked, CRC-checked log. Sequence numbers are checked on
 //! arrival: a gap (logger down or overwhelmed) is written as an explicit gap record and counted
-//! on status — never silent. Runs off every RT path: it polls every few milliseconds and
-//! writes in batches. A restarted logger appends a new file after the last sample on disk.
+//! on status — never silent. After every poll it tells io how far it has read (`…/logged`): in
+//! lockstep io waits for a logger that fell behind, so a starved logger loses nothing. Runs off
+//! every RT path: it polls every few milliseconds and writes in batches. A restarted logger
+//! appends a new file after the last sample on disk.
 
 pub mod events;
 
 use crate::ipc::services::STREAM_BUFFER;
-use crate::ipc::{Endpoints, IpcError, Status};
+use crate::ipc::{Endpoints, IpcError, Logged, Status};
 use crate::log::writer::{LogOpenError, RunInfo, UsedDir, resolve_dir};
 use crate::log::{LogWriter, Rotation, Row, RunId};
 use crate::rt::now_ns;
@@ -73,6 +75,8 @@ pub fn run(svc: &Service, opts: &LoggerOptions) -> Result<LoggerReport, LoggerEr
     let commands = Endpoints::subscriber(&ep.commands()?, STREAM_BUFFER)?;
     let params = Endpoints::subscriber(&ep.params()?, 4)?;
     let status_sub = Endpoints::subscriber(&ep.status()?, 64)?;
+    let progress = Endpoints::publisher(&ep.logged()?)?;
+    let mut taken = Logged::NONE;
     let mut status =
         StatusPublisher::new(&svc.cfg.rig, "modalrt-logger-status", svc.cfg.status_hz)?;
     let dir = resolve_dir(&opts.log_dir, opts.run_id, opts.if_used)?;
@@ -98,6 +102,7 @@ pub fn run(svc: &Service, opts: &LoggerOptions) -> Result<LoggerReport, LoggerEr
     loop {
         let stopping = svc.stopping();
         while let Ok(Some(s)) = samples.receive() {
+            taken = s.seq;
             if let Arrival::Gap { first, len } = join.push_sample(*s, &mut out) {
                 report.rows += out.len() as u64;
                 w.write_rows(&out)?;
@@ -115,6 +120,10 @@ pub fn run(svc: &Service, opts: &LoggerOptions) -> Result<LoggerReport, LoggerEr
             join.push_command(*c);
         }
         join.pop_ready(stopping, &mut out);
+        let _ = progress.send_copy(Logged {
+            taken,
+            t_ns: now_ns(),
+        });
         while let Ok(Some(m)) = params.receive() {
             w.write_event(join.newest(), &params_event(&m))?;
         }

@@ -175,6 +175,18 @@ fn identification_through_the_running_loop_is_unbiased_with_a_controller_running
         stack.len()
     );
     assert!(median < 0.05, "stack column median error {median}");
+    // at mode 3's peak too: from the stack record, through the loop (G_yw = T_y − G_yu T_u);
+    // from the excited record, where the stack is weak beside the excitation, it was 30–130 %
+    let (s3, _) = errors(&g, 4..5, (148.0, 152.0));
+    let worst3 = s3.last().copied().unwrap_or(f64::INFINITY);
+    eprintln!(
+        "stack column 148–152 Hz: {} coherent entries, worst {worst3:.2e}",
+        s3.len()
+    );
+    assert!(
+        s3.len() >= 20 && worst3 < 0.1,
+        "stack column near mode 3: worst {worst3}"
+    );
     let st = ok_json(&designer(&r, &["status", "--json"]));
     assert_eq!(
         st["loop_active_version"], 1,
@@ -189,6 +201,7 @@ fn identify_design_switch_on_verify_and_roll_back() {
     let out = r.dir.path().join("id.csv");
     let o = designer(&r, &["identify", "--out", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    eprintln!("identify: {}", String::from_utf8_lossy(&o.stdout).trim());
     let a = ok_json(&designer(&r, &["apply", "--target", "3", "--json"]));
     assert_eq!(a["version"], 1);
     let modes = a["verdict"]["modes"].as_array().unwrap();
@@ -204,8 +217,10 @@ fn identify_design_switch_on_verify_and_roll_back() {
         );
         if m["mode"] == 3 {
             assert!(meas <= -15.0, "mode 3 damped by {meas} dB");
+            // within 0.7 dB in 10 runs, 4 of them under two CPU hogs (3–4.5 dB off before the
+            // stack columns came from a stack record)
             assert!(
-                (meas - pred).abs() <= 3.0,
+                (meas - pred).abs() <= 1.5,
                 "mode 3: {meas} vs predicted {pred}; the whole reply: {a}"
             );
         } else {
@@ -225,20 +240,27 @@ fn identify_design_switch_on_verify_and_roll_back() {
 }
 
 /// Every change of (excitation id, parameter version) in the rig's commands, as (seq, id,
-/// version); `newest` is the newest seq seen.
+/// version); `newest` is the newest seq seen, `exciting` the excitation id it carried.
 struct Tracker {
     stop: Arc<AtomicBool>,
     newest: Arc<AtomicU64>,
+    exciting: Arc<AtomicU64>,
     handle: std::thread::JoinHandle<Vec<(u64, u64, u64)>>,
 }
 
 impl Tracker {
     fn new(rig: &str) -> Self {
-        let (stop, newest) = (
+        let (stop, newest, exciting) = (
             Arc::new(AtomicBool::new(false)),
             Arc::new(AtomicU64::new(0)),
+            Arc::new(AtomicU64::new(0)),
         );
-        let (s, n, rig) = (Arc::clone(&stop), Arc::clone(&newest), rig.to_string());
+        let (s, n, e) = (
+            Arc::clone(&stop),
+            Arc::clone(&newest),
+            Arc::clone(&exciting),
+        );
+        let rig = rig.to_string();
         let handle = std::thread::spawn(move || {
             let ep = Endpoints::new(&rig, "test-tracker").unwrap();
             let sub = Endpoints::subscriber(&ep.commands().unwrap(), 16_384).unwrap();
@@ -246,6 +268,7 @@ impl Tracker {
             while !s.load(Ordering::Relaxed) {
                 while let Ok(Some(c)) = sub.receive() {
                     n.store(c.seq, Ordering::Relaxed);
+                    e.store(c.excitation_id, Ordering::Relaxed);
                     if last != Some((c.excitation_id, c.param_version)) {
                         last = Some((c.excitation_id, c.param_version));
                         out.push((c.seq, c.excitation_id, c.param_version));
@@ -258,12 +281,18 @@ impl Tracker {
         Tracker {
             stop,
             newest,
+            exciting,
             handle,
         }
     }
 
     fn seq(&self) -> u64 {
         self.newest.load(Ordering::Relaxed)
+    }
+
+    /// The excitation id of the newest command (0: none runs).
+    fn excitation(&self) -> u64 {
+        self.exciting.load(Ordering::Relaxed)
     }
 
     fn finish(self) -> Vec<(u64, u64, u64)> {
@@ -324,7 +353,9 @@ fn kill_9_of_the_designer_at_any_step_changes_nothing_for_the_loop_and_the_jobs_
             .unwrap(),
     );
     wait_for(30.0, || (job_kind(&dir)? == "identify").then_some(())).expect("identifying");
-    let started = wait_for(30.0, || (track.seq() > 0).then(|| track.seq())).unwrap();
+    // past the stack record, into the excitation
+    let started = wait_for(60.0, || (track.excitation() > 0).then(|| track.seq()))
+        .expect("the excitation starts");
     wait_for(30.0, || (track.seq() > started + 50_000).then_some(())).unwrap();
     let killed_at = track.seq();
     kill_designer(&r);

@@ -121,3 +121,117 @@ fn solve(t: &Frd, ny: usize, actuators: &[Signal<'_>]) -> Result<Frd, EstimateEr
         .and_then(|f| f.with_coherence(coh))
         .map_err(|e| EstimateError::Options(e.to_string()))
 }
+
+/// `g` with the column of input `j` (a disturbance, such as the stack) taken from a record
+/// that input drove alone: `t` is the H1 from it to every output of `g`, then to every other
+/// input of `g` in order (what the loop's controllers made of it). From y = G_yu u + G_yw w,
+/// G_yw = T_y − G_yu T_u (open loop: T_u = 0, G_yw = T_y); the coherence of the new entries
+/// is t's. Bins of `g` where `t` has no bin at the same frequency keep their column. Such a
+/// record gives the disturbance column the signal-to-noise ratio of the disturbance alone: in
+/// the excited record it is a weak input beside the excitation.
+pub fn with_disturbance_column(g: &Frd, j: usize, t: &Frd) -> Result<Frd, EstimateError> {
+    let (ny, nu) = (g.ny(), g.nu());
+    if j >= nu || t.nu() != 1 || t.ny() != ny + nu - 1 {
+        return Err(EstimateError::Runs(format!(
+            "a disturbance record of {} × {} does not fit column {j} of a {ny} × {nu} FRD",
+            t.ny(),
+            t.nu()
+        )));
+    }
+    let mut data = Vec::with_capacity(g.len() * ny * nu);
+    let mut coh = Vec::with_capacity(g.len() * ny * nu);
+    for (k, &f) in g.freqs_hz().iter().enumerate() {
+        let q = t.nearest(f);
+        let same = (t.freqs_hz()[q] - f).abs() <= 1e-9 * f.max(1.0);
+        for i in 0..ny {
+            for c in 0..nu {
+                let (v, h) = if c == j && same {
+                    let feedback: Complex64 = (0..nu)
+                        .filter(|&o| o != j)
+                        .enumerate()
+                        .map(|(n, o)| g.get(k, i, o) * t.get(q, ny + n, 0))
+                        .sum();
+                    (t.get(q, i, 0) - feedback, t.coherence(q, i, 0))
+                } else {
+                    (g.get(k, i, c), g.coherence(k, i, c))
+                };
+                data.push(v);
+                coh.push(h.unwrap_or(0.0));
+            }
+        }
+    }
+    let frd = Frd::new(
+        g.freqs_hz().to_vec(),
+        g.outputs().to_vec(),
+        g.inputs().to_vec(),
+        data,
+    );
+    frd.and_then(|f| f.with_coherence(coh))
+        .map_err(|e| EstimateError::Options(e.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::config::DEFAULT_BEAM_TOML;
+    use crate::model::{BeamConfig, ModalModel};
+
+    #[test]
+    fn the_disturbance_column_is_recovered_exactly_through_a_feedback_loop() {
+        let beam = BeamConfig::from_toml_str(DEFAULT_BEAM_TOML, "beam").unwrap();
+        let model = ModalModel::from_config(&beam).unwrap();
+        let exact = Frd::from_model(&model, vec![50.0, 149.0, 150.0, 300.0]).unwrap();
+        let (ny, nu) = (exact.ny(), exact.nu());
+        let w = nu - 1; // the stack
+        // the excited estimate's stack column is wrong; the record exists on 3 of the 4 bins
+        let bad = Frd::from_fn(
+            exact.freqs_hz().to_vec(),
+            exact.outputs().to_vec(),
+            exact.inputs().to_vec(),
+            |f| {
+                let mut m = exact.at(exact.nearest(f));
+                m.column_mut(w).fill(Complex64::new(7.0, -3.0));
+                m
+            },
+        )
+        .unwrap();
+        // a loop u = K y on the actuators: T_y = (I − G_yu K)⁻¹ G_yw, T_u = K T_y
+        let kk = DMatrix::from_fn(nu - 1, ny, |a, s| {
+            Complex64::new(0.3 * (a as f64 - s as f64), 0.1)
+        });
+        let freqs = vec![50.0, 149.0, 150.0];
+        let mut data = Vec::new();
+        for f in &freqs {
+            let m = exact.at(exact.nearest(*f));
+            let gyu = m.columns(0, nu - 1).into_owned();
+            let gyw = m.column(w).into_owned();
+            let ty = (DMatrix::identity(ny, ny) - &gyu * &kk)
+                .lu()
+                .solve(&gyw)
+                .unwrap();
+            let tu = &kk * &ty;
+            data.extend(ty.iter().chain(tu.iter()).copied());
+        }
+        let rows: Vec<Channel> = (0..ny + nu - 1)
+            .map(|i| Channel::new(format!("o{i}"), ""))
+            .collect();
+        let t = Frd::new(freqs, rows, vec![Channel::new("stack", "V")], data).unwrap();
+        let fixed = with_disturbance_column(&bad, w, &t).unwrap();
+        for k in 0..3 {
+            for i in 0..ny {
+                let (a, b) = (fixed.get(k, i, w), exact.get(k, i, w));
+                assert!(
+                    (a - b).norm() <= 1e-9 * b.norm(),
+                    "bin {k} output {i}: {a} vs {b}"
+                );
+                assert_eq!(fixed.get(k, i, 0), exact.get(k, i, 0), "other columns kept");
+            }
+        }
+        assert_eq!(
+            fixed.get(3, 0, w),
+            Complex64::new(7.0, -3.0),
+            "a bin the record lacks"
+        );
+        assert!(with_disturbance_column(&bad, nu, &t).is_err());
+    }
+}

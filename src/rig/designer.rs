@@ -52,6 +52,10 @@ pub struct DesignerConfig {
     /// After an excitation ends, wait this long before recording without one [s] (about five
     /// decay times of the slowest mode).
     pub quiet_s: f64,
+    /// An identification first records the rig driven by the stack alone this long, for the
+    /// stack → output columns (whole periods of a multisine disturbance) [s]; 0: those columns
+    /// come from the excited record, where the stack is a weak input beside the excitation.
+    pub stack_seconds: f64,
     /// Live data recorded before and again after a switch to verify it [s].
     pub verify_seconds: f64,
     /// Welch segment of the verification's stack → acc estimate [samples] (a power of two;
@@ -79,6 +83,7 @@ impl Default for DesignerConfig {
             settle_s: 0.5,
             nperseg: 16384,
             quiet_s: 8.0,
+            stack_seconds: 13.2,
             verify_seconds: 20.0,
             verify_nperseg: 32768,
             margin_db: 3.0,
@@ -105,6 +110,7 @@ impl DesignerConfig {
         within("f_max_hz", self.f_max_hz, self.f_min_hz, rate_hz / 2.0)?;
         within("settle_s", self.settle_s, 0.0, 60.0)?;
         within("quiet_s", self.quiet_s, 0.0, 600.0)?;
+        within("stack_seconds", self.stack_seconds, 0.0, 3600.0)?;
         within("verify_seconds", self.verify_seconds, 1.0, 3600.0)?;
         within("margin_db", self.margin_db, 0.0, 60.0)?;
         within("max_saturated", self.max_saturated, 0.0, 1.0)?;

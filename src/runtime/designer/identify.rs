@@ -6,20 +6,26 @@
 //! Random excitation drives every actuator at once with mutually uncorrelated signals (one
 //! segment); a sweep or multisine drives one actuator at a time (one segment per actuator).
 //! The segments are concatenated, so each reference is zero outside its own segment; the
-//! stack drive (io's disturbance) is a reference and an input of its own, which gives the
-//! performance column stack → acc. Samples the designer lost (it fell behind the stream) are a
-//! break in the record: Welch segments never span one ([`closed_loop::from_pieces`]). A lapsed
-//! lease (the designer fell behind by a whole lease) is a break too, and the segment goes on
-//! under a new excitation id, since the loop never restarts a lapsed one. A restarted designer
-//! starts the identification from the beginning (recorded samples are not kept on disk).
+//! stack drive (io's disturbance) is a reference and an input of its own. Before the
+//! excitation the job records the rig driven by the stack alone (`stack_seconds`, after
+//! `quiet_s`), and the stack columns (stack → sensors and acc, which the closed-loop prediction
+//! needs) come from that record ([`closed_loop::with_disturbance_column`]): beside the
+//! excitation the stack is a weak input, and its columns from the excited record were off by
+//! several dB at the lightly damped peaks. Samples the designer lost (it fell behind the
+//! stream) are a break in the record: Welch segments never span one
+//! ([`closed_loop::from_pieces`]). A lapsed lease (the designer fell behind by a whole lease)
+//! is a break too, and the segment goes on under a new excitation id, since the loop never
+//! restarts a lapsed one. A restarted designer starts the identification from the beginning
+//! (recorded samples are not kept on disk).
 
 use super::protocol::Identify;
 use super::record::{Columns, Joined};
+use super::verify::{Recording, stack_estimator};
 use crate::frf::closed_loop;
 use crate::frf::estimate::{Signal, WelchOptions};
 use crate::frf::{Channel, Frd};
 use crate::ipc::{Excite, MAX_CHANNELS};
-use crate::rig::{DesignerConfig, IdentSignal};
+use crate::rig::{DesignerConfig, Disturbance, IdentSignal};
 use std::time::{Duration, Instant};
 
 /// Lapsed leases or gaps before an identification fails.
@@ -79,11 +85,21 @@ pub struct IdentifyJob {
     renewed: Instant,
     retries: u32,
     failure: Option<String>,
+    /// The record driven by the stack alone (first), and its estimator.
+    stack: Option<(Recording, WelchOptions)>,
+    disturbance: Disturbance,
 }
 
 impl IdentifyJob {
-    /// A job for `spec` with the `[designer]` settings.
-    pub fn new(spec: Identify, cfg: &DesignerConfig, rig: RigView) -> Self {
+    /// A job for `spec` with the `[designer]` settings, on a rig whose stack is driven with
+    /// `disturbance` (none: no stack record).
+    pub fn new(
+        spec: Identify,
+        cfg: &DesignerConfig,
+        disturbance: &Disturbance,
+        rig: RigView,
+    ) -> Self {
+        let stack = stack_record(cfg, disturbance, &rig);
         let segments = segments(spec.signal, rig.na);
         let per_segment = (spec.seconds * rig.fs / segments as f64).round().max(1.0) as usize;
         IdentifyJob {
@@ -105,6 +121,8 @@ impl IdentifyJob {
             renewed: Instant::now(),
             retries: 0,
             failure: None,
+            stack,
+            disturbance: *disturbance,
         }
     }
 
@@ -120,9 +138,17 @@ impl IdentifyJob {
 
     /// Samples recorded of all that are needed.
     pub fn progress(&self) -> (u64, u64) {
+        let (sd, st) = self.stack.as_ref().map_or((0, 0), |(r, _)| r.progress());
         let total = (self.per_segment * self.segments()) as u64;
         let done = (self.done.len() * self.per_segment + self.current.len()) as u64;
-        (done, total)
+        (done + sd, total + st)
+    }
+
+    /// Whether the stack record is still to be completed (it comes first).
+    fn recording_stack(&self) -> bool {
+        self.stack
+            .as_ref()
+            .is_some_and(|(r, _)| r.progress().0 < r.progress().1)
     }
 
     /// Starts the next segment under excitation id `id` (never used before).
@@ -168,6 +194,12 @@ impl IdentifyJob {
 
     /// Takes one joined sample (or gap) from the stream.
     pub fn on(&mut self, j: Joined) {
+        if self.recording_stack() {
+            if let Some((r, _)) = self.stack.as_mut() {
+                r.on(j);
+            }
+            return;
+        }
         if self.id == 0 || self.failure.is_some() {
             return;
         }
@@ -225,6 +257,13 @@ impl IdentifyJob {
         if let Some(f) = self.failure.take() {
             return Action::Failed(f, self.stop());
         }
+        if let Some((r, _)) = self.stack.as_mut() {
+            match r.finished() {
+                Err(e) => return Action::Failed(format!("the stack record: {e}"), self.stop()),
+                Ok(false) => return Action::Wait,
+                Ok(true) => {}
+            }
+        }
         if self.done.len() == self.segments() {
             return Action::Finished(self.stop());
         }
@@ -248,16 +287,86 @@ impl IdentifyJob {
         all
     }
 
-    /// The FRD of the record (inputs act1…, stack; outputs sensor1…, acc).
+    /// The FRD of the record (inputs act1…, stack; outputs sensor1…, acc), its stack column
+    /// from the stack record where there is one.
     pub fn estimate(&self, acc_unit: &str) -> Result<Frd, String> {
-        estimate(
+        let g = estimate(
             &self.record(),
             self.rig.fs,
             self.nperseg,
             self.band,
             acc_unit,
-        )
+        )?;
+        let Some((r, opts)) = &self.stack else {
+            return Ok(g);
+        };
+        let band = match disturbance_band(&self.disturbance) {
+            Some((lo, hi)) => (self.band.0.max(lo), self.band.1.min(hi)),
+            None => self.band,
+        };
+        let t = stack_response(r.columns(), self.rig.fs, opts, band)?;
+        closed_loop::with_disturbance_column(&g, self.rig.na, &t).map_err(|e| e.to_string())
     }
+}
+
+/// The stack record of an identification: after `quiet_s` without excitation, the set the
+/// loop runs, `stack_seconds` (whole periods of a multisine) of every channel. None without a
+/// disturbance or with `stack_seconds = 0`.
+fn stack_record(
+    cfg: &DesignerConfig,
+    disturbance: &Disturbance,
+    rig: &RigView,
+) -> Option<(Recording, WelchOptions)> {
+    if cfg.stack_seconds <= 0.0 || *disturbance == Disturbance::None {
+        return None;
+    }
+    let (n, opts) = stack_estimator(cfg.stack_seconds, cfg.nperseg, disturbance, rig.fs);
+    let rec = Recording::new(None, n, (cfg.settle_s, cfg.quiet_s), rig).with_sensors(rig.ns);
+    Some((rec, opts))
+}
+
+/// The band a disturbance drives [Hz] (none: all of it).
+fn disturbance_band(d: &Disturbance) -> Option<(f64, f64)> {
+    match *d {
+        Disturbance::Random { f_min, f_max, .. } | Disturbance::Multisine { f_min, f_max, .. } => {
+            Some((f_min, f_max))
+        }
+        Disturbance::Sweep {
+            f_start, f_stop, ..
+        } => Some((f_start.min(f_stop), f_start.max(f_stop))),
+        _ => None,
+    }
+}
+
+/// H1 from the stack to every sensor, acc, then every actuator (what the controllers made of
+/// it), over `band` [Hz].
+fn stack_response(
+    rec: &Columns,
+    fs: f64,
+    opts: &WelchOptions,
+    band: (f64, f64),
+) -> Result<Frd, String> {
+    let ns = rec.y.len();
+    let chans: Vec<Channel> = (0..ns + 1 + rec.u.len())
+        .map(|i| Channel::new(format!("o{i}"), ""))
+        .collect();
+    let data = rec.y.iter().chain([&rec.acc]).chain(rec.u.iter());
+    let outputs: Vec<Signal<'_>> = chans
+        .iter()
+        .zip(data)
+        .map(|(channel, data)| Signal { channel, data })
+        .collect();
+    let stack = Channel::new("stack", "V");
+    let input = [Signal {
+        channel: &stack,
+        data: &rec.stack,
+    }];
+    let opts = WelchOptions {
+        nperseg: opts.nperseg.min(rec.len().max(4)),
+        ..*opts
+    };
+    crate::frf::estimate::h1(fs, &input, &outputs, &opts, band)
+        .map_err(|e| format!("the stack record: {e}"))
 }
 
 /// Segments an identification with `signal` takes on `na` actuators.
@@ -329,7 +438,7 @@ mod tests {
             fs: 1000.0,
             limit_v: 10.0,
         };
-        let mut job = IdentifyJob::new(spec, &cfg, rig);
+        let mut job = IdentifyJob::new(spec, &cfg, &Disturbance::None, rig);
         assert_eq!(job.action(), Action::NeedId);
         job.begin(7);
         for seq in 0..3 {
@@ -351,5 +460,69 @@ mod tests {
             Action::Finished(stop) => assert_eq!((stop.kind, stop.id), (Excite::STOP, 7)),
             other => panic!("{other:?}"),
         }
+    }
+
+    fn pair(seq: u64, excitation: f64, stack: f64) -> Joined {
+        let mut c = Command {
+            seq,
+            ..Command::zeroed()
+        };
+        c.excitation[0] = excitation;
+        let s = Sample {
+            seq,
+            stack,
+            ..Sample::zeroed()
+        };
+        Joined::Pair(s, c)
+    }
+
+    #[test]
+    fn the_stack_alone_is_recorded_first_after_the_quiet_time() {
+        let cfg = DesignerConfig {
+            settle_s: 0.0,
+            quiet_s: 0.002,
+            stack_seconds: 0.005,
+            ..Default::default()
+        };
+        let spec = Identify {
+            seconds: 0.003,
+            amplitude_v: 1.0,
+            signal: IdentSignal::Random,
+        };
+        let rig = RigView {
+            na: 2,
+            ns: 2,
+            fs: 1000.0,
+            limit_v: 10.0,
+        };
+        let dist = Disturbance::Random {
+            rms: 0.1,
+            f_min: 1.0,
+            f_max: 400.0,
+            seed: 1,
+        };
+        let mut job = IdentifyJob::new(spec, &cfg, &dist, rig.clone());
+        assert_eq!(job.progress(), (0, 8), "5 stack samples, then 3 excited");
+        assert_eq!(
+            job.action(),
+            Action::Wait,
+            "no excitation before the stack record"
+        );
+        // an excitation still running: the quiet time starts after it
+        job.on(pair(0, 0.5, 0.1));
+        for seq in 1..3 {
+            job.on(pair(seq, 0.0, 0.1));
+        }
+        assert_eq!(job.progress(), (0, 8), "2 quiet samples not yet recorded");
+        for seq in 3..8 {
+            job.on(pair(seq, 0.0, 0.2));
+        }
+        assert_eq!(job.progress(), (5, 8));
+        assert_eq!(job.action(), Action::NeedId, "then the excitation");
+        let (rec, _) = job.stack.as_ref().unwrap();
+        assert_eq!(rec.columns().stack, vec![0.2; 5]);
+        assert_eq!(rec.columns().y.len(), 2, "the sensors are recorded");
+        let none = IdentifyJob::new(spec, &cfg, &Disturbance::None, rig);
+        assert_eq!(none.progress(), (0, 3), "no disturbance, no stack record");
     }
 }

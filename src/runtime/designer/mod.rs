@@ -240,7 +240,7 @@ impl Designer {
     }
 
     fn start_identify(&mut self, request: u64, spec: Identify) {
-        let job = IdentifyJob::new(spec, &self.cfg, self.rig.clone());
+        let job = IdentifyJob::new(spec, &self.cfg, &self.disturbance, self.rig.clone());
         if let Some(j) = self.state.job.as_mut() {
             j.segments = job.segments() as u32;
             j.segments_done = 0;

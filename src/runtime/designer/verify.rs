@@ -57,7 +57,19 @@ pub fn estimator(
     disturbance: &Disturbance,
     fs: f64,
 ) -> (usize, WelchOptions) {
-    let n = (cfg.verify_seconds * fs).round() as usize;
+    stack_estimator(cfg.verify_seconds, cfg.verify_nperseg, disturbance, fs)
+}
+
+/// Samples and estimator of a record driven by the stack alone, about `seconds` long: with a
+/// multisine of P samples, whole periods (at least one) in unwindowed segments of P;
+/// otherwise Hann segments of `nperseg`.
+pub fn stack_estimator(
+    seconds: f64,
+    nperseg: usize,
+    disturbance: &Disturbance,
+    fs: f64,
+) -> (usize, WelchOptions) {
+    let n = (seconds * fs).round() as usize;
     match *disturbance {
         Disturbance::Multisine { period_s, .. } => {
             let p = ((period_s * fs).round() as usize).max(2);
@@ -72,7 +84,7 @@ pub fn estimator(
         _ => (
             n,
             WelchOptions {
-                nperseg: cfg.verify_nperseg,
+                nperseg,
                 ..Default::default()
             },
         ),
@@ -154,6 +166,7 @@ pub struct Recording {
     fs: f64,
     limit_v: f64,
     na: usize,
+    ns: usize,
     cols: Columns,
     failure: Option<String>,
 }
@@ -181,20 +194,33 @@ impl Recording {
             fs,
             limit_v: rig.limit_v,
             na: rig.na,
+            ns: 0,
             cols: Columns::new(rig.na, 0, want),
             failure: None,
         }
     }
 
+    /// The same, recording every sensor too (by default only the stack and acc).
+    pub fn with_sensors(mut self, ns: usize) -> Self {
+        self.ns = ns;
+        self.cols = Columns::new(self.na, ns, self.want);
+        self
+    }
+
+    /// What is recorded so far.
+    pub fn columns(&self) -> &Columns {
+        &self.cols
+    }
+
     /// Takes one joined sample (or gap).
     pub fn on(&mut self, j: Joined) {
         let Joined::Pair(s, c) = j else {
-            self.cols = Columns::new(self.na, 0, self.want); // a record must be contiguous
+            self.cols = Columns::new(self.na, self.ns, self.want); // a record must be contiguous
             return;
         };
         if c.excitation.iter().any(|e| *e != 0.0) {
             self.quiet = 0; // an excitation still running: wait for its response to decay
-            self.cols = Columns::new(self.na, 0, self.want);
+            self.cols = Columns::new(self.na, self.ns, self.want);
             return;
         }
         if self.quiet < self.quiet_needed {

@@ -421,12 +421,8 @@ mod tests {
     use super::*;
     use crate::ipc::{Command, Sample};
 
-    #[test]
-    fn the_stop_names_the_excitation_that_runs() {
-        let cfg = DesignerConfig {
-            settle_s: 0.0,
-            ..Default::default()
-        };
+    /// 3 samples of random excitation on a 2 × 2 rig at 1 kHz.
+    fn small() -> (Identify, RigView) {
         let spec = Identify {
             seconds: 0.003,
             amplitude_v: 1.0,
@@ -438,6 +434,16 @@ mod tests {
             fs: 1000.0,
             limit_v: 10.0,
         };
+        (spec, rig)
+    }
+
+    #[test]
+    fn the_stop_names_the_excitation_that_runs() {
+        let cfg = DesignerConfig {
+            settle_s: 0.0,
+            ..Default::default()
+        };
+        let (spec, rig) = small();
         let mut job = IdentifyJob::new(spec, &cfg, &Disturbance::None, rig);
         assert_eq!(job.action(), Action::NeedId);
         job.begin(7);
@@ -484,17 +490,7 @@ mod tests {
             stack_seconds: 0.005,
             ..Default::default()
         };
-        let spec = Identify {
-            seconds: 0.003,
-            amplitude_v: 1.0,
-            signal: IdentSignal::Random,
-        };
-        let rig = RigView {
-            na: 2,
-            ns: 2,
-            fs: 1000.0,
-            limit_v: 10.0,
-        };
+        let (spec, rig) = small();
         let dist = Disturbance::Random {
             rms: 0.1,
             f_min: 1.0,

@@ -163,6 +163,8 @@ pub struct Recording {
     quiet: usize,
     seen: bool,
     waited: usize,
+    /// Samples taken so far (a bound: an excitation that never ends must not hang the job).
+    taken: usize,
     fs: f64,
     limit_v: f64,
     na: usize,
@@ -191,6 +193,7 @@ impl Recording {
             quiet: 0,
             seen: false,
             waited: 0,
+            taken: 0,
             fs,
             limit_v: rig.limit_v,
             na: rig.na,
@@ -214,6 +217,15 @@ impl Recording {
 
     /// Takes one joined sample (or gap).
     pub fn on(&mut self, j: Joined) {
+        self.taken += 1;
+        if self.taken > self.patience() && self.cols.len() < self.want {
+            self.failure = Some(format!(
+                "no {:.1} s without excitation in {:.0} s of samples (does the loop excite by itself?)",
+                (self.quiet_needed + self.settle + self.want) as f64 / self.fs,
+                self.taken as f64 / self.fs
+            ));
+            return;
+        }
         let Joined::Pair(s, c) = j else {
             self.cols = Columns::new(self.na, self.ns, self.want); // a record must be contiguous
             return;
@@ -255,6 +267,11 @@ impl Recording {
         } else if self.cols.len() < self.want {
             self.cols.push(&s, &c, self.limit_v);
         }
+    }
+
+    /// Samples after which a record not yet complete fails: twice what it needs, plus 10 s.
+    fn patience(&self) -> usize {
+        2 * (self.quiet_needed + self.settle + self.want) + (10.0 * self.fs) as usize
     }
 
     /// (recorded, wanted) samples.
@@ -346,5 +363,34 @@ mod tests {
         // a non-target mode getting worse is reported, not judged
         let other = judge(&pred, &[3], &before, &[16.0, 4.9, -6.0], 0.0, lim);
         assert_eq!((other.rollback, other.modes[0].measured_db), (None, 6.0));
+    }
+
+    #[test]
+    fn a_record_that_never_gets_quiet_fails_instead_of_waiting_for_ever() {
+        use crate::ipc::{Command, Sample};
+        let rig = RigView {
+            na: 1,
+            ns: 1,
+            fs: 100.0,
+            limit_v: 10.0,
+        };
+        // 1 s quiet + 0 settle + 1 s record: patience 2 × 200 + 1000 samples
+        let mut r = Recording::new(None, 100, (0.0, 1.0), &rig);
+        let mut c = Command::zeroed();
+        c.excitation[0] = 0.1;
+        for seq in 0..1400 {
+            c.seq = seq;
+            r.on(Joined::Pair(
+                Sample {
+                    seq,
+                    ..Sample::zeroed()
+                },
+                c,
+            ));
+        }
+        assert_eq!(r.finished(), Ok(false), "still within its patience");
+        r.on(Joined::Pair(Sample::zeroed(), c));
+        let e = r.finished().unwrap_err();
+        assert!(e.contains("no 2.0 s without excitation in 14 s"), "{e}");
     }
 }

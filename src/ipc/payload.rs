@@ -552,8 +552,6 @@ impl Excite {
 pub struct Logged {
     /// The newest sample seq the logger has taken, or [`Logged::NONE`] before its first one.
     pub taken: u64,
-    /// When it was sent (CLOCK_MONOTONIC) [ns].
-    pub t_ns: u64,
 }
 
 impl Logged {

@@ -85,9 +85,8 @@ pub struct IdentifyJob {
     renewed: Instant,
     retries: u32,
     failure: Option<String>,
-    /// The record driven by the stack alone (first), and its estimator.
-    stack: Option<(Recording, WelchOptions)>,
-    disturbance: Disturbance,
+    /// The record driven by the stack alone (first), its estimator and band [Hz].
+    stack: Option<(Recording, WelchOptions, (f64, f64))>,
 }
 
 impl IdentifyJob {
@@ -99,12 +98,13 @@ impl IdentifyJob {
         disturbance: &Disturbance,
         rig: RigView,
     ) -> Self {
-        let stack = stack_record(cfg, disturbance, &rig);
+        let band = (cfg.f_min_hz, cfg.f_max_hz.min(rig.fs / 2.0));
+        let stack = stack_record(cfg, disturbance, &rig, band);
         let segments = segments(spec.signal, rig.na);
         let per_segment = (spec.seconds * rig.fs / segments as f64).round().max(1.0) as usize;
         IdentifyJob {
             spec,
-            band: (cfg.f_min_hz, cfg.f_max_hz.min(rig.fs / 2.0)),
+            band,
             nperseg: cfg.nperseg,
             lease: ((cfg.lease_ms * 1e-3 * rig.fs).round() as u64).clamp(1, rig.fs as u64),
             settle: (cfg.settle_s * rig.fs).round() as usize,
@@ -122,7 +122,6 @@ impl IdentifyJob {
             retries: 0,
             failure: None,
             stack,
-            disturbance: *disturbance,
         }
     }
 
@@ -138,7 +137,7 @@ impl IdentifyJob {
 
     /// Samples recorded of all that are needed.
     pub fn progress(&self) -> (u64, u64) {
-        let (sd, st) = self.stack.as_ref().map_or((0, 0), |(r, _)| r.progress());
+        let (sd, st) = self.stack.as_ref().map_or((0, 0), |(r, ..)| r.progress());
         let total = (self.per_segment * self.segments()) as u64;
         let done = (self.done.len() * self.per_segment + self.current.len()) as u64;
         (done + sd, total + st)
@@ -148,7 +147,7 @@ impl IdentifyJob {
     fn recording_stack(&self) -> bool {
         self.stack
             .as_ref()
-            .is_some_and(|(r, _)| r.progress().0 < r.progress().1)
+            .is_some_and(|(r, ..)| r.progress().0 < r.progress().1)
     }
 
     /// Starts the next segment under excitation id `id` (never used before).
@@ -195,7 +194,7 @@ impl IdentifyJob {
     /// Takes one joined sample (or gap) from the stream.
     pub fn on(&mut self, j: Joined) {
         if self.recording_stack() {
-            if let Some((r, _)) = self.stack.as_mut() {
+            if let Some((r, ..)) = self.stack.as_mut() {
                 r.on(j);
             }
             return;
@@ -257,7 +256,7 @@ impl IdentifyJob {
         if let Some(f) = self.failure.take() {
             return Action::Failed(f, self.stop());
         }
-        if let Some((r, _)) = self.stack.as_mut() {
+        if let Some((r, ..)) = self.stack.as_mut() {
             match r.finished() {
                 Err(e) => return Action::Failed(format!("the stack record: {e}"), self.stop()),
                 Ok(false) => return Action::Wait,
@@ -297,32 +296,34 @@ impl IdentifyJob {
             self.band,
             acc_unit,
         )?;
-        let Some((r, opts)) = &self.stack else {
+        let Some((r, opts, band)) = &self.stack else {
             return Ok(g);
         };
-        let band = match disturbance_band(&self.disturbance) {
-            Some((lo, hi)) => (self.band.0.max(lo), self.band.1.min(hi)),
-            None => self.band,
-        };
-        let t = stack_response(r.columns(), self.rig.fs, opts, band)?;
+        let t = stack_response(r.columns(), self.rig.fs, opts, *band)?;
         closed_loop::with_disturbance_column(&g, self.rig.na, &t).map_err(|e| e.to_string())
     }
 }
 
 /// The stack record of an identification: after `quiet_s` without excitation, the set the
-/// loop runs, `stack_seconds` (whole periods of a multisine) of every channel. None without a
-/// disturbance or with `stack_seconds = 0`.
+/// loop runs, `stack_seconds` (whole periods of a multisine) of every channel; estimated over
+/// `band` where the disturbance drives. None without a disturbance or with
+/// `stack_seconds = 0`.
 fn stack_record(
     cfg: &DesignerConfig,
     disturbance: &Disturbance,
     rig: &RigView,
-) -> Option<(Recording, WelchOptions)> {
+    band: (f64, f64),
+) -> Option<(Recording, WelchOptions, (f64, f64))> {
     if cfg.stack_seconds <= 0.0 || *disturbance == Disturbance::None {
         return None;
     }
     let (n, opts) = stack_estimator(cfg.stack_seconds, cfg.nperseg, disturbance, rig.fs);
     let rec = Recording::new(None, n, (cfg.settle_s, cfg.quiet_s), rig).with_sensors(rig.ns);
-    Some((rec, opts))
+    let band = match disturbance_band(disturbance) {
+        Some((lo, hi)) => (band.0.max(lo), band.1.min(hi)),
+        None => band,
+    };
+    Some((rec, opts, band))
 }
 
 /// The band a disturbance drives [Hz] (none: all of it).
@@ -515,7 +516,7 @@ mod tests {
         }
         assert_eq!(job.progress(), (5, 8));
         assert_eq!(job.action(), Action::NeedId, "then the excitation");
-        let (rec, _) = job.stack.as_ref().unwrap();
+        let (rec, ..) = job.stack.as_ref().unwrap();
         assert_eq!(rec.columns().stack, vec![0.2; 5]);
         assert_eq!(rec.columns().y.len(), 2, "the sensors are recorded");
         let none = IdentifyJob::new(spec, &cfg, &Disturbance::None, rig);

@@ -120,10 +120,7 @@ pub fn run(svc: &Service, opts: &LoggerOptions) -> Result<LoggerReport, LoggerEr
             join.push_command(*c);
         }
         join.pop_ready(stopping, &mut out);
-        let _ = progress.send_copy(Logged {
-            taken,
-            t_ns: now_ns(),
-        });
+        let _ = progress.send_copy(Logged { taken });
         while let Ok(Some(m)) = params.receive() {
             w.write_event(join.newest(), &params_event(&m))?;
         }

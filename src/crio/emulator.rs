@@ -144,6 +144,24 @@ fn reject(
     Ok(None)
 }
 
+/// Why a session ends, and whether the outputs ramp to zero first (a client that said STOP or
+/// went away, § 6) or the session ends at once (an injected fault, a broken socket).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Ending {
+    why: &'static str,
+    ramp: bool,
+}
+
+impl Ending {
+    fn now(why: &'static str) -> Self {
+        Ending { why, ramp: false }
+    }
+
+    fn ramped(why: &'static str) -> Self {
+        Ending { why, ramp: true }
+    }
+}
+
 impl Session {
     /// `HELLO` → `ACCEPT` (or `REJECT`) → `START`.
     fn handshake(
@@ -245,24 +263,22 @@ impl Session {
         let mut applied_ack = u64::MAX;
         let t0 = now_ns() + 1_000_000;
         let (mut k, mut last_tick, mut waited_out) = (0u64, 0u64, false);
-        let mut lost: Option<&'static str> = None;
+        let mut closing: Option<&'static str> = None;
         let end = loop {
             if stop.load(Ordering::Relaxed) {
                 break "stopped";
             }
-            match lost {
+            match closing {
                 Some(why) if self.watchdog.scale() == 0.0 => break why,
                 Some(_) => {}
                 None => match self.ended(k, report.samples, waited_out, opts) {
                     // real time: STOP or a vanished client ramps the outputs to zero over
                     // the watchdog's ramp first (§ 6), so an ending session never steps them
-                    Some(why @ ("STOP" | "connection closed" | "protocol error"))
-                        if !self.lockstep =>
-                    {
+                    Some(Ending { why, ramp: true }) if !self.lockstep => {
                         self.watchdog.close();
-                        lost = Some(why)
+                        closing = Some(why)
                     }
-                    Some(why) => break why,
+                    Some(e) => break e.why,
                     None => {}
                 },
             }
@@ -321,7 +337,7 @@ impl Session {
             self.id,
             if self.watchdog.tripped().is_some() {
                 "the watchdog had ramped the outputs to zero"
-            } else if lost.is_some() {
+            } else if closing.is_some() {
                 "the outputs ramped to zero"
             } else {
                 "outputs to zero"
@@ -343,23 +359,23 @@ impl Session {
         total: u64,
         waited_out: bool,
         opts: &EmulatorOptions,
-    ) -> Option<&'static str> {
+    ) -> Option<Ending> {
         if k > 0 && opts.faults.disconnect_at == Some(total) {
-            return Some("injected disconnect");
+            return Some(Ending::now("injected disconnect"));
         }
         if !k.is_multiple_of(1024) && !waited_out {
             return None;
         }
         let mut b = [0u8; 1];
         match self.tcp.peek(&mut b) {
-            Ok(0) => Some("connection closed"),
+            Ok(0) => Some(Ending::ramped("connection closed")),
             Ok(_) => {
                 let _ = self.tcp.set_nonblocking(false);
                 let m = Control::read(&mut self.tcp);
                 let _ = self.tcp.set_nonblocking(true);
                 match m {
-                    Ok(Control::Stop(_)) => Some("STOP"),
-                    Err(_) => Some("protocol error"),
+                    Ok(Control::Stop(_)) => Some(Ending::ramped("STOP")),
+                    Err(_) => Some(Ending::ramped("protocol error")),
                     Ok(Control::Start(s, _)) if s == self.id => {
                         self.watchdog.reset();
                         None
@@ -368,7 +384,7 @@ impl Session {
                 }
             }
             Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => None,
-            Err(_) => Some("connection broken"),
+            Err(_) => Some(Ending::now("connection broken")),
         }
     }
 

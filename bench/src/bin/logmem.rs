@@ -9,6 +9,7 @@
 use modalrt::log::format::Row;
 use modalrt::log::writer::RunInfo;
 use modalrt::log::{LogWriter, Rotation};
+use modalrt_bench::rig_run::arg;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
@@ -99,11 +100,7 @@ fn python_reader() -> bool {
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let opt = |name: &str| {
-        args.iter()
-            .position(|a| a == name)
-            .and_then(|i| args.get(i + 1))
-    };
+    let opt = |name: &str| arg(&args, name);
     let seconds: f64 = opt("--seconds").map_or(3600.0, |s| s.parse().expect("--seconds N"));
     assert!(
         seconds > 0.0 && seconds <= 36_000.0,

@@ -278,10 +278,7 @@ fn main() {
         }
         return;
     }
-    let seconds = args
-        .iter()
-        .position(|a| a == "--seconds")
-        .and_then(|i| args.get(i + 1))
+    let seconds = modalrt_bench::rig_run::arg(&args, "--seconds")
         .and_then(|s| s.parse().ok())
         .unwrap_or(10.0);
     let json_out = args.iter().any(|a| a == "--json");

@@ -150,10 +150,7 @@ fn raw_throughput(dir: &Path) -> Value {
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let seconds = args
-        .iter()
-        .position(|a| a == "--seconds")
-        .and_then(|i| args.get(i + 1))
+    let seconds = modalrt_bench::rig_run::arg(&args, "--seconds")
         .and_then(|s| s.parse().ok())
         .unwrap_or(20.0);
     let dir = std::env::temp_dir().join(format!("modalrt-logbench-{}", std::process::id()));

@@ -11,10 +11,7 @@ use serde_json::json;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let n: u64 = args
-        .iter()
-        .position(|a| a == "--n")
-        .and_then(|i| args.get(i + 1))
+    let n: u64 = modalrt_bench::rig_run::arg(&args, "--n")
         .and_then(|s| s.parse().ok())
         .unwrap_or(200_000);
     if args.get(1).map(String::as_str) == Some("--pong") {

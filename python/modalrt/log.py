@@ -97,6 +97,8 @@ def _header(path, b):
     if not 0 < fs_hz <= 1e7:
         raise LogError(f"{path}: damaged file header (sample rate)")
     rig = bytes(b[40:72]).split(b"\0")[0]
+    if any(b[40 + len(rig):72]):  # NUL-padded, as `FileHeader::decode` requires
+        raise LogError(f"{path}: damaged file header (rig)")
     try:
         rig = rig.decode("utf-8")
     except UnicodeDecodeError:

@@ -195,6 +195,14 @@ class Synthetic(Exported):
         with self.assertRaisesRegex(modalrt.LogError, "d.mrtlog: no column sensor9"):
             modalrt.read_log(path, columns=["sensor9"])
 
+    def test_a_rig_name_padded_with_anything_but_nul_is_refused_as_by_modalrt(self):
+        path = os.path.join(self.tmp, "p.mrtlog")
+        with open(path, "wb") as f:
+            f.write(header(self.run, 0, rig_name=b"seed".ljust(24, b"\0") + b"]"))
+        with self.assertRaisesRegex(modalrt.LogError, "p.mrtlog: damaged file header \\(rig\\)"):
+            modalrt.read_log(path)
+        self.assertNotEqual(rig.modalrt("log", "verify", path, check=False).returncode, 0)
+
     def test_not_a_log_and_a_foreign_version_are_one_line_errors(self):
         path = os.path.join(self.tmp, "x.mrtlog")
         with open(path, "wb") as f:

@@ -155,6 +155,10 @@ impl FileHeader {
         }
         let name = &b[40..72];
         let end = name.iter().position(|&c| c == 0).unwrap_or(32);
+        // the name is NUL-padded: anything after its end would not survive a re-encoding
+        if name[end..].iter().any(|&c| c != 0) {
+            return Err(HeaderError::Damaged("rig"));
+        }
         let rig = std::str::from_utf8(&name[..end]).map_err(|_| HeaderError::Damaged("rig"))?;
         let fs_hz = f64::from_le_bytes(b[72..80].try_into().unwrap_or([0; 8]));
         if !(fs_hz > 0.0 && fs_hz <= 1e7) {
@@ -405,4 +409,30 @@ pub fn chunk(kind: u8, layout: Layout, first_seq: u64, count: u32, payload: &[u8
     out.extend_from_slice(&crc32fast::hash(payload).to_le_bytes());
     out.extend_from_slice(payload);
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_rig_name_padded_with_anything_but_nul_is_refused_even_with_a_valid_crc() {
+        let h = FileHeader {
+            created_ns: 7,
+            run_id: RunId([3; 16]),
+            rig: "seed".into(),
+            fs_hz: 10_000.0,
+            file_index: 0,
+        };
+        let good = h.encode();
+        assert_eq!(FileHeader::decode(&good).unwrap().encode(), good);
+        let mut bad = good.clone();
+        bad[64] = 93; // after the name's NUL (found by the log_file fuzz target)
+        let crc = crc32fast::hash(&bad[..84]);
+        bad[84..88].copy_from_slice(&crc.to_le_bytes());
+        assert!(matches!(
+            FileHeader::decode(&bad),
+            Err(HeaderError::Damaged("rig"))
+        ));
+    }
 }

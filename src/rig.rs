@@ -185,7 +185,43 @@ pub enum BackendConfig {
         /// Extra arguments for `modalrt-crio-emu` (faults: `["--drop", "0.01"]`, …).
         #[serde(default)]
         emulator_args: Vec<String>,
+        /// Per-channel calibration on top of the converter's volts (protocol § 4), by channel
+        /// name: `{ acc = { gain = 0.1, zero = 0.002 } }` (v = gain · (raw − zero); default 1
+        /// and 0 V).
+        #[serde(default)]
+        calibration: std::collections::BTreeMap<String, ChannelCalibration>,
+        /// Failed reconnection attempts in a row (connect, handshake, or a session lost before
+        /// it delivered 1 s of samples) after which io gives up and exits 1.
+        #[serde(default = "default_max_reconnects")]
+        max_reconnects: u32,
+        /// Wait before the second attempt in a row [ms]; doubles with each, at most 2 s.
+        #[serde(default = "default_reconnect_backoff_ms")]
+        reconnect_backoff_ms: u64,
     },
+}
+
+/// One channel's calibration over the cRIO link: v = gain · (raw − zero).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ChannelCalibration {
+    /// Zero point [V], subtracted from the converter's value.
+    #[serde(default)]
+    pub zero: f64,
+    /// Gain after the zero point (≠ 0).
+    #[serde(default = "default_gain")]
+    pub gain: f64,
+}
+
+fn default_gain() -> f64 {
+    1.0
+}
+
+fn default_max_reconnects() -> u32 {
+    10
+}
+
+fn default_reconnect_backoff_ms() -> u64 {
+    100
 }
 
 fn default_crio_address() -> String {
@@ -461,6 +497,57 @@ impl RigConfig {
         })
     }
 
+    /// The cRIO backend's values: address, converter, calibration names and values, the
+    /// reconnection policy, an integer rate (the link carries it as one).
+    fn validate_crio(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        let BackendConfig::Crio {
+            address,
+            ai_bits,
+            range_v,
+            calibration,
+            max_reconnects,
+            reconnect_backoff_ms,
+            ..
+        } = &self.io.backend
+        else {
+            return Ok(());
+        };
+        if address.parse::<std::net::SocketAddr>().is_err() {
+            return bad(format!("io.backend.address '{address}' is not ip:port"));
+        }
+        if !((1..=16).contains(ai_bits) && range_v.is_finite() && *range_v > 0.0) {
+            return bad("io.backend: ai_bits must be 1…16 and range_v > 0".into());
+        }
+        if self.rate_hz.fract() != 0.0 {
+            return bad(format!(
+                "rate_hz {} must be a whole number of Hz with a cRIO backend (HELLO carries it as an integer)",
+                self.rate_hz
+            ));
+        }
+        if *max_reconnects > 1000 || !(1..=60_000).contains(reconnect_backoff_ms) {
+            return bad(format!(
+                "io.backend: max_reconnects {max_reconnects} must be ≤ 1000 and reconnect_backoff_ms {reconnect_backoff_ms} 1…60000"
+            ));
+        }
+        let names = crate::crio::control::channel_names(self.channels().actuators);
+        for (name, c) in calibration {
+            if !names.iter().any(|n| n == name) {
+                return bad(format!(
+                    "io.backend.calibration.{name}: no such channel (the link's are {})",
+                    names.join(", ")
+                ));
+            }
+            if !(c.zero.is_finite() && c.gain.is_finite() && c.gain != 0.0 && c.zero.abs() <= 1e3) {
+                return bad(format!(
+                    "io.backend.calibration.{name}: zero {} must be finite (|zero| ≤ 1000 V) and gain {} finite and ≠ 0",
+                    c.zero, c.gain
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// Checks the values.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |m: String| Err(ConfigError::Invalid(m));
@@ -513,20 +600,7 @@ impl RigConfig {
             ));
         }
         self.supervise.validate().map_err(ConfigError::Invalid)?;
-        if let BackendConfig::Crio {
-            address,
-            ai_bits,
-            range_v,
-            ..
-        } = &self.io.backend
-        {
-            if address.parse::<std::net::SocketAddr>().is_err() {
-                return bad(format!("io.backend.address '{address}' is not ip:port"));
-            }
-            if !((1..=16).contains(ai_bits) && range_v.is_finite() && *range_v > 0.0) {
-                return bad("io.backend: ai_bits must be 1…16 and range_v > 0".into());
-            }
-        }
+        self.validate_crio()?;
         self.io
             .rt
             .validate("io.rt", self.io.wait.spins_always())

@@ -5,7 +5,7 @@
 
 use modalrt::crio::calibration::Calibration;
 use modalrt::crio::control::{Control, Hello, channel_map, layout_hash};
-use modalrt::crio::emulator::{self, EmulatorOptions, EmulatorReport, Faults};
+use modalrt::crio::emulator::{self, EmulatorOptions, EmulatorReport, Faults, Offer};
 use modalrt::crio::frame::{CommandFrame, MAX_FRAME, SampleFrame, status};
 use modalrt::crio::session::SampleReceiver;
 use modalrt::crio::watchdog::WatchdogSpec;
@@ -32,6 +32,7 @@ fn options(faults: Faults) -> EmulatorOptions {
         watchdog: WatchdogSpec::default(),
         lockstep_timeout: Duration::from_millis(20),
         faults,
+        offer: Offer::default(),
         max_sessions: Some(1),
     }
 }
@@ -93,7 +94,7 @@ fn thesis_hash() -> u64 {
 /// Answers every accepted sample with a zero command until the box goes quiet; returns the
 /// frames taken and the receiver's counters.
 fn serve(c: &Client) -> (Vec<SampleFrame>, SampleReceiver) {
-    let mut r = SampleReceiver::new(c.session, 5);
+    let mut r = SampleReceiver::new(c.session, 5, 10_000);
     let mut frames = Vec::new();
     let mut b = [0u8; MAX_FRAME];
     let mut out = [0u8; MAX_FRAME];
@@ -209,7 +210,7 @@ fn a_silent_client_trips_the_boxs_watchdog() {
     let mut c = connect(addr, false, thesis_hash()).unwrap();
     // never answer: after 20 ticks the box ramps to zero, flags every frame and reports it
     let mut b = [0u8; MAX_FRAME];
-    let mut r = SampleReceiver::new(c.session, 5);
+    let mut r = SampleReceiver::new(c.session, 5, 10_000);
     let mut flagged = 0;
     while let Ok(n) = c.udp.recv(&mut b) {
         if let (_, Some(f)) = r.receive(&b[..n]) {
@@ -229,4 +230,102 @@ fn a_silent_client_trips_the_boxs_watchdog() {
     }
     assert!(flagged >= 150, "{flagged}");
     assert_eq!(box_.join().unwrap().trips, 1);
+}
+
+/// A box serving up to `sessions` sessions on a free port, with `offer`.
+fn start_offering(
+    offer: Offer,
+    sessions: u32,
+    samples: u64,
+) -> (SocketAddr, JoinHandle<EmulatorReport>) {
+    let mut o = options(Faults {
+        disconnect_at: Some(samples),
+        ..Faults::default()
+    });
+    o.offer = offer;
+    o.max_sessions = Some(sessions);
+    start(o)
+}
+
+#[test]
+fn a_client_that_resets_after_hello_or_drips_its_hello_never_ends_the_box() {
+    use std::io::Write;
+    let (addr, box_) = start_offering(Offer::default(), 1, 500);
+    // HELLO, then a TCP reset (SO_LINGER 0) before the box can answer
+    let udp = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let mut tcp = TcpStream::connect(addr).unwrap();
+    let hello = Control::Hello(Hello {
+        protocol: 1,
+        lockstep: true,
+        rate_hz: 10_000,
+        n_ai: 5,
+        n_ao: 5,
+        udp_port: udp.local_addr().unwrap().port(),
+        layout_hash: thesis_hash(),
+        client: "reset".into(),
+    });
+    tcp.write_all(&hello.encode()).unwrap();
+    socket_linger_zero(&tcp);
+    drop(tcp);
+    // one byte every 300 ms: the box drops it after its 2 s HELLO deadline
+    let mut drip = TcpStream::connect(addr).unwrap();
+    let bytes = hello.encode();
+    let t = std::thread::spawn(move || {
+        for b in bytes.iter().take(12) {
+            if drip.write_all(&[*b]).is_err() {
+                return true; // closed by the box
+            }
+            std::thread::sleep(Duration::from_millis(300));
+        }
+        false
+    });
+    // the next honest client gets its session
+    let c = connect(addr, true, thesis_hash()).expect("a session after the hostile clients");
+    let (frames, _) = serve(&c);
+    assert_eq!(frames.len(), 500);
+    assert!(t.join().unwrap(), "the dripping client was cut off");
+    let rep = box_.join().unwrap();
+    assert_eq!(rep.sessions, 1);
+    assert!(rep.dropped_connections >= 2, "{rep:?}");
+}
+
+fn socket_linger_zero(tcp: &TcpStream) {
+    use std::os::fd::AsRawFd;
+    let l = libc::linger {
+        l_onoff: 1,
+        l_linger: 0,
+    };
+    // SAFETY: setsockopt on a live socket with a valid linger struct.
+    unsafe {
+        libc::setsockopt(
+            tcp.as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_LINGER,
+            (&l as *const libc::linger).cast(),
+            std::mem::size_of::<libc::linger>() as libc::socklen_t,
+        );
+    }
+}
+
+#[test]
+fn a_second_client_during_a_session_is_refused_as_busy_and_a_stray_byte_stalls_nothing() {
+    use std::io::Write;
+    let (addr, box_) = start_offering(Offer::default(), 1, 3000);
+    let mut c = connect(addr, true, thesis_hash()).unwrap();
+    // the first byte of a control message: the box must wait for the rest without blocking
+    c.tcp.write_all(b"M").unwrap();
+    let second = std::thread::spawn(move || connect(addr, true, thesis_hash()).err());
+    let (frames, r) = serve(&c);
+    assert_eq!(
+        frames.len(),
+        3000,
+        "the session ran to its end past two looks at its connection: {:?}",
+        r.stats
+    );
+    match second.join().unwrap() {
+        Some(Control::Reject(4, why)) => assert!(why.contains("busy"), "{why}"),
+        other => panic!("the second client got {other:?}"),
+    }
+    let rep = box_.join().unwrap();
+    assert_eq!((rep.sessions, rep.busy), (1, 1));
 }

@@ -323,3 +323,402 @@ fn the_closed_loop_through_the_link_damps_mode_3_as_the_simulator_does() {
         "acc at mode 3: τ {a_link:.4} s vs {a_sim:.4} s"
     );
 }
+
+/// `up` over the link that must fail: (stderr, dir).
+fn up_fails(tag: &str, backend: &str, io: &str, args: &[&str]) -> (String, tempfile::TempDir) {
+    let (rig, cfg, dir) = rig_over_the_link(tag, backend, io);
+    let (status, err) = finish(&rig, spawn_up(&cfg, dir.path(), args));
+    assert_eq!(status.code(), Some(1), "{err}");
+    (err, dir)
+}
+
+/// Samples in a log directory (0 when the logger wrote none).
+fn logged(log: &Path) -> u64 {
+    modalrt::log::LogReader::open(log).map_or(0, |r| r.verify().samples)
+}
+
+#[test]
+fn a_box_whose_layout_or_rate_is_not_the_rigs_is_refused_before_any_sample() {
+    for (tag, emu, want) in [
+        (
+            "swap",
+            "\"--accept-any\", \"--swap-inputs\", \"3,4\"",
+            "channel layout differs: input 3: the box has 'sensor4' [V] 16 bits",
+        ),
+        (
+            "extra",
+            "\"--accept-any\", \"--extra-input\"",
+            "the box has 6 inputs, the rig 5 (the box also has 'aux')",
+        ),
+        (
+            "rate",
+            "\"--accept-any\", \"--rate-hz\", \"5000\"",
+            "the box runs at 5000 Hz, the rig at 10000 Hz",
+        ),
+    ] {
+        for mode in [&["--lockstep"][..], &[]] {
+            let mut args = vec!["--seconds", "1", "--log-dir", "{dir}/log"];
+            args.extend_from_slice(mode);
+            let (err, dir) = up_fails(tag, &format!(", emulator_args = [{emu}]"), "", &args);
+            assert!(
+                err.contains(want) && err.contains("refused"),
+                "{tag}: {err}"
+            );
+            assert_eq!(logged(&dir.path().join("log")), 0, "{tag}: no sample");
+        }
+    }
+}
+
+#[test]
+fn the_log_records_what_the_box_applied_through_a_latched_fault_and_a_new_session() {
+    // actuator 1 excited hard enough to saturate at the loop's 10 V limit; the box trips its
+    // watchdog at sample 3000 (latched until io's START) and drops the link at 6000
+    let (rig, cfg, dir) = rig_over_the_link(
+        "applied",
+        ", emulator_args = [\"--fault-at\", \"3000\", \"--disconnect-at\", \"6000\"]",
+        "disturbance = { kind = \"random\", rms = 0.5, f_min = 1.0, f_max = 1000.0, seed = 3 }",
+    );
+    let mut text = std::fs::read_to_string(&cfg).unwrap();
+    text.push_str("excitation = { actuator = 1, signal = { kind = \"random\", rms = 6.0, f_min = 1.0, f_max = 1000.0, seed = 12 } }\n");
+    std::fs::write(&cfg, text).unwrap();
+    let args = ["--lockstep", "--seconds", "1", "--log-dir", "{dir}/log"];
+    let (status, err) = finish(&rig, spawn_up(&cfg, dir.path(), &args));
+    assert!(status.success(), "{err}");
+    let log = modalrt::log::LogReader::open(&dir.path().join("log")).unwrap();
+    let rows: Vec<_> = log.rows().cloned().collect();
+    assert_eq!(rows.len(), 10_000, "{err}");
+    // the box's beam driven by the logged outputs gives the logged inputs bit for bit: the
+    // log holds what reached the structure, not what io meant to send
+    let mut beam = BeamConfig::from_toml_str(DEFAULT_BEAM_TOML, "beam").unwrap();
+    beam.sim.adc_bits = 0;
+    let mut sim = Simulator::from_config(&beam).unwrap();
+    let ai = Calibration {
+        bits: 16,
+        ..Calibration::ai_12bit_10v()
+    };
+    let ao = Calibration::ao_16bit_10v();
+    let (mut u, mut y) = (vec![0.0; 5], vec![0.0; 5]);
+    for r in &rows {
+        u[..4].copy_from_slice(&r.act);
+        u[4] = r.stack;
+        sim.measure(&u, &mut y);
+        sim.advance();
+        let got: Vec<f64> = r.sensors.iter().chain([&r.acc]).copied().collect();
+        for (c, (g, w)) in got.iter().zip(&y).enumerate() {
+            let w = ai.to_volts(ai.to_counts(*w).0);
+            assert_eq!(
+                g.to_bits(),
+                w.to_bits(),
+                "sample {} input {c}: {g} vs {w}",
+                r.seq
+            );
+        }
+        for v in r.act.iter().chain([&r.stack]) {
+            assert_eq!(
+                *v,
+                ao.to_volts(ao.to_counts(*v).0),
+                "sample {}: {v} is a count",
+                r.seq
+            );
+        }
+    }
+    let act1: Vec<f64> = rows.iter().map(|r| r.act[0]).collect();
+    assert!(
+        act1.iter().any(|v| *v == 10.0 - 20.0 / 65536.0),
+        "10 V reached the box as count 32767"
+    );
+    // the latch: one span of BOX_WATCHDOG from 3000, ramping from the held command
+    let latched: Vec<u64> = rows
+        .iter()
+        .filter(|r| r.flags & modalrt::ipc::Sample::BOX_WATCHDOG != 0)
+        .map(|r| r.seq)
+        .collect();
+    let (first, last) = (latched[0], *latched.last().unwrap());
+    assert_eq!(first, 3000, "{latched:?}");
+    assert_eq!(last - first + 1, latched.len() as u64, "one span");
+    // act1 over the ramp is c·(50 − i)/50 toward zero for one held count c (§ 6)
+    let counts: Vec<i16> = rows[3000..3050]
+        .iter()
+        .map(|r| ao.to_counts(r.act[0]).0)
+        .collect();
+    let ramp = |c: i16| -> Vec<i16> {
+        (1..=50u64)
+            .map(|i| modalrt::crio::applied::ramp_count(c, i, 50))
+            .collect()
+    };
+    assert!(
+        (i16::MIN..=i16::MAX).any(|c| ramp(c) == counts),
+        "act1 over the ramp: {counts:?}"
+    );
+    assert!(
+        counts[0] != 0,
+        "the ramp starts from a command, not from zero"
+    );
+    assert!(
+        rows[3049..=last as usize].iter().all(|r| r.act[0] == 0.0),
+        "zero after the ramp"
+    );
+    assert!(
+        rows[last as usize + 1..6000]
+            .iter()
+            .any(|r| r.act[0] != 0.0),
+        "commands resume after START"
+    );
+    // the new session's first sample: the box applied nothing yet
+    let after = rows.iter().position(|r| r.seq > 6000).unwrap();
+    assert_eq!(rows[after].act, [0.0; 4], "seq {}", rows[after].seq);
+    assert!(rows[after + 1].act[0] != 0.0);
+    let ev = common::events(&dir.path().join("log"));
+    assert!(
+        ev.iter()
+            .any(|e| e.contains("box fault code 5") && e.contains("at sample 3000")),
+        "{ev:?}"
+    );
+    assert!(
+        err.contains("modalrt-io: cRIO link: 2 sessions"),
+        "START cleared the fault without a new session: {err}"
+    );
+}
+
+#[test]
+fn a_box_that_refuses_or_falls_silent_is_retried_with_back_off_and_then_given_up() {
+    let limits = ", max_reconnects = 3, reconnect_backoff_ms = 10";
+    // REJECT (busy) on every HELLO after a live session
+    let (err, dir) = up_fails(
+        "rej",
+        &format!(
+            "{limits}, emulator_args = [\"--reject-after\", \"1\", \"--disconnect-at\", \"2000\"]"
+        ),
+        "",
+        &["--lockstep", "--seconds", "10", "--log-dir", "{dir}/log"],
+    );
+    assert!(
+        err.contains("gave up after 4 failed attempts in a row (io.backend.max_reconnects = 3)")
+            && err.contains("code 4, busy"),
+        "{err}"
+    );
+    assert_eq!(
+        logged(&dir.path().join("log")),
+        2000,
+        "the live session's samples are logged"
+    );
+    // START, then never a frame (real time)
+    let (err, _) = up_fails(
+        "silent",
+        &format!("{limits}, emulator_args = [\"--silent-after-start\"]"),
+        "",
+        &["--seconds", "30"],
+    );
+    assert!(
+        err.contains("gave up after 4 failed attempts")
+            && err.contains("no valid sample frame for 1000 ms after START"),
+        "{err}"
+    );
+}
+
+#[test]
+fn seconds_end_a_real_time_run_whatever_the_link_does() {
+    // a box that never sends a frame, and no limit on attempts that would end it first
+    let (rig, cfg, dir) = rig_over_the_link(
+        "secs",
+        ", max_reconnects = 1000, emulator_args = [\"--silent-after-start\"]",
+        "",
+    );
+    let (_status, err) = finish(&rig, spawn_up(&cfg, dir.path(), &["--seconds", "1"]));
+    assert!(
+        err.contains("--seconds ran out while no sample came from the box"),
+        "{err}"
+    );
+}
+
+#[test]
+fn frames_from_another_port_of_the_box_are_taken_and_a_seq_jump_is_a_new_session_not_a_gap() {
+    let (err, _) = up_over_the_link(
+        "port",
+        ", emulator_args = [\"--frames-from-other-port\"]",
+        "",
+        &["--seconds", "0.3"],
+    );
+    assert!(err.contains("1 sessions, 3000 samples, 0 lost"), "{err}");
+    // one frame's seq jumps to 2⁶⁴ − 10: a protocol error, the session restarts
+    let (err, dir) = up_over_the_link(
+        "jump",
+        ", emulator_args = [\"--seq-jump-at\", \"1500\"]",
+        "",
+        &["--seconds", "0.3", "--log-dir", "{dir}/log"],
+    );
+    assert!(
+        err.contains("protocol error: sample seq 18446744073709551606 after 1499"),
+        "{err}"
+    );
+    assert!(
+        err.contains("2 sessions, 3000 samples, 0 lost") && err.contains("1 seq jumps"),
+        "{err}"
+    );
+    let v = modalrt::log::LogReader::open(&dir.path().join("log"))
+        .unwrap()
+        .verify();
+    assert_eq!(
+        (v.samples, v.gaps.clone()),
+        (3000, vec![(1500, 1)]),
+        "{v:?}"
+    );
+}
+
+/// A fake box on a free port that answers a HELLO with `answer` (bytes, sent one every
+/// `drip`), or never when `answer` is empty.
+fn fake_box(answer: Vec<u8>, drip: std::time::Duration) -> (u16, std::thread::JoinHandle<()>) {
+    use std::io::{Read, Write};
+    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = l.local_addr().unwrap().port();
+    let t = std::thread::spawn(move || {
+        let Ok((mut s, _)) = l.accept() else { return };
+        let mut hello = [0u8; 72];
+        let _ = s.read_exact(&mut hello);
+        for b in &answer {
+            if s.write_all(&[*b]).is_err() {
+                return;
+            }
+            std::thread::sleep(drip);
+        }
+        std::thread::sleep(std::time::Duration::from_secs(if answer.is_empty() {
+            5
+        } else {
+            0
+        }));
+    });
+    (port, t)
+}
+
+#[test]
+fn a_box_that_never_answers_or_drips_its_accept_is_given_up_on_and_sigterm_is_heard() {
+    use modalrt::crio::control::{Accept, Control, channel_map};
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("beam.toml"), DEFAULT_BEAM_TOML).unwrap();
+    let rig_at = |tag: &str, port: u16| {
+        let rig = format!("c{}-{tag}", std::process::id());
+        let cfg = dir.path().join(format!("{tag}.toml"));
+        std::fs::write(
+            &cfg,
+            format!(
+                "rig = \"{rig}\"\nbeam = \"beam.toml\"\nrate_hz = 10000.0\n[io]\n\
+             backend = {{ kind = \"crio\", address = \"127.0.0.1:{port}\", emulator = false }}\n"
+            ),
+        )
+        .unwrap();
+        (rig, cfg)
+    };
+    let (port, t) = fake_box(Vec::new(), std::time::Duration::ZERO);
+    let (rig, cfg) = rig_at("mute", port);
+    let (status, err) = finish(&rig, spawn_up(&cfg, dir.path(), &["--seconds", "1"]));
+    assert_eq!(status.code(), Some(1), "{err}");
+    assert!(
+        err.contains(&format!(
+            "no ACCEPT or REJECT from the box at 127.0.0.1:{port} within 2000 ms of HELLO"
+        )),
+        "{err}"
+    );
+    t.join().unwrap();
+    // an ACCEPT one byte every 300 ms: io's 2 s deadline holds, whatever the bytes
+    let ai = Calibration {
+        bits: 16,
+        ..Calibration::ai_12bit_10v()
+    };
+    let accept = Control::Accept(Accept {
+        session: 7,
+        box_time_ns: 0,
+        rate_hz: 10_000,
+        udp_port: 9,
+        watchdog_consecutive: 20,
+        watchdog_late_permille: 50,
+        watchdog_ramp: 50,
+        watchdog_window: 1000,
+        late_after_ns: 100_000,
+        channels: channel_map(4, &ai, &Calibration::ao_16bit_10v()),
+    })
+    .encode();
+    let (port, t) = fake_box(accept.clone(), std::time::Duration::from_millis(300));
+    let (rig, cfg) = rig_at("drip", port);
+    let (status, err) = finish(&rig, spawn_up(&cfg, dir.path(), &["--seconds", "1"]));
+    assert_eq!(status.code(), Some(1), "{err}");
+    assert!(err.contains("within 2000 ms of HELLO"), "{err}");
+    t.join().unwrap();
+    // and SIGTERM during that handshake is a clean stop
+    let (port, t) = fake_box(accept, std::time::Duration::from_millis(300));
+    let (rig, cfg) = rig_at("term", port);
+    let up = spawn_up(&cfg, dir.path(), &["--seconds", "1"]);
+    let io = common::wait_for(10.0, || common::rig_pid(&rig, "modalrt-io")).expect("io runs");
+    std::thread::sleep(std::time::Duration::from_millis(400));
+    let _ = std::process::Command::new("kill")
+        .arg(up.id().to_string())
+        .status();
+    let (status, err) = finish(&rig, up);
+    assert!(
+        status.success() && !err.contains("SIGKILL"),
+        "io (pid {io}) heard SIGTERM in its handshake: {err}"
+    );
+    t.join().unwrap();
+}
+
+/// `modalrt crio conformance` against an emulator started with `emu` (lockstep): its output.
+fn conformance(emu: &[&str], lockstep: bool) -> (bool, String) {
+    let port = free_port();
+    let mut box_ = common::Reap(
+        Command::new(bin("modalrt-crio-emu"))
+            .args([
+                "--listen",
+                &format!("127.0.0.1:{port}"),
+                "--lockstep-timeout-ms",
+                "50",
+            ])
+            .args(emu)
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let _ = common::wait_for(5.0, || {
+        std::net::TcpStream::connect(("127.0.0.1", port)).ok()
+    });
+    let mut c = Command::new(bin("modalrt"));
+    c.args([
+        "crio",
+        "conformance",
+        "--address",
+        &format!("127.0.0.1:{port}"),
+    ]);
+    if lockstep {
+        c.arg("--lockstep");
+    }
+    let out = c.output().unwrap();
+    let _ = &mut box_;
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+    )
+}
+
+#[test]
+fn conformance_passes_the_emulator_and_names_what_a_defective_box_gets_wrong() {
+    let (ok, text) = conformance(&[], true);
+    assert!(
+        ok && text.contains("13 passed, 0 failed, 0 skipped"),
+        "{text}"
+    );
+    let (ok, text) = conformance(&["--accept-any", "--swap-inputs", "1,2"], true);
+    assert!(!ok, "{text}");
+    for want in [
+        "FAIL  handshake: channel layout differs: input 1: the box has 'sensor2'",
+        "FAIL  reject-layout: got ACCEPT (want REJECT code 3)",
+        "FAIL  reject-rate: got ACCEPT (want REJECT code 2)",
+        "skip  watchdog: no session",
+    ] {
+        assert!(text.contains(want), "{want}: {text}");
+    }
+    let (ok, text) = conformance(&["--silent-after-start"], true);
+    assert!(
+        !ok && text.contains("FAIL  first-frame: no valid sample frame"),
+        "{text}"
+    );
+    let (ok, text) = conformance(&["--frames-from-other-port"], true);
+    assert!(ok, "frames from another port are allowed (§ 2): {text}");
+}

@@ -42,12 +42,13 @@ class StageStats(_Payload):
 class LinkCounters(_Payload):
     """io's hardware-link counters (all zero for the simulator)."""
 
-    TYPE_NAME = "modalrt::LinkCounters_v1"
+    TYPE_NAME = "modalrt::LinkCounters_v2"
     _fields_ = [
         (n, _u64)
         for n in (
             "sessions", "accepted", "lost", "outage", "stale", "duplicate",
-            "malformed", "bad_crc", "wrong_session",
+            "malformed", "bad_crc", "wrong_session", "foreign", "jumped", "faults",
+            "last_fault_code", "last_fault_seq", "late_at_box", "failed_attempts",
         )
     ]
 
@@ -80,7 +81,7 @@ class Command(_Payload):
 class Status(_Payload):
     """Health of one process at ~10 Hz (``…/status``)."""
 
-    TYPE_NAME = "modalrt::Status_v3"
+    TYPE_NAME = "modalrt::Status_v4"
     _fields_ = [
         ("layout", _u32), ("source", _u32), ("flags", _u32), ("n_stages", _u32),
         ("seq", _u64), ("t_ns", _u64), ("cycles", _u64), ("misses", _u64),

@@ -50,7 +50,7 @@ class PayloadLayout(unittest.TestCase):
             bad["types"][4]["align"] = 4
             with open(path, "w") as f:
                 json.dump(bad, f)
-            with self.assertRaisesRegex(ImportError, "layout.json: .*Status_v3: align 8 here, 4"):
+            with self.assertRaisesRegex(ImportError, "layout.json: .*Status_v4: align 8 here, 4"):
                 payload.check(path)
             with open(path, "w") as f:
                 f.write("{not json")

@@ -195,4 +195,21 @@ fn print_verify(path: &std::path::Path, v: &modalrt::log::Verify) {
     for i in &v.missing_files {
         println!("  missing file: {}", modalrt::log::writer::file_name(*i));
     }
+    match (v.ended, &v.end_of_run, v.missing_at_end) {
+        (true, Some(e), 0) => println!(
+            "  end of run: io published {} samples; the log accounts for every one",
+            e.io_published
+        ),
+        (true, Some(e), n) => println!(
+            "  INCOMPLETE: io published {} samples up to seq {}; the last {n} are missing from the log",
+            e.io_published,
+            e.io_last_seq.unwrap_or(0)
+        ),
+        (true, None, _) => {
+            println!("  end of run: io did not report its last sample (killed or failed)")
+        }
+        (false, ..) => println!(
+            "  the run did not end cleanly: no end-of-run record (modalrt up was killed, or the run is still going)"
+        ),
+    }
 }

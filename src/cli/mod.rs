@@ -1,6 +1,7 @@
 //! Command-line interface: argument types and dispatch.
 
 mod beam;
+mod crio;
 mod demo;
 mod design;
 mod designer;
@@ -57,6 +58,9 @@ enum Command {
     /// Logs: verify, export (CSV, .npy), FRD from a logged run.
     #[command(subcommand)]
     Log(logcmd::LogCmd),
+    /// The cRIO link: a conformance test of an I/O box against the protocol document.
+    #[command(subcommand)]
+    Crio(crio::CrioCmd),
     /// This machine's real-time readiness: kernel, limits, CPUs, and the measured timer floor.
     Doctor {
         /// Seconds of timer measurement (split over SCHED_OTHER, SCHED_FIFO, FIFO + keeper).
@@ -96,6 +100,7 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Log(c) => logcmd::run(c),
         Command::Designer(c) => designer::run(c),
         Command::Demo(a) => demo::run(a),
+        Command::Crio(c) => crio::run(c),
         Command::Doctor { seconds, json } => runtime::run_doctor(seconds, json),
     }
 }

@@ -165,9 +165,9 @@ fn print_status(s: &Status) {
         );
     }
     let l = &s.link;
-    if l.sessions > 0 {
+    if l.sessions > 0 || l.failed_attempts > 0 {
         println!(
-            "       link: {} sessions  {} frames  {} lost  {} skipped for outages  {} stale  {} duplicate  {} malformed ({} CRC)  {} of another session",
+            "       link: {} sessions  {} frames  {} lost  {} skipped for outages  {} stale  {} duplicate  {} malformed ({} CRC)  {} of another session  {} from another address  {} seq jumps",
             l.sessions,
             l.accepted,
             l.lost,
@@ -176,7 +176,23 @@ fn print_status(s: &Status) {
             l.duplicate,
             l.malformed,
             l.bad_crc,
-            l.wrong_session
+            l.wrong_session,
+            l.foreign,
+            l.jumped
+        );
+        println!(
+            "             {} late at the box  {} box faults{}  {} failed attempts in a row",
+            l.late_at_box,
+            l.faults,
+            if l.faults > 0 {
+                format!(
+                    " (last: code {} at sample {})",
+                    l.last_fault_code, l.last_fault_seq
+                )
+            } else {
+                String::new()
+            },
+            l.failed_attempts
         );
     }
     let m = s.message();

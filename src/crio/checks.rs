@@ -2,7 +2,7 @@
 //! so that every crash input they ever found replays as a test (`tests/fuzz_regressions.rs`).
 //! Each panics when a property fails; that is the point.
 
-use super::control::Control;
+use super::control::{Control, ControlReader, Polled};
 use super::crc::crc32c;
 use super::frame::{CommandFrame, MAX_FRAME, MAX_IO, SampleFrame};
 use super::session::{CommandSelector, SampleReceiver};
@@ -30,12 +30,13 @@ pub fn frame(data: &[u8]) {
         let len = c.encode(&mut out);
         assert_eq!(CommandFrame::decode(&out[..len], n), Ok(c));
     }
-    let mut r = SampleReceiver::new(1, n);
+    let mut r = SampleReceiver::new(1, n, 10_000);
     r.receive(&b);
     let s = r.stats;
-    let classes = s.accepted + s.duplicate + s.stale + s.wrong_session + s.malformed();
+    let classes = s.accepted + s.duplicate + s.stale + s.wrong_session + s.jumped + s.malformed();
     assert_eq!(classes, 1, "one datagram, one class: {s:?}");
     let mut c = CommandSelector::new(1, n);
+    c.sent(u64::MAX - 1);
     c.receive(&b);
     c.take();
 }
@@ -56,12 +57,38 @@ pub fn control(data: &[u8]) {
         }
     }
     let mut r = &b[..];
+    let mut read = Vec::new();
     for _ in 0..8 {
         let Ok(m) = Control::read(&mut r) else {
             break;
         };
         let mut w = Vec::new();
         m.write(&mut w).expect("a message read can be written");
-        assert_eq!(Control::read(&mut &w[..]).ok(), Some(m));
+        assert_eq!(Control::read(&mut &w[..]).ok(), Some(m.clone()));
+        read.push(m);
     }
+    // the incremental reader, fed in pieces of 1…8 bytes, gives the same messages
+    let mut inc = ControlReader::default();
+    let mut got = Vec::new();
+    let mut rest = &b[..];
+    let step = (sel as usize & 7) + 1;
+    'pieces: while !rest.is_empty() && got.len() < read.len() {
+        let (piece, tail) = rest.split_at(step.min(rest.len()));
+        rest = tail;
+        let mut src = piece;
+        loop {
+            match inc.poll(&mut src) {
+                Ok(Polled::Message(m)) => got.push(m),
+                Ok(Polled::Pending | Polled::Closed) => break,
+                Err(_) => break 'pieces,
+            }
+            if got.len() == read.len() {
+                break 'pieces;
+            }
+        }
+    }
+    assert_eq!(
+        got, read,
+        "the incremental reader agrees with the blocking one"
+    );
 }

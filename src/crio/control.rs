@@ -111,6 +111,16 @@ pub fn layout_hash(entries: &[ChannelEntry]) -> u64 {
     h
 }
 
+/// The link's channel names for `patches` collocated pairs, in map order: `sensor1…`, `acc`,
+/// then `act1…`, `stack`.
+pub fn channel_names(patches: usize) -> Vec<String> {
+    let mut v: Vec<String> = (1..=patches).map(|i| format!("sensor{i}")).collect();
+    v.push("acc".into());
+    v.extend((1..=patches).map(|i| format!("act{i}")));
+    v.push("stack".into());
+    v
+}
+
 /// The thesis rig's channel map for `patches` collocated pairs: `sensor1…`, `acc`; `act1…`,
 /// `stack` — what the box offers and a client must ask for.
 pub fn channel_map(patches: usize, ai: &Calibration, ao: &Calibration) -> Vec<ChannelEntry> {
@@ -220,10 +230,21 @@ pub enum ControlError {
     /// A field out of range.
     #[error("{0}")]
     Invalid(String),
+    /// The peer closed the connection.
+    #[error("the peer closed the control connection")]
+    Closed,
+    /// No whole message arrived by the deadline.
+    #[error("no message within {0} ms")]
+    Timeout(u64),
+    /// The stop flag was set while waiting.
+    #[error("stopped while waiting for a control message")]
+    Stopped,
 }
 
 /// Largest `ACCEPT` payload.
 const MAX_ACCEPT: usize = 48 + ENTRY_LEN * 2 * MAX_IO;
+/// Largest control message on the wire (header, the largest payload, CRC).
+pub const MAX_MESSAGE: usize = 12 + MAX_ACCEPT + 4;
 
 /// Whether `len` is a valid payload length for type `ty`.
 fn fits(ty: u16, len: usize) -> bool {
@@ -251,6 +272,18 @@ fn le64(b: &[u8], o: usize) -> u64 {
 }
 
 impl Control {
+    /// The message's name as § 3 gives it (`HELLO`, `ACCEPT`, …).
+    pub fn name(&self) -> &'static str {
+        match self {
+            Control::Hello(_) => "HELLO",
+            Control::Accept(_) => "ACCEPT",
+            Control::Reject(..) => "REJECT",
+            Control::Start(..) => "START",
+            Control::Stop(_) => "STOP",
+            Control::Fault(..) => "FAULT",
+        }
+    }
+
     fn ty(&self) -> u16 {
         match self {
             Control::Hello(_) => 1,
@@ -336,29 +369,27 @@ impl Control {
         w.write_all(&self.encode())
     }
 
-    /// Reads one message (header checked before the payload is allocated).
+    /// Reads one message from a blocking stream (header checked before the payload is
+    /// allocated). Network peers are read with [`ControlReader`] instead, which never blocks
+    /// past a deadline.
     pub fn read(r: &mut impl Read) -> Result<Control, ControlError> {
         let mut head = [0u8; 12];
         r.read_exact(&mut head)?;
-        if head[0..4] != MAGIC {
-            return Err(ControlError::BadMagic);
-        }
-        let (version, ty, len) = (le16(&head, 4), le16(&head, 6), le32(&head, 8));
-        if version != VERSION {
-            return Err(ControlError::Version(version));
-        }
-        if !fits(ty, len as usize) {
-            return Err(ControlError::Length { ty, len });
-        }
-        let mut rest = vec![0u8; len as usize + 4];
-        r.read_exact(&mut rest)?;
-        let (p, crc) = rest.split_at(len as usize);
+        let len = header_payload_len(&head)?;
         let mut all = head.to_vec();
-        all.extend_from_slice(p);
-        if crc32c(&all) != le32(crc, 0) {
+        all.resize(12 + len + 4, 0);
+        r.read_exact(&mut all[12..])?;
+        Self::decode(&all)
+    }
+
+    /// One whole message's bytes (header, payload, CRC) → the message.
+    fn decode(all: &[u8]) -> Result<Control, ControlError> {
+        let len = header_payload_len(&all[..12])?;
+        let (body, crc) = all.split_at(12 + len);
+        if crc32c(body) != le32(crc, 0) {
             return Err(ControlError::BadCrc);
         }
-        Self::parse(ty, p)
+        Self::parse(le16(all, 6), &body[12..])
     }
 
     fn parse(ty: u16, p: &[u8]) -> Result<Control, ControlError> {
@@ -380,6 +411,215 @@ impl Control {
             _ => Control::Fault(le64(p, 0), le16(p, 8), le64(p, 16), untext(&p[24..136])?),
         })
     }
+}
+
+/// The payload length a 12-byte header announces, once magic, version, type and length are
+/// checked.
+fn header_payload_len(head: &[u8]) -> Result<usize, ControlError> {
+    if head[0..4] != MAGIC {
+        return Err(ControlError::BadMagic);
+    }
+    let (version, ty, len) = (le16(head, 4), le16(head, 6), le32(head, 8));
+    if version != VERSION {
+        return Err(ControlError::Version(version));
+    }
+    if !fits(ty, len as usize) {
+        return Err(ControlError::Length { ty, len });
+    }
+    Ok(len as usize)
+}
+
+/// What one look at a control connection found.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Polled {
+    /// A whole message.
+    Message(Control),
+    /// Not a whole message yet (its bytes so far are kept).
+    Pending,
+    /// The peer closed the connection.
+    Closed,
+}
+
+/// Reads control messages from a byte stream piece by piece, so that a reader never waits for
+/// the rest of a message: a stray byte or a peer that sends one byte a second cannot hold a
+/// cycle or a handshake. It reads at most to the end of the current message (never into the
+/// next), keeps the bytes in one buffer of [`MAX_MESSAGE`] allocated at creation, and refuses
+/// a bad magic, version, type or length as soon as the header's bytes show it.
+#[derive(Debug, Clone)]
+pub struct ControlReader {
+    buf: Vec<u8>,
+    have: usize,
+}
+
+impl Default for ControlReader {
+    fn default() -> Self {
+        ControlReader {
+            buf: vec![0; MAX_MESSAGE],
+            have: 0,
+        }
+    }
+}
+
+impl ControlReader {
+    /// Bytes of the message so far.
+    pub fn buffered(&self) -> usize {
+        self.have
+    }
+
+    /// How far the buffer must fill for the current message (its header, then all of it).
+    fn wanted(&self) -> Result<usize, ControlError> {
+        let m = self.have.min(4);
+        if self.buf[..m] != MAGIC[..m] {
+            return Err(ControlError::BadMagic);
+        }
+        if self.have < 12 {
+            return Ok(12);
+        }
+        Ok(12 + header_payload_len(&self.buf[..12])? + 4)
+    }
+
+    /// One look at `r` (non-blocking, or blocking with a timeout): reads what is there, up to
+    /// the end of the current message, and returns it when it is whole. An error ends the
+    /// connection (a byte stream has no resync point); `WouldBlock`, `TimedOut` and
+    /// `Interrupted` are [`Polled::Pending`].
+    pub fn poll(&mut self, r: &mut impl Read) -> Result<Polled, ControlError> {
+        loop {
+            let want = self.wanted()?;
+            if self.have == want && want > 12 {
+                self.have = 0;
+                return Control::decode(&self.buf[..want]).map(Polled::Message);
+            }
+            match r.read(&mut self.buf[self.have..want]) {
+                Ok(0) => return Ok(Polled::Closed),
+                Ok(n) => self.have += n,
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock
+                            | std::io::ErrorKind::TimedOut
+                            | std::io::ErrorKind::Interrupted
+                    ) =>
+                {
+                    return Ok(Polled::Pending);
+                }
+                Err(e) => return Err(e.into()),
+            }
+        }
+    }
+
+    /// One whole message from `tcp` within `within`, looking at `stop` at least every 50 ms.
+    /// Leaves the socket blocking with a read timeout.
+    pub fn read_within(
+        &mut self,
+        tcp: &std::net::TcpStream,
+        within: std::time::Duration,
+        stop: &dyn Fn() -> bool,
+    ) -> Result<Control, ControlError> {
+        let deadline = std::time::Instant::now() + within;
+        tcp.set_nonblocking(false)?;
+        loop {
+            if stop() {
+                return Err(ControlError::Stopped);
+            }
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
+                return Err(ControlError::Timeout(within.as_millis() as u64));
+            }
+            tcp.set_read_timeout(Some(left.min(std::time::Duration::from_millis(50))))?;
+            match self.poll(&mut &*tcp)? {
+                Polled::Message(m) => return Ok(m),
+                Polled::Closed => return Err(ControlError::Closed),
+                Polled::Pending => {}
+            }
+        }
+    }
+}
+
+/// What an `ACCEPT` must be to answer `hello` for the channel map `map` (io's side of § 4):
+/// the same rate, the same counts and every map entry equal, in order — otherwise the first
+/// difference, named. Also checks the watchdog fields are usable.
+pub fn check_accept(hello: &Hello, map: &[ChannelEntry], a: &Accept) -> Result<(), String> {
+    if a.rate_hz != hello.rate_hz {
+        return Err(format!(
+            "the box runs at {} Hz, the rig at {} Hz (a controller designed for one rate \
+             must not run at another)",
+            a.rate_hz, hello.rate_hz
+        ));
+    }
+    if let Some(why) = first_difference(map, &a.channels) {
+        return Err(format!("channel layout differs: {why}"));
+    }
+    if layout_hash(&a.channels) != hello.layout_hash {
+        return Err("the ACCEPT's layout hash differs from the HELLO's".into());
+    }
+    let w = (a.watchdog_consecutive, a.watchdog_ramp, a.watchdog_window);
+    if w.0 == 0 || w.1 == 0 || !(1..=super::watchdog::MAX_WINDOW).contains(&w.2) {
+        return Err(format!(
+            "watchdog K {}, ramp {}, window {}: each must be ≥ 1 (window ≤ {})",
+            w.0,
+            w.1,
+            w.2,
+            super::watchdog::MAX_WINDOW
+        ));
+    }
+    if a.watchdog_late_permille > 1000 || a.late_after_ns == 0 {
+        return Err(format!(
+            "watchdog P {} ‰ (≤ 1000) and late_after_ns {} (≥ 1)",
+            a.watchdog_late_permille, a.late_after_ns
+        ));
+    }
+    Ok(())
+}
+
+fn describe(e: &ChannelEntry) -> String {
+    format!(
+        "'{}' [{}] {} bits {} … {}",
+        e.name, e.unit, e.bits, e.lo, e.hi
+    )
+}
+
+/// The first entry where the box's map (`got`) differs from the rig's (`want`), named.
+fn first_difference(want: &[ChannelEntry], got: &[ChannelEntry]) -> Option<String> {
+    let side = |k: Kind| match k {
+        Kind::Input => "input",
+        Kind::Output => "output",
+    };
+    for kind in [Kind::Input, Kind::Output] {
+        let w: Vec<_> = want.iter().filter(|e| e.kind == kind).collect();
+        let g: Vec<_> = got.iter().filter(|e| e.kind == kind).collect();
+        for (i, (a, b)) in w.iter().zip(&g).enumerate() {
+            if a != b {
+                return Some(format!(
+                    "{} {}: the box has {}, the rig {}",
+                    side(kind),
+                    i + 1,
+                    describe(b),
+                    describe(a)
+                ));
+            }
+        }
+        if w.len() != g.len() {
+            let extra = |v: &[&ChannelEntry]| {
+                v.iter()
+                    .skip(w.len().min(g.len()))
+                    .map(|e| format!("'{}'", e.name))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            };
+            let (who, names) = if g.len() > w.len() {
+                ("the box also has", extra(&g))
+            } else {
+                ("the box lacks", extra(&w))
+            };
+            return Some(format!(
+                "the box has {} {}s, the rig {} ({who} {names})",
+                g.len(),
+                side(kind),
+                w.len()
+            ));
+        }
+    }
+    None
 }
 
 fn parse_accept(p: &[u8]) -> Result<Control, ControlError> {
@@ -533,5 +773,126 @@ mod tests {
         let mut swapped = thesis_map();
         swapped.swap(0, 1);
         assert_ne!(layout_hash(&swapped), layout_hash(&thesis_map()));
+    }
+
+    /// A reader that hands out `step` bytes per read, then "would block" once, in turn.
+    struct Trickle<'a> {
+        b: &'a [u8],
+        step: usize,
+        block: bool,
+    }
+
+    impl Read for Trickle<'_> {
+        fn read(&mut self, out: &mut [u8]) -> std::io::Result<usize> {
+            self.block = !self.block;
+            if self.block {
+                return Err(std::io::ErrorKind::WouldBlock.into());
+            }
+            let n = self.step.min(out.len()).min(self.b.len());
+            out[..n].copy_from_slice(&self.b[..n]);
+            self.b = &self.b[n..];
+            Ok(n)
+        }
+    }
+
+    #[test]
+    fn the_incremental_reader_gives_the_same_messages_however_the_bytes_arrive() {
+        let mut stream = Control::Accept(accept()).encode();
+        stream.extend(Control::Fault(77, 1, 9, "watchdog".into()).encode());
+        stream.extend(Control::Stop(77).encode());
+        for step in [1, 3, 12, 500, 10_000] {
+            let mut r = ControlReader::default();
+            let mut src = Trickle {
+                b: &stream,
+                step,
+                block: false,
+            };
+            let mut got = Vec::new();
+            for _ in 0..100_000 {
+                match r.poll(&mut src).unwrap() {
+                    Polled::Message(m) => got.push(m),
+                    Polled::Pending => {}
+                    Polled::Closed => break,
+                }
+            }
+            assert_eq!(got.len(), 3, "step {step}");
+            assert_eq!(got[0], Control::Accept(accept()));
+            assert_eq!(got[2], Control::Stop(77));
+        }
+        // one stray byte that could start a message is pending, not an error and not a stall
+        let mut r = ControlReader::default();
+        assert_eq!(r.poll(&mut &b"M"[..]).unwrap(), Polled::Closed);
+        assert_eq!(r.buffered(), 1);
+        // a byte that cannot is refused at once
+        let mut r = ControlReader::default();
+        assert!(matches!(
+            r.poll(&mut &b"X"[..]),
+            Err(ControlError::BadMagic)
+        ));
+        let mut r = ControlReader::default();
+        assert!(matches!(
+            r.poll(&mut &b"MRX"[..]),
+            Err(ControlError::BadMagic)
+        ));
+    }
+
+    fn hello_for(map: &[ChannelEntry]) -> Hello {
+        Hello {
+            protocol: 1,
+            lockstep: false,
+            rate_hz: 10_000,
+            n_ai: 5,
+            n_ao: 5,
+            udp_port: 1,
+            layout_hash: layout_hash(map),
+            client: String::new(),
+        }
+    }
+
+    #[test]
+    fn an_accept_that_is_not_the_rigs_names_the_first_difference() {
+        let rig = thesis_map();
+        let h = hello_for(&rig);
+        assert_eq!(check_accept(&h, &rig, &accept()), Ok(()));
+        let mut a = accept();
+        a.channels.swap(2, 3);
+        let e = check_accept(&h, &rig, &a).unwrap_err();
+        assert!(e.contains("input 3: the box has 'sensor4'"), "{e}");
+        let mut a = accept();
+        a.channels.iter_mut().take(5).for_each(|c| c.bits = 16);
+        let e = check_accept(&h, &rig, &a).unwrap_err();
+        assert!(
+            e.contains(
+                "input 1: the box has 'sensor1' [V] 16 bits -10 … 10, the rig 'sensor1' [V] 12 bits"
+            ),
+            "{e}"
+        );
+        let mut a = accept();
+        a.channels.remove(4);
+        let e = check_accept(&h, &rig, &a).unwrap_err();
+        assert!(
+            e.contains("the box has 4 inputs, the rig 5 (the box lacks 'acc')"),
+            "{e}"
+        );
+        let mut a = accept();
+        a.channels[7].hi = 5.0;
+        let e = check_accept(&h, &rig, &a).unwrap_err();
+        assert!(
+            e.contains("output 3: the box has 'act3' [V] 16 bits -10 … 5"),
+            "{e}"
+        );
+        let mut a = accept();
+        a.rate_hz = 5000;
+        assert!(check_accept(&h, &rig, &a).unwrap_err().contains("5000 Hz"));
+        let mut a = accept();
+        a.watchdog_ramp = 0;
+        assert!(check_accept(&h, &rig, &a).unwrap_err().contains("ramp 0"));
+        let mut a = accept();
+        a.late_after_ns = 0;
+        assert!(
+            check_accept(&h, &rig, &a)
+                .unwrap_err()
+                .contains("late_after_ns 0")
+        );
     }
 }

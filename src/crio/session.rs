@@ -26,6 +26,11 @@ pub struct LinkStats {
     pub wrong_kind: u64,
     /// CRC mismatch.
     pub bad_crc: u64,
+    /// From another address than the peer's (not counted as received).
+    pub foreign: u64,
+    /// A seq beyond anything the link can have lost (more than [`SampleReceiver`]'s bound
+    /// past the newest): a protocol error, never a gap.
+    pub jumped: u64,
 }
 
 impl LinkStats {
@@ -57,6 +62,8 @@ impl LinkStats {
             bad_version: self.bad_version + o.bad_version,
             wrong_kind: self.wrong_kind + o.wrong_kind,
             bad_crc: self.bad_crc + o.bad_crc,
+            foreign: self.foreign + o.foreign,
+            jumped: self.jumped + o.jumped,
         }
     }
 }
@@ -83,6 +90,16 @@ impl SeqMap {
         }
     }
 
+    /// Whether a seq has been mapped yet.
+    pub fn started(&self) -> bool {
+        self.last.is_some()
+    }
+
+    /// The client's seq of this session's `seq`, without taking it.
+    pub fn peek(&self, seq: u64) -> u64 {
+        self.base.saturating_add(seq)
+    }
+
     /// The client's seq of this session's `seq` (never below one already returned).
     pub fn map(&mut self, seq: u64) -> u64 {
         let s = self.base.saturating_add(seq);
@@ -101,6 +118,13 @@ pub enum Verdict {
     },
     /// The same seq as one taken.
     Duplicate,
+    /// A seq further ahead of the newest than the link can have lost: refused.
+    Jump {
+        /// The newest seq taken (none: the session's first frame was expected).
+        newest: Option<u64>,
+        /// The frame's seq.
+        seq: u64,
+    },
     /// Older than the newest taken.
     Stale,
     /// Another session's frame.
@@ -116,7 +140,17 @@ struct Order {
 }
 
 impl Order {
-    fn judge(&mut self, seq: u64, stats: &mut LinkStats) -> Verdict {
+    fn judge(&mut self, seq: u64, max_gap: u64, stats: &mut LinkStats) -> Verdict {
+        let gap = self
+            .newest
+            .map_or(Some(seq), |n| seq.checked_sub(n)?.checked_sub(1));
+        if gap.is_some_and(|g| g > max_gap) {
+            stats.jumped += 1;
+            return Verdict::Jump {
+                newest: self.newest,
+                seq,
+            };
+        }
         match self.newest {
             Some(n) if seq == n => {
                 stats.duplicate += 1;
@@ -143,17 +177,21 @@ impl Order {
 pub struct SampleReceiver {
     session: u64,
     n: usize,
+    max_gap: u64,
     order: Order,
     /// Counters.
     pub stats: LinkStats,
 }
 
 impl SampleReceiver {
-    /// Frames of `session` carrying `n` inputs.
-    pub fn new(session: u64, n: usize) -> Self {
+    /// Frames of `session` carrying `n` inputs; a seq more than `max_gap` past the newest is
+    /// refused as [`Verdict::Jump`] (the link is declared lost after [`LOST_AFTER_MS`] without
+    /// a frame, so no real gap is longer than that many ticks: use a second's worth).
+    pub fn new(session: u64, n: usize, max_gap: u64) -> Self {
         SampleReceiver {
             session,
             n,
+            max_gap,
             order: Order::default(),
             stats: LinkStats::default(),
         }
@@ -172,7 +210,7 @@ impl SampleReceiver {
             self.stats.wrong_session += 1;
             return (Verdict::WrongSession, None);
         }
-        let v = self.order.judge(f.seq, &mut self.stats);
+        let v = self.order.judge(f.seq, self.max_gap, &mut self.stats);
         (v, matches!(v, Verdict::Accepted { .. }).then_some(f))
     }
 }
@@ -183,6 +221,8 @@ impl SampleReceiver {
 pub struct CommandSelector {
     session: u64,
     n: usize,
+    /// The newest sample seq the box has sent: no command can answer a later one.
+    sent: Option<u64>,
     applied: Option<(u64, u64)>,
     pending: Option<CommandFrame>,
     /// Counters.
@@ -195,6 +235,7 @@ impl CommandSelector {
         CommandSelector {
             session,
             n,
+            sent: None,
             applied: None,
             pending: None,
             stats: LinkStats::default(),
@@ -214,6 +255,14 @@ impl CommandSelector {
             self.stats.wrong_session += 1;
             return Verdict::WrongSession;
         }
+        if self.sent.is_none_or(|s| c.ack_seq > s) {
+            // it answers a sample not sent yet: taking it would block every real one after it
+            self.stats.jumped += 1;
+            return Verdict::Jump {
+                newest: self.sent,
+                seq: c.ack_seq,
+            };
+        }
         let key = (c.ack_seq, c.seq);
         let newest = self.pending.map(|p| (p.ack_seq, p.seq)).max(self.applied);
         match newest {
@@ -231,6 +280,11 @@ impl CommandSelector {
                 Verdict::Accepted { gap: 0 }
             }
         }
+    }
+
+    /// The box sent the frame of sample `seq`: commands may answer it from now on.
+    pub fn sent(&mut self, seq: u64) {
+        self.sent = Some(seq);
     }
 
     /// The `ack_seq` of the command waiting for the next tick, if any.
@@ -318,7 +372,7 @@ mod tests {
 
     #[test]
     fn sample_order_gaps_duplicates_and_stale_frames_are_counted_exactly() {
-        let mut r = SampleReceiver::new(7, 5);
+        let mut r = SampleReceiver::new(7, 5, 10_000);
         let mut b = [0u8; MAX_FRAME];
         let mut feed = |r: &mut SampleReceiver, s: u64, seq: u64| {
             let n = frame(s, seq, &mut b);
@@ -351,6 +405,44 @@ mod tests {
         assert_eq!(s.accepted + s.lost, 4 + 1);
     }
 
+    #[test]
+    fn a_seq_jump_beyond_a_second_of_frames_is_refused_never_a_gap() {
+        let mut r = SampleReceiver::new(7, 5, 10_000);
+        let mut b = [0u8; MAX_FRAME];
+        let mut feed = |r: &mut SampleReceiver, seq: u64| {
+            let n = frame(7, seq, &mut b);
+            r.receive(&b[..n]).0
+        };
+        assert_eq!(feed(&mut r, 0), Verdict::Accepted { gap: 0 });
+        assert_eq!(
+            feed(&mut r, 10_001),
+            Verdict::Accepted { gap: 10_000 },
+            "a second: a gap"
+        );
+        assert_eq!(
+            feed(&mut r, u64::MAX - 9),
+            Verdict::Jump {
+                newest: Some(10_001),
+                seq: u64::MAX - 9
+            }
+        );
+        assert_eq!(
+            feed(&mut r, 10_002),
+            Verdict::Accepted { gap: 0 },
+            "the order is kept"
+        );
+        assert_eq!(
+            (r.stats.jumped, r.stats.lost, r.stats.accepted),
+            (1, 10_000, 3)
+        );
+        let mut r2 = SampleReceiver::new(7, 5, 100);
+        assert!(
+            matches!(feed(&mut r2, 101), Verdict::Jump { newest: None, .. }),
+            "a first frame far from 0"
+        );
+        assert_eq!(feed(&mut r2, 100), Verdict::Accepted { gap: 100 });
+    }
+
     fn command(session: u64, seq: u64, ack: u64, buf: &mut [u8]) -> usize {
         let mut c = CommandFrame::new(session, 5);
         c.seq = seq;
@@ -367,6 +459,15 @@ mod tests {
             let n = command(3, seq, ack, &mut b);
             sel.receive(&b[..n])
         };
+        assert!(
+            matches!(offer(&mut sel, 0, 0), Verdict::Jump { newest: None, .. }),
+            "no sample sent yet: nothing to answer"
+        );
+        sel.sent(13);
+        assert!(
+            matches!(offer(&mut sel, 9, u64::MAX), Verdict::Jump { .. }),
+            "an answer to a sample never sent would block every later command"
+        );
         assert_eq!(sel.take(), None, "nothing yet");
         offer(&mut sel, 0, 10);
         offer(&mut sel, 2, 12);
@@ -389,7 +490,7 @@ mod tests {
         assert_eq!(offer(&mut sel, 2, 12), Verdict::Duplicate);
         offer(&mut sel, 3, 13);
         assert_eq!(sel.take().map(|c| c.counts[0]), Some(13));
-        assert_eq!(sel.stats.accepted, 3);
+        assert_eq!((sel.stats.accepted, sel.stats.jumped), (3, 2));
     }
 
     #[test]
@@ -450,8 +551,9 @@ mod random_input {
         let mut f = SampleFrame::new(1, 5);
         f.seq = 3;
         let len = f.encode(&mut good);
-        let mut r = SampleReceiver::new(1, 5);
+        let mut r = SampleReceiver::new(1, 5, 10_000);
         let mut sel = CommandSelector::new(1, 5);
+        sel.sent(u64::MAX - 1);
         let mut seen = 0u64;
         for i in 0..200_000 {
             let mut b = [0u8; MAX_FRAME + 8];
@@ -474,7 +576,8 @@ mod random_input {
             seen += 1;
         }
         let s = r.stats;
-        let classified = s.accepted + s.duplicate + s.stale + s.wrong_session + s.malformed();
+        let classified =
+            s.accepted + s.duplicate + s.stale + s.wrong_session + s.jumped + s.malformed();
         assert_eq!(
             classified, seen,
             "every datagram lands in exactly one class"

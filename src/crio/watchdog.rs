@@ -10,6 +10,19 @@ pub enum Trip {
     Consecutive,
     /// More than P ‰ late in the window (code 2).
     LateFraction,
+    /// Injected for a test (code 5, "other").
+    Injected,
+}
+
+impl Trip {
+    /// The `FAULT` code of § 3.5.
+    pub fn code(self) -> u16 {
+        match self {
+            Trip::Consecutive => 1,
+            Trip::LateFraction => 2,
+            Trip::Injected => 5,
+        }
+    }
 }
 
 /// Watchdog settings (sent to the client in `ACCEPT`).
@@ -50,7 +63,8 @@ pub struct BoxWatchdog {
     filled: u32,
     tripped: Option<Trip>,
     closing: bool,
-    scale: f64,
+    /// The tick of the ramp (1 at the tick that tripped or the first after closing), 0: none.
+    ramp_i: u64,
 }
 
 impl BoxWatchdog {
@@ -66,7 +80,7 @@ impl BoxWatchdog {
             filled: 0,
             tripped: None,
             closing: false,
-            scale: 1.0,
+            ramp_i: 0,
         }
     }
 
@@ -81,7 +95,7 @@ impl BoxWatchdog {
         self.filled = (self.filled + 1).min(self.spec.window);
         self.run = if bad { self.run + 1 } else { 0 };
         if self.tripped.is_some() || self.closing {
-            self.scale = (self.scale - 1.0 / self.spec.ramp.max(1) as f64).max(0.0);
+            self.ramp_i += 1;
             return None;
         }
         let trip = if self.run >= self.spec.consecutive.max(1) as u32 {
@@ -96,14 +110,39 @@ impl BoxWatchdog {
         };
         if trip.is_some() {
             self.tripped = trip;
-            self.scale = (1.0 - 1.0 / self.spec.ramp.max(1) as f64).max(0.0);
+            self.ramp_i = 1;
         }
         trip
     }
 
-    /// The factor on the outputs (1 until tripped, then ramping to 0 and staying there).
+    /// Forces a trip now (an injected fault, an overrun): as a watchdog trip, from this tick.
+    pub fn force(&mut self, trip: Trip) {
+        if self.tripped.is_none() {
+            self.tripped = Some(trip);
+            self.ramp_i = self.ramp_i.max(1);
+        }
+    }
+
+    /// The factor on the outputs (1 until tripped, then (R − i)/R at the i-th tick of the
+    /// ramp, 0 from the R-th on).
     pub fn scale(&self) -> f64 {
-        self.scale
+        let r = self.spec.ramp.max(1) as u64;
+        (r - self.ramp_i.min(r)) as f64 / r as f64
+    }
+
+    /// An output count as the box drives it now: `c` until tripped or closing, then the ramp
+    /// of § 6 (c·(R − i)/R toward zero, then 0).
+    pub fn output(&self, c: i16) -> i16 {
+        if self.ramp_i == 0 {
+            c
+        } else {
+            super::applied::ramp_count(c, self.ramp_i, self.spec.ramp)
+        }
+    }
+
+    /// Whether the outputs are ramping or at zero (status bit 2).
+    pub fn holding(&self) -> bool {
+        self.ramp_i > 0
     }
 
     /// The latched trip, if any.

@@ -117,6 +117,13 @@ pub fn types() -> Vec<TypeLayout> {
             malformed: u64,
             bad_crc: u64,
             wrong_session: u64,
+            foreign: u64,
+            jumped: u64,
+            faults: u64,
+            last_fault_code: u64,
+            last_fault_seq: u64,
+            late_at_box: u64,
+            failed_attempts: u64,
         }),
         layout!(Sample {
             layout: u32,
@@ -264,6 +271,6 @@ mod tests {
             (40, super::super::MAX_CHANNELS)
         );
         assert_eq!(s.size, size_of::<Sample>());
-        assert!(json().contains("\"modalrt::Status_v3\""));
+        assert!(json().contains("\"modalrt::Status_v4\""));
     }
 }

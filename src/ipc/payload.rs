@@ -48,6 +48,14 @@ impl Sample {
     pub const MISS: u32 = 2;
     /// Flag: lockstep clock.
     pub const LOCKSTEP: u32 = 4;
+    /// Flag (cRIO link): the box's watchdog or fault latch ramps or holds its outputs at zero
+    /// (protocol § 6; [`Sample::WATCHDOG`] is set too).
+    pub const BOX_WATCHDOG: u32 = 8;
+    /// Flag (cRIO link): io sent the command answering the previous sample, but the box
+    /// applied another (it arrived late; [`Sample::MISS`] is set too).
+    pub const BOX_LATE: u32 = 16;
+    /// Flag (cRIO link): the box reports an emergency stop; its outputs are zero.
+    pub const BOX_ESTOP: u32 = 32;
 
     /// An all-zero sample of the current layout.
     pub fn zeroed() -> Self {
@@ -332,7 +340,7 @@ pub const MAX_STAGES: usize = 4;
 
 /// Health of one process, published at ~10 Hz on `…/status` (non-RT consumers).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("modalrt::Status_v3")]
+#[type_name("modalrt::Status_v4")]
 #[repr(C)]
 pub struct Status {
     /// [`LAYOUT_VERSION`].
@@ -376,7 +384,7 @@ pub struct Status {
 
 /// The counters of io's hardware link (`docs/crio-protocol.md` § 5.3), as status carries them.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
-#[type_name("modalrt::LinkCounters_v1")]
+#[type_name("modalrt::LinkCounters_v2")]
 #[repr(C)]
 pub struct LinkCounters {
     /// Sessions opened (1 + reconnects).
@@ -397,6 +405,87 @@ pub struct LinkCounters {
     pub bad_crc: u64,
     /// Frames of another session.
     pub wrong_session: u64,
+    /// Frames from another address than the box's.
+    pub foreign: u64,
+    /// Frames whose seq jumped further than the link can have lost (each a protocol error).
+    pub jumped: u64,
+    /// `FAULT`s the box reported.
+    pub faults: u64,
+    /// The last `FAULT`'s code (protocol § 3.5; 0: none).
+    pub last_fault_code: u64,
+    /// The io sample seq of the last `FAULT`.
+    pub last_fault_seq: u64,
+    /// Commands io sent in time for the box's tick that the box did not apply (late there).
+    pub late_at_box: u64,
+    /// Failed connection attempts in a row now (0 while a session is healthy).
+    pub failed_attempts: u64,
+}
+
+impl LinkCounters {
+    /// Number of counters.
+    pub const FIELDS: usize = 16;
+
+    /// The counters in declaration order.
+    pub fn to_array(&self) -> [u64; Self::FIELDS] {
+        [
+            self.sessions,
+            self.accepted,
+            self.lost,
+            self.outage,
+            self.stale,
+            self.duplicate,
+            self.malformed,
+            self.bad_crc,
+            self.wrong_session,
+            self.foreign,
+            self.jumped,
+            self.faults,
+            self.last_fault_code,
+            self.last_fault_seq,
+            self.late_at_box,
+            self.failed_attempts,
+        ]
+    }
+
+    /// The counters from [`LinkCounters::to_array`]'s order.
+    pub fn from_array(v: [u64; Self::FIELDS]) -> Self {
+        let [
+            sessions,
+            accepted,
+            lost,
+            outage,
+            stale,
+            duplicate,
+            malformed,
+            bad_crc,
+            wrong_session,
+            foreign,
+            jumped,
+            faults,
+            last_fault_code,
+            last_fault_seq,
+            late_at_box,
+            failed_attempts,
+        ] = v;
+        LinkCounters {
+            sessions,
+            accepted,
+            lost,
+            outage,
+            stale,
+            duplicate,
+            malformed,
+            bad_crc,
+            wrong_session,
+            foreign,
+            jumped,
+            faults,
+            last_fault_code,
+            last_fault_seq,
+            late_at_box,
+            failed_attempts,
+        }
+    }
 }
 
 impl Status {

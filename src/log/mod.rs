@@ -1,8 +1,10 @@
 //! The lossless log: a chunked binary format with CRCs and a run id in every file
 //! ([`format`]), a rotating writer ([`writer`]), a constant-memory reader that survives damage
 //! ([`scan`], [`reader`]), the accounting of `log verify` ([`verify`]), exports that MATLAB and
-//! Python open directly ([`export`], [`h5`]), and H1 from its columns ([`identify`]).
+//! Python open directly ([`export`], [`h5`]), H1 from its columns ([`identify`]), and the
+//! record of how a run ended ([`end_of_run`]).
 
+pub mod end_of_run;
 pub mod export;
 pub mod format;
 pub mod h5;

@@ -3,6 +3,7 @@
 //! gap, or listed as unaccounted (lost with a damaged chunk); seq that goes backwards, repeats
 //! or passes u64::MAX is listed as out of order.
 
+use super::end_of_run::EndOfRun;
 use super::format::{Layout, Row};
 use super::reader::{Item, LogFiles};
 use serde::Serialize;
@@ -55,6 +56,16 @@ pub struct Verify {
     pub out_of_order: Vec<(u64, u64)>,
     /// Places out of order.
     pub out_of_order_count: u64,
+    /// Whether the log has an end-of-run record (`modalrt up` writes one when a run ends;
+    /// none: `up` was killed, or the run is still going).
+    pub ended: bool,
+    /// What io reported in it (none: no record, or io was killed before it could say).
+    pub end_of_run: Option<EndOfRun>,
+    /// An end-of-run record in which io reported its last sample.
+    pub clean_end: bool,
+    /// Samples io published after the last one the log accounts for (by a row or a gap):
+    /// a tail the logger never wrote.
+    pub missing_at_end: u64,
 }
 
 /// Accumulates a [`Verify`] over a log's items.
@@ -96,6 +107,10 @@ impl Verifier {
             truncated_bytes: 0,
             out_of_order: Vec::new(),
             out_of_order_count: 0,
+            ended: false,
+            end_of_run: None,
+            clean_end: false,
+            missing_at_end: 0,
         })
     }
 
@@ -149,7 +164,13 @@ impl Verifier {
         match item {
             Item::Rows(rows) => rows.iter().for_each(|r| self.row(r)),
             Item::Gap { first, len } => self.gap(*first, *len),
-            Item::Event { .. } => self.v().events += 1,
+            Item::Event { text, .. } => {
+                let v = self.v();
+                v.events += 1;
+                if let Some(end) = super::end_of_run::parse(text) {
+                    (v.ended, v.end_of_run, v.clean_end) = (true, end, end.is_some());
+                }
+            }
         }
     }
 
@@ -165,6 +186,11 @@ impl Verifier {
         v.missing_files = files.missing_files.clone();
         v.crc_errors = crc_errors;
         v.truncated_bytes = truncated_bytes;
+        v.missing_at_end = match (v.end_of_run.and_then(|e| e.io_last_seq), v.last_seq) {
+            (Some(s), Some(l)) => s.saturating_sub(l),
+            (Some(s), None) => s + 1,
+            _ => 0,
+        };
         v
     }
 }

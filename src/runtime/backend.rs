@@ -67,6 +67,23 @@ pub enum BackendError {
     /// The hardware failed (link lost, fault latched, …).
     #[error("backend: {0}")]
     Hardware(String),
+    /// The hardware is not what the rig describes (another channel layout, another rate): no
+    /// sample may be exchanged with it, and trying again cannot help.
+    #[error("backend refused: {0}")]
+    Refused(String),
+}
+
+/// What reached the structure during a sample, as hardware that owns the tick reports it: the
+/// outputs it applied (quantised as it quantised them) and the sample flags that say why they
+/// differ from io's command ([`crate::ipc::Sample::MISS`], `WATCHDOG`, `BOX_*`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Applied {
+    /// Actuator values applied (the first `actuators` are used).
+    pub actuators: [f64; crate::ipc::MAX_CHANNELS],
+    /// Stack drive applied.
+    pub stack: f64,
+    /// Sample flags to add.
+    pub flags: u32,
 }
 
 /// One sample's worth of I/O with the rig.
@@ -97,13 +114,23 @@ pub trait Backend: Send {
     fn link(&self) -> Option<LinkCounters> {
         None
     }
+    /// For [`Clocking::OwnsTick`]: what the hardware applied during the sample last returned
+    /// by [`Backend::poll_tick`] (none: it applied exactly what io wrote). No allocation.
+    fn applied(&self) -> Option<Applied> {
+        None
+    }
     /// Outputs to their safe state and the hardware released.
     fn stop(&mut self) -> Result<(), BackendError>;
 }
 
 /// The backend of a rig configuration (lockstep or real time), checked against the rig's
 /// channel counts.
-pub fn open(cfg: &RigConfig, lockstep: bool) -> Result<Box<dyn Backend>, BackendError> {
+/// `stop` is looked at while a backend waits for its hardware (handshakes, reconnections).
+pub fn open(
+    cfg: &RigConfig,
+    lockstep: bool,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> Result<Box<dyn Backend>, BackendError> {
     let b: Box<dyn Backend> = match &cfg.io.backend {
         BackendConfig::Sim => {
             let beam = cfg
@@ -111,18 +138,8 @@ pub fn open(cfg: &RigConfig, lockstep: bool) -> Result<Box<dyn Backend>, Backend
                 .map_err(|e| BackendError::Config(e.to_string()))?;
             Box::new(SimBackend::new(&beam)?)
         }
-        BackendConfig::Crio {
-            address,
-            ai_bits,
-            range_v,
-            ..
-        } => Box::new(super::crio_backend::CrioBackend::new(
-            address,
-            cfg.channels(),
-            *ai_bits,
-            *range_v,
-            cfg.rate_hz,
-            lockstep,
+        BackendConfig::Crio { .. } => Box::new(super::crio_backend::CrioBackend::from_rig(
+            cfg, lockstep, stop,
         )?),
     };
     if b.channels() != cfg.channels() {

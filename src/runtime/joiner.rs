@@ -2,11 +2,13 @@
 //! machine: samples arrive in seq order (a jump is a gap, reported before anything after it),
 //! commands arrive a little later (or, rarely, earlier: they wait as orphans); a row is ready
 //! when its command is there, when `window` newer samples have arrived without it, or on
-//! shutdown.
+//! shutdown. Every message costs O(log n) whatever the backlog: orphans are kept in seq order
+//! and at most [`Joiner::max_orphans`] of them, the oldest dropped (and counted) first — a
+//! logger that fell far behind its commands writes rows without them, it never livelocks.
 
 use crate::ipc::{Command, Sample};
 use crate::log::Row;
-use std::collections::{HashMap, VecDeque};
+use std::collections::{BTreeMap, VecDeque};
 
 /// A sample waiting for its command.
 #[derive(Debug, Clone, Copy)]
@@ -38,7 +40,9 @@ pub struct Joiner {
     expected: Option<u64>,
     newest: u64,
     pending: VecDeque<Pending>,
-    orphans: HashMap<u64, Command>,
+    orphans: BTreeMap<u64, Command>,
+    /// Orphans dropped: their sample never came within reach.
+    pub dropped_orphans: u64,
 }
 
 impl Joiner {
@@ -50,8 +54,14 @@ impl Joiner {
             expected,
             newest: 0,
             pending: VecDeque::new(),
-            orphans: HashMap::new(),
+            orphans: BTreeMap::new(),
+            dropped_orphans: 0,
         }
+    }
+
+    /// The most commands kept ahead of their samples.
+    pub fn max_orphans(&self) -> usize {
+        4 * self.window as usize
     }
 
     /// Newest sample seq received.
@@ -77,6 +87,14 @@ impl Joiner {
         }
         self.expected = Some(s.seq + 1);
         self.newest = s.seq;
+        // orphans of samples before this one can never be joined: each leaves once
+        while let Some(e) = self.orphans.first_entry() {
+            if *e.key() >= s.seq {
+                break;
+            }
+            e.remove();
+            self.dropped_orphans += 1;
+        }
         let c = self.orphans.remove(&s.seq);
         self.pending.push_back(Pending { s, c });
         arrival
@@ -85,20 +103,21 @@ impl Joiner {
     /// A command: joined with its pending sample, or kept for a sample still to come.
     pub fn push_command(&mut self, c: Command) {
         let front = self.pending.front().map_or(u64::MAX, |p| p.s.seq);
+        let none_pending = self.pending.is_empty();
         match c
             .seq
             .checked_sub(front)
             .and_then(|i| self.pending.get_mut(i as usize))
         {
             Some(p) if p.s.seq == c.seq => p.c = Some(c),
-            _ if c.seq + self.window > self.newest => {
+            _ if c.seq > self.newest || none_pending => {
                 self.orphans.insert(c.seq, c);
+                if self.orphans.len() > self.max_orphans() {
+                    self.orphans.pop_first();
+                    self.dropped_orphans += 1;
+                }
             }
             _ => {}
-        }
-        if self.orphans.len() > 4 * self.window as usize {
-            let (newest, window) = (self.newest, self.window);
-            self.orphans.retain(|k, _| k + window > newest);
         }
     }
 
@@ -226,5 +245,38 @@ mod tests {
         out.clear();
         assert_eq!(j.pop_ready(true, &mut out), 1, "shutdown flushes");
         assert_eq!(j.pending(), 0);
+    }
+
+    #[test]
+    fn a_backlog_of_commands_costs_bounded_work_and_memory() {
+        // the logger descheduled between its sample and command loops: a million commands
+        // ahead of the newest sample (this took minutes with a rescan per command)
+        let mut j = Joiner::new(None, 2000);
+        let mut out = Vec::new();
+        j.push_sample(sample(0), &mut out);
+        let t = std::time::Instant::now();
+        for k in 1..=1_000_000 {
+            j.push_command(command(k, 1));
+        }
+        eprintln!("1e6 commands in {:?}", t.elapsed());
+        assert_eq!(j.orphans.len(), j.max_orphans());
+        assert_eq!(j.dropped_orphans, 1_000_000 - 8000);
+        // the newest 8000 are kept: their samples still join
+        j.push_sample(sample(1), &mut out);
+        for k in 992_001..=992_003 {
+            j.push_sample(sample(k), &mut out);
+        }
+        j.pop_ready(true, &mut out);
+        let joined: Vec<_> = out.iter().map(|r| (r.seq, r.has_command)).collect();
+        assert_eq!(
+            joined,
+            [
+                (0, false),
+                (1, false),
+                (992_001, true),
+                (992_002, true),
+                (992_003, true)
+            ]
+        );
     }
 }

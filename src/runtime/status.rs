@@ -177,11 +177,14 @@ pub fn status_json(s: &Status) -> serde_json::Value {
         "gaps": s.gaps, "restarts": s.restarts,
         "watchdog": s.flags & Status::WATCHDOG != 0, "lockstep": s.flags & Status::LOCKSTEP != 0,
         "message": s.message(), "stages": stages,
-        "link": (s.link.sessions > 0).then(|| serde_json::json!({
+        "link": (s.link.sessions > 0 || s.link.failed_attempts > 0).then(|| serde_json::json!({
             "sessions": s.link.sessions, "accepted": s.link.accepted, "lost": s.link.lost,
             "outage": s.link.outage, "stale": s.link.stale, "duplicate": s.link.duplicate,
             "malformed": s.link.malformed, "bad_crc": s.link.bad_crc,
-            "wrong_session": s.link.wrong_session,
+            "wrong_session": s.link.wrong_session, "foreign": s.link.foreign,
+            "jumped": s.link.jumped, "faults": s.link.faults,
+            "last_fault_code": s.link.last_fault_code, "last_fault_seq": s.link.last_fault_seq,
+            "late_at_box": s.link.late_at_box, "failed_attempts": s.link.failed_attempts,
         })),
     })
 }

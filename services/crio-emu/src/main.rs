@@ -3,7 +3,7 @@
 
 use clap::Parser;
 use modalrt::crio::calibration::Calibration;
-use modalrt::crio::emulator::{self, EmulatorOptions, Faults};
+use modalrt::crio::emulator::{self, EmulatorOptions, Faults, Offer};
 use modalrt::crio::watchdog::WatchdogSpec;
 use modalrt::model::BeamConfig;
 use modalrt::rt::signals;
@@ -49,16 +49,47 @@ struct Args {
     /// link loss; the box then serves the next session).
     #[arg(long)]
     disconnect_at: Option<u64>,
+    /// Trip the watchdog once (a latched FAULT, code 5) after this many samples since the box
+    /// started; the client's START clears it.
+    #[arg(long)]
+    fault_at: Option<u64>,
+    /// From this many samples since the box started, frames carry seqs 2^64 − 10 on (a box
+    /// whose counter jumped; a client must refuse it, not record a gap).
+    #[arg(long)]
+    seq_jump_at: Option<u64>,
     /// Seed of the fault draws.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// The box's sample rate [Hz] (default: the beam's [sim] rate_hz).
+    #[arg(long)]
+    rate_hz: Option<f64>,
+    /// ACCEPT any HELLO with the box's own rate and map, without checking it (a defective
+    /// box: the client must refuse a mismatch).
+    #[arg(long)]
+    accept_any: bool,
+    /// Swap two inputs (1-based, e.g. 3,4) in the box's map and data.
+    #[arg(long, value_name = "A,B")]
+    swap_inputs: Option<String>,
+    /// One more input, 'aux' (0 V), after acc.
+    #[arg(long)]
+    extra_input: bool,
+    /// Send sample frames from another UDP port than the one commands go to.
+    #[arg(long)]
+    frames_from_other_port: bool,
+    /// After START, never send a sample frame.
+    #[arg(long)]
+    silent_after_start: bool,
+    /// After this many sessions, answer every HELLO with REJECT code 4 (busy).
+    #[arg(long)]
+    reject_after: Option<u32>,
     /// Pin the box's thread to this CPU.
     #[arg(long)]
     cpu: Option<usize>,
     /// SCHED_FIFO priority of the box's thread (0: SCHED_OTHER).
     #[arg(long, default_value_t = 0)]
     priority: u8,
-    /// Lockstep: wait this long for a command before counting a miss [ms].
+    /// Lockstep: wait this long for a command before counting a miss [ms]; announced in
+    /// ACCEPT's late_after_ns (≤ 4000 ms, the u32 ns field).
     #[arg(long, default_value_t = 2000)]
     lockstep_timeout_ms: u64,
 }
@@ -71,16 +102,45 @@ fn probability(name: &str, p: f64) -> Result<f64, String> {
     }
 }
 
+fn pair(s: &str) -> Result<(usize, usize), String> {
+    let bad = || format!("--swap-inputs '{s}': two input numbers, 1…64, as A,B");
+    let (a, b) = s.split_once(',').ok_or_else(bad)?;
+    let n = |t: &str| {
+        t.trim()
+            .parse::<usize>()
+            .ok()
+            .filter(|v| (1..=64).contains(v))
+    };
+    Ok((n(a).ok_or_else(bad)?, n(b).ok_or_else(bad)?))
+}
+
+fn offer(a: &Args) -> Result<Offer, String> {
+    if let Some(r) = a.rate_hz
+        && !(r.fract() == 0.0 && (1.0..=100_000.0).contains(&r))
+    {
+        return Err(format!("--rate-hz {r} must be a whole number in 1…100000"));
+    }
+    Ok(Offer {
+        rate_hz: a.rate_hz,
+        accept_any: a.accept_any,
+        swap_inputs: a.swap_inputs.as_deref().map(pair).transpose()?,
+        extra_input: a.extra_input,
+        frames_from_other_port: a.frames_from_other_port,
+        silent_after_start: a.silent_after_start,
+        reject_after: a.reject_after,
+    })
+}
+
 fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     init_tracing_as("modalrt-crio-emu");
     let beam = BeamConfig::load(a.beam.as_deref())?;
     if !(1..=16).contains(&a.ai_bits)
         || a.delay_us > 1_000_000
-        || !(1..=60_000).contains(&a.lockstep_timeout_ms)
+        || !(1..=4_000).contains(&a.lockstep_timeout_ms)
         || a.priority > 99
     {
         return Err(
-            "--ai-bits must be 1…16, --delay-us ≤ 1000000, --lockstep-timeout-ms 1…60000, --priority 0…99".into(),
+            "--ai-bits must be 1…16, --delay-us ≤ 1000000, --lockstep-timeout-ms 1…4000, --priority 0…99".into(),
         );
     }
     let opts = EmulatorOptions {
@@ -99,8 +159,11 @@ fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
             reorder: probability("reorder", a.reorder)?,
             delay_us: a.delay_us,
             disconnect_at: a.disconnect_at,
+            fault_at: a.fault_at,
+            seq_jump_at: a.seq_jump_at,
             seed: a.seed,
         },
+        offer: offer(&a)?,
         max_sessions: None,
     };
     if let Some(c) = a.cpu
@@ -118,9 +181,11 @@ fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     tracing::info!("listening on {}", listener.local_addr()?);
     let r = emulator::run(listener, &opts, &signals::termination_flag())?;
     tracing::info!(
-        "{} sessions ({} rejected), {} samples, {} dropped and {} corrupted on purpose, {} watchdog trips",
+        "{} sessions ({} rejected, {} turned away busy, {} connections closed before a session), {} samples, {} dropped and {} corrupted on purpose, {} watchdog trips",
         r.sessions,
         r.rejected,
+        r.busy,
+        r.dropped_connections,
         r.samples,
         r.dropped,
         r.corrupted,

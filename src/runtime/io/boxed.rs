@@ -39,7 +39,19 @@ impl Cycle<'_> {
         let mut y = [0.0f64; MAX_CHANNELS];
         let (mut prev, mut stack, mut flags, mut started, mut n) =
             (None::<(u64, u64)>, 0.0, 0u32, false, 0u64);
-        while !self.svc.stopping() && budget.is_none_or(|b| n < b) {
+        // real time: `--seconds` of the wall clock end the run whatever the link does (2 s
+        // more for a reconnection in flight); lockstep: the sample count, or the link's limits
+        let wall_end = match (lockstep, budget) {
+            (false, Some(b)) => {
+                Some(now_ns() + (b as f64 / cfg.rate_hz * 1e9) as u64 + 2_000_000_000)
+            }
+            _ => None,
+        };
+        let seq_end = if lockstep { None } else { budget };
+        while !self.svc.stopping()
+            && budget.is_none_or(|b| n < b)
+            && seq_end.is_none_or(|b| prev.is_none_or(|p| p.0 + 1 < b))
+        {
             let mut times = [0u64; 4];
             if let Some((seq, t_sample)) = prev {
                 let timeout = if lockstep && !started {
@@ -58,7 +70,7 @@ impl Cycle<'_> {
                     times[1] = c.t_tx_ns.saturating_sub(t_sample).max(1);
                 }
             }
-            let Some(tick) = self.next_box_sample(backend)? else {
+            let Some(tick) = self.next_box_sample(backend, wall_end)? else {
                 break;
             };
             let link = tick.link;
@@ -70,7 +82,12 @@ impl Cycle<'_> {
             }
             let acc = backend.read(&mut y[..ns])?;
             let lock = if lockstep { Sample::LOCKSTEP } else { 0 };
-            let sample = self.sample(tick.seq, tick.at_ns, flags | lock, &y, acc, stack);
+            let mut sample = self.sample(tick.seq, tick.at_ns, flags | lock, &y, acc, stack);
+            if let Some(a) = backend.applied() {
+                // what reached the structure, as the box reports it
+                (sample.actuators, sample.stack) = (a.actuators, a.stack);
+                sample.flags |= a.flags;
+            }
             self.emit(ports, &sample)?;
             self.probe.push(CycleTimes { values: times });
             prev = Some((tick.seq, tick.at_ns));
@@ -113,16 +130,25 @@ impl Cycle<'_> {
         answer
     }
 
-    /// Blocks for the box's next sample (checking the stop flag every 100 ms).
+    /// Blocks for the box's next sample, checking the stop flag and `wall_end` every 100 ms
+    /// and passing the link's counters to status while none comes.
     fn next_box_sample(
         &self,
         backend: &mut dyn Backend,
+        wall_end: Option<u64>,
     ) -> Result<Option<crate::runtime::backend::BoxTick>, IoError> {
         loop {
             if let Some(t) = backend.poll_tick(Duration::from_millis(100))? {
                 return Ok(Some(t));
             }
+            if let Some(c) = backend.link() {
+                self.live.link.store(&c);
+            }
             if self.svc.stopping() {
+                return Ok(None);
+            }
+            if wall_end.is_some_and(|e| now_ns() >= e) {
+                tracing::warn!("--seconds ran out while no sample came from the box");
                 return Ok(None);
             }
         }

@@ -106,7 +106,7 @@ struct Ports<'a> {
 /// Runs io until SIGINT/SIGTERM, the sample budget, or an error.
 pub fn run(svc: &Service, opts: &IoOptions) -> Result<IoReport, IoError> {
     let cfg = &svc.cfg;
-    let mut backend = backend::open(cfg, opts.lockstep)?;
+    let mut backend = backend::open(cfg, opts.lockstep, Arc::clone(&svc.stop))?;
     let (publisher, commands, notifier) = open_ports(svc, opts.lockstep)?;
     let budget = opts.seconds.map(|s| (s * cfg.rate_hz).round() as u64);
     let mut recorder = opts
@@ -175,6 +175,7 @@ pub fn run(svc: &Service, opts: &IoOptions) -> Result<IoReport, IoError> {
         logger_holds: live.logger_holds.load(Ordering::Relaxed),
         dropped,
     };
+    write_end(opts.latency_dir.as_deref(), &report, &live);
     if let (Some(r), Some(path)) = (&recorder, &opts.record) {
         write_record(r, path, cfg.channels())?;
     }
@@ -212,6 +213,23 @@ fn open_ports(
         let _ = n.notify();
     }
     Ok((publisher, commands, notifier))
+}
+
+/// What io published, for the end-of-run record `modalrt up` appends to the log
+/// ([`crate::runtime::supervisor::rig::io_end_file`]).
+fn write_end(dir: Option<&std::path::Path>, report: &IoReport, live: &Live) {
+    let Some(dir) = dir else { return };
+    let end = crate::log::end_of_run::EndOfRun {
+        io_published: report.samples,
+        io_last_seq: (report.samples > 0).then(|| live.last_seq.load(Ordering::Relaxed)),
+    };
+    let path = crate::runtime::supervisor::rig::io_end_file(dir);
+    let written = serde_json::to_string(&end)
+        .map_err(std::io::Error::other)
+        .and_then(|body| std::fs::write(&path, body));
+    if let Err(e) = written {
+        tracing::warn!("cannot write {}: {e}", path.display());
+    }
 }
 
 /// At most 10 minutes of samples in memory; the rest is counted and reported, never allocated.

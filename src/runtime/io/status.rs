@@ -19,42 +19,22 @@ pub const LINK_STAGES: [&str; 4] = ["box_to_io", "e2e", "io_to_box", "box_reply"
 /// The counters of a hardware link, as the RT thread leaves them for status.
 #[derive(Debug, Default)]
 pub struct LiveLink {
-    fields: [AtomicU64; 9],
+    fields: [AtomicU64; LinkCounters::FIELDS],
 }
 
 impl LiveLink {
     /// Stores `c` (relaxed).
     pub fn store(&self, c: &LinkCounters) {
-        let v = [
-            c.sessions,
-            c.accepted,
-            c.lost,
-            c.outage,
-            c.stale,
-            c.duplicate,
-            c.malformed,
-            c.bad_crc,
-            c.wrong_session,
-        ];
-        for (a, x) in self.fields.iter().zip(v) {
+        for (a, x) in self.fields.iter().zip(c.to_array()) {
             a.store(x, Ordering::Relaxed);
         }
     }
 
     /// What was stored last.
     pub fn load(&self) -> LinkCounters {
-        let v: [u64; 9] = std::array::from_fn(|i| self.fields[i].load(Ordering::Relaxed));
-        LinkCounters {
-            sessions: v[0],
-            accepted: v[1],
-            lost: v[2],
-            outage: v[3],
-            stale: v[4],
-            duplicate: v[5],
-            malformed: v[6],
-            bad_crc: v[7],
-            wrong_session: v[8],
-        }
+        LinkCounters::from_array(std::array::from_fn(|i| {
+            self.fields[i].load(Ordering::Relaxed)
+        }))
     }
 }
 

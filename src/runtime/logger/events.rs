@@ -10,12 +10,24 @@ pub fn params_event(m: &ParamsMsg) -> String {
     crate::log::param_events::published(m.version, m.activate_at_seq, &m.to_params().to_toml())
 }
 
+/// The name of a box's `FAULT` code (`docs/crio-protocol.md` § 3.5).
+fn fault_name(code: u64) -> &'static str {
+    match code {
+        1 => "watchdog: consecutive",
+        2 => "watchdog: late fraction",
+        3 => "e-stop",
+        4 => "overrun",
+        _ => "other",
+    }
+}
+
 /// Remembers what status last said, to turn changes into events.
 #[derive(Debug, Clone, Default)]
 pub struct StatusEvents {
     loop_versions: Option<(u64, u64)>,
     watchdog: bool,
     sessions: u64,
+    faults: u64,
     restarts: Option<u64>,
 }
 
@@ -54,6 +66,16 @@ impl StatusEvents {
                     ));
                 }
                 self.sessions = self.sessions.max(l.sessions);
+                if l.faults > self.faults {
+                    said.push(format!(
+                        "io: cRIO box fault code {} ({}) at sample {}; {} so far; START sent to clear it",
+                        l.last_fault_code,
+                        fault_name(l.last_fault_code),
+                        l.last_fault_seq,
+                        l.faults
+                    ));
+                    self.faults = l.faults;
+                }
                 (!said.is_empty()).then(|| (st.last_seq, said.join("; ")))
             }
             Status::SUPERVISOR => {
@@ -99,6 +121,17 @@ mod tests {
             "{text}"
         );
         assert_eq!(e.on_status(&io), None);
+        (
+            io.link.faults,
+            io.link.last_fault_code,
+            io.link.last_fault_seq,
+        ) = (1, 1, 777);
+        let (_, text) = e.on_status(&io).unwrap();
+        assert!(
+            text.contains("box fault code 1 (watchdog: consecutive) at sample 777; 1 so far"),
+            "{text}"
+        );
+        assert_eq!(e.on_status(&io), None, "once per fault");
         let mut up = Status::new(Status::SUPERVISOR);
         assert_eq!(e.on_status(&up), None);
         up.restarts = 1;

@@ -101,7 +101,9 @@ pub fn run(svc: &Service, opts: &LoggerOptions) -> Result<LoggerReport, LoggerEr
     let mut last_flush = now_ns();
     loop {
         let stopping = svc.stopping();
-        while let Ok(Some(s)) = samples.receive() {
+        // at most a buffer's worth of each per poll: no stream can keep the logger from the
+        // others, from writing or from its status
+        for s in std::iter::from_fn(|| samples.receive().ok().flatten()).take(STREAM_BUFFER) {
             taken = s.seq;
             if let Arrival::Gap { first, len } = join.push_sample(*s, &mut out) {
                 report.rows += out.len() as u64;
@@ -116,7 +118,7 @@ pub fn run(svc: &Service, opts: &LoggerOptions) -> Result<LoggerReport, LoggerEr
                 );
             }
         }
-        while let Ok(Some(c)) = commands.receive() {
+        for c in std::iter::from_fn(|| commands.receive().ok().flatten()).take(STREAM_BUFFER) {
             join.push_command(*c);
         }
         join.pop_ready(stopping, &mut out);

@@ -55,6 +55,11 @@ pub fn active_file(run_dir: &Path) -> PathBuf {
     run_dir.join("loop_active_params.toml")
 }
 
+/// Where io says, on exit, what it published ([`crate::log::end_of_run::EndOfRun`] as JSON).
+pub fn io_end_file(run_dir: &Path) -> PathBuf {
+    run_dir.join("io_end.json")
+}
+
 impl RigRun {
     /// Checks what can be checked before any process starts: the parameter set against the
     /// rig, the disturbance name, the binaries.
@@ -77,11 +82,49 @@ impl RigRun {
         }
         std::fs::create_dir_all(&self.run_dir)
             .map_err(|e| setup(format!("cannot create {}: {e}", self.run_dir.display())))?;
-        match std::fs::remove_file(active_file(&self.run_dir)) {
-            Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(setup(format!(
-                "cannot remove the previous run's active set: {e}"
-            ))),
-            _ => Ok(()),
+        for f in [active_file(&self.run_dir), io_end_file(&self.run_dir)] {
+            match std::fs::remove_file(&f) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                    return Err(setup(format!(
+                        "cannot remove the previous run's {}: {e}",
+                        f.display()
+                    )));
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+
+    /// Appends the end-of-run record to the log in `dir` (run `run`), with what io said it
+    /// published — or that it did not say. A log without one did not end cleanly.
+    fn record_end(&self, dir: &Path, run: RunId) {
+        use crate::log::end_of_run::{EndOfRun, text};
+        use std::io::Read;
+        let mut body = String::new();
+        let end: Option<EndOfRun> = std::fs::File::open(io_end_file(&self.run_dir))
+            .ok()
+            .and_then(|f| f.take(4096).read_to_string(&mut body).ok())
+            .and_then(|_| serde_json::from_str(&body).ok());
+        let info = crate::log::writer::RunInfo {
+            run_id: run,
+            rig: self.cfg.rig.clone(),
+            fs_hz: self.cfg.rate_hz,
+        };
+        let r = crate::log::LogWriter::open(dir, info, crate::log::Rotation::default())
+            .map_err(|e| e.to_string())
+            .and_then(|(mut w, _)| {
+                let seq = end.and_then(|e| e.io_last_seq).unwrap_or(0);
+                w.write_event(seq, &text(end.as_ref()))
+                    .and_then(|()| w.close())
+                    .map_err(|e| e.to_string())
+            });
+        match r {
+            Ok(()) => tracing::info!("{}", text(end.as_ref())),
+            Err(e) => tracing::warn!(
+                "cannot append the end-of-run record to {}: {e}",
+                dir.display()
+            ),
         }
     }
 
@@ -232,14 +275,18 @@ impl RigRun {
             tracing::info!("removed stale resources of {ok} dead iceoryx2 nodes ({failed} failed)");
         }
         // every spec first: a missing binary fails before anything runs
-        let logger = match &self.log_dir {
+        let log = match &self.log_dir {
             Some(d) => {
                 let run = RunId::new();
                 let dir = resolve_dir(d, run, self.log_dir_used)
                     .map_err(|e| SupervisorError::Setup(e.to_string()))?;
                 tracing::info!("run {run}: log in {}", dir.display());
-                Some(self.logger_spec(&dir, run)?)
+                Some((dir, run))
             }
+            None => None,
+        };
+        let logger = match &log {
+            Some((dir, run)) => Some(self.logger_spec(dir, *run)?),
             None => None,
         };
         let (lp, io, emu) = (self.loop_spec()?, self.io_spec()?, self.emulator_spec()?);
@@ -276,6 +323,9 @@ impl RigRun {
         );
         let end = sup.run("modalrt-io");
         let failed = sup.shutdown();
+        if let Some((dir, run)) = &log {
+            self.record_end(dir, *run);
+        }
         tracing::info!("latency files in {}", self.run_dir.display());
         let end = end?;
         if !failed.is_empty() {

@@ -191,7 +191,7 @@ pub enum BackendConfig {
         #[serde(default)]
         calibration: std::collections::BTreeMap<String, ChannelCalibration>,
         /// Failed reconnection attempts in a row (connect, handshake, or a session lost before
-        /// it delivered 1 s of samples) after which io gives up and exits 1.
+        /// it delivered 1000 frames) after which io gives up and exits 1.
         #[serde(default = "default_max_reconnects")]
         max_reconnects: u32,
         /// Wait before the second attempt in a row [ms]; doubles with each, at most 2 s.
@@ -332,7 +332,9 @@ pub struct IoConfig {
     pub watchdog_misses: u32,
     /// Length of that ramp [samples].
     pub watchdog_ramp_samples: u32,
-    /// Lockstep: how long to wait for a command before counting a miss [ms].
+    /// Lockstep: how long to wait for a command before counting a miss [ms]. Generous: a
+    /// lockstep miss must mean a loop that is gone or hung, never a loaded host (a restarted
+    /// loop answers the sample io waits on, so a kill costs no miss).
     pub lockstep_timeout_ms: u64,
     /// Stack disturbance.
     pub disturbance: Disturbance,
@@ -347,7 +349,7 @@ impl Default for IoConfig {
             miss_policy: MissPolicy::Hold,
             watchdog_misses: 20,
             watchdog_ramp_samples: 50,
-            lockstep_timeout_ms: 20,
+            lockstep_timeout_ms: 2000,
             disturbance: Disturbance::None,
         }
     }

@@ -394,3 +394,103 @@ fn watchdog_zeroes_outputs_after_a_sigkill_and_a_restarted_loop_resumes() {
     );
     assert!(acts[resumed..].iter().any(|a| a.iter().any(|v| *v != 0.0)));
 }
+
+/// Busy threads, one per `n`, until the returned flag is set.
+fn hogs(
+    n: usize,
+) -> (
+    std::sync::Arc<std::sync::atomic::AtomicBool>,
+    Vec<std::thread::JoinHandle<()>>,
+) {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    let t = (0..n)
+        .map(|_| {
+            let s = std::sync::Arc::clone(&stop);
+            std::thread::spawn(move || {
+                let mut x = 0u64;
+                while !s.load(Ordering::Relaxed) {
+                    x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+                    std::hint::black_box(x);
+                }
+            })
+        })
+        .collect();
+    (stop, t)
+}
+
+#[test]
+fn lockstep_runs_are_bit_identical_under_load_with_the_loop_stopped_for_200_ms() {
+    // the default lockstep timeout: a stall of the loop is waited out, never a miss (with the
+    // old 20 ms default this run had 9 misses, and the two runs differed)
+    let r = rig(
+        "determ",
+        "disturbance = { kind = \"random\", rms = 0.5, f_min = 1.0, f_max = 1000.0, seed = 9 }",
+    );
+    let (params, _) = designed(&[2], 1);
+    let p = r.dir.path().join("p.toml");
+    std::fs::write(&p, params.to_toml()).unwrap();
+    let (stop, threads) = hogs(2);
+    let mut logs = Vec::new();
+    for run in 0..2 {
+        let log = r.dir.path().join(format!("log{run}"));
+        let mut child = common::up_lockstep(
+            &r.config,
+            r.dir.path(),
+            &[
+                "--seconds",
+                "3",
+                "--params",
+                p.to_str().unwrap(),
+                "--log-dir",
+                log.to_str().unwrap(),
+            ],
+        );
+        common::await_seq(&r.name, 10_000);
+        let lp = common::rig_pid(&r.name, "modalrt-loop").expect("the loop runs");
+        // SAFETY: kill(2) on this test's own rig process
+        unsafe { libc::kill(lp as i32, libc::SIGSTOP) };
+        std::thread::sleep(Duration::from_millis(200));
+        // SAFETY: as above
+        unsafe { libc::kill(lp as i32, libc::SIGCONT) };
+        let status = child.0.wait().unwrap();
+        let mut err = String::new();
+        let _ = std::io::Read::read_to_string(child.0.stderr.as_mut().unwrap(), &mut err);
+        assert!(status.success(), "{err}");
+        assert!(
+            err.contains("30000 samples, 0 misses"),
+            "no miss from the stall: {err}"
+        );
+        logs.push(log);
+    }
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    threads.into_iter().for_each(|t| t.join().unwrap());
+    let rows = |l: &Path| -> Vec<_> {
+        modalrt::log::LogReader::open(l)
+            .unwrap()
+            .rows()
+            .map(|r| {
+                let f = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                (
+                    r.seq,
+                    r.flags,
+                    r.has_command,
+                    r.param_version,
+                    f(&r.act),
+                    r.stack.to_bits(),
+                    f(&r.sensors),
+                    r.acc.to_bits(),
+                    f(&r.modal_y),
+                    f(&r.modal_u),
+                )
+            })
+            .collect()
+    };
+    let (a, b) = (rows(&logs[0]), rows(&logs[1]));
+    assert_eq!(a.len(), 30_000);
+    assert!(
+        a == b,
+        "the two runs differ from sample {:?}",
+        a.iter().zip(&b).position(|(x, y)| x != y)
+    );
+}

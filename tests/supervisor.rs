@@ -308,3 +308,34 @@ fn an_activation_sample_in_the_past_is_refused_unless_asked() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(rig_up.stop());
 }
+
+#[test]
+fn too_little_shared_memory_is_refused_with_the_figure_needed_not_a_sigbus() {
+    // a mount namespace of its own with a 16 MiB /dev/shm: a second, independent iceoryx2 root
+    let r = rig("shm", "[designer]\n");
+    let script = format!(
+        "mount -t tmpfs -o size=16m tmpfs /dev/shm && exec {} up {} --lockstep --seconds 1 --latency-dir {}",
+        bin("modalrt").display(),
+        r.config.display(),
+        r.dir.path().join("run").display()
+    );
+    let out = Command::new("unshare")
+        .args(["-m", "sh", "-c", &script])
+        .output()
+        .ok()
+        .filter(|o| !String::from_utf8_lossy(&o.stderr).contains("unshare failed"));
+    let Some(out) = out else {
+        assert!(
+            std::env::var("CI").as_deref() != Ok("true"),
+            "CI=true: unshare -m must work (root)"
+        );
+        eprintln!("skipped: unshare -m is not available here");
+        return;
+    };
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("/dev/shm has 16 MiB free; this rig's iceoryx2 services need about 44 MiB"),
+        "{err}"
+    );
+}

@@ -90,14 +90,7 @@ pub struct DesignArgs {
 
 /// The lowest actuator → sensor coherence at each listed mode (none without coherence).
 fn mode_coherence(frd: &Frd, opts: &DesignOptions, modes_hz: &[f64]) -> Vec<(usize, f64, f64)> {
-    modes_hz
-        .iter()
-        .enumerate()
-        .filter_map(|(k, &f)| {
-            frd.min_coherence_at(f, &opts.sensors, &opts.actuators)
-                .map(|c| (k + 1, f, c))
-        })
-        .collect()
+    modalrt::design::mode_coherence(frd, &opts.sensors, &opts.actuators, modes_hz)
 }
 
 fn one_based(v: &[usize], what: &str) -> Result<Vec<usize>, String> {

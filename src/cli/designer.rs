@@ -24,11 +24,12 @@ pub enum DesignerCmd {
     Identify {
         #[command(flatten)]
         rig: RigArg,
-        /// Total excitation time [s] (default: the rig file's designer.identify_seconds).
-        #[arg(long)]
+        /// Total excitation time [s] (default: the rig file's designer.identify_seconds; the
+        /// designer refuses one too short for the estimate and names the minimum).
+        #[arg(long, value_parser = modalrt::runtime::args::positive)]
         seconds: Option<f64>,
         /// Excitation per actuator [V]: RMS (random, multisine) or peak (sweep).
-        #[arg(long)]
+        #[arg(long, value_parser = modalrt::runtime::args::positive)]
         amplitude: Option<f64>,
         /// random: every actuator at once, uncorrelated; sweep, multisine: one at a time.
         #[arg(long)]
@@ -54,6 +55,13 @@ pub enum DesignerCmd {
         /// Switch on without verifying.
         #[arg(long)]
         no_verify: bool,
+        /// Refuse an FRD whose coherence at a listed mode (lowest actuator → sensor entry) is
+        /// below this.
+        #[arg(long, default_value_t = 0.9, value_parser = modalrt::runtime::args::non_negative)]
+        min_coherence: f64,
+        /// Design even when the coherence is below --min-coherence.
+        #[arg(long)]
+        ignore_coherence: bool,
         /// One JSON object instead of the report.
         #[arg(long)]
         json: bool,
@@ -132,11 +140,14 @@ pub fn run(cmd: DesignerCmd) -> Result<(), Box<dyn std::error::Error>> {
             target,
             ppf,
             no_verify,
+            min_coherence,
+            ignore_coherence,
             json,
         } => {
             let frd = frd.map(std::path::absolute).transpose()?;
             let req = json!({"op": "apply", "frd": frd, "targets": target, "ppf": ppf,
-                             "verify": !no_verify});
+                             "verify": !no_verify, "min_coherence": min_coherence,
+                             "allow_low_coherence": ignore_coherence});
             match call(&rig.rig, req) {
                 Ok(r) if json => {
                     println!("{}", serde_json::to_string_pretty(&r)?);

@@ -212,6 +212,24 @@ pub struct TargetDesign {
     pub labview_den: [f64; 3],
 }
 
+/// The lowest coherence over the `outputs` × `inputs` entries at each listed mode (1-based
+/// mode, Hz, coherence); empty for an FRD without coherence.
+pub fn mode_coherence(
+    frd: &Frd,
+    outputs: &[usize],
+    inputs: &[usize],
+    modes_hz: &[f64],
+) -> Vec<(usize, f64, f64)> {
+    modes_hz
+        .iter()
+        .enumerate()
+        .filter_map(|(k, &f)| {
+            frd.min_coherence_at(f, outputs, inputs)
+                .map(|c| (k + 1, f, c))
+        })
+        .collect()
+}
+
 /// A complete design.
 #[derive(Debug, Clone)]
 pub struct DesignOutput {

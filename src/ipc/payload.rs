@@ -503,6 +503,9 @@ impl Status {
     pub const WATCHDOG: u32 = 1;
     /// Flag: lockstep.
     pub const LOCKSTEP: u32 = 2;
+    /// Flag (supervisor): a process optional to the rig (the designer) was given up on after
+    /// its restart limit; the message says which and why. The rig runs on.
+    pub const GAVE_UP: u32 = 4;
 
     /// An empty status from `source`.
     pub fn new(source: u32) -> Self {

@@ -41,6 +41,92 @@ pub enum ServiceKind {
     Logged,
 }
 
+/// The shape of a publish-subscribe service: what it holds in shared memory.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PubSubSpec {
+    /// History samples.
+    pub history: usize,
+    /// Each subscriber's buffer.
+    pub buffer: usize,
+    /// Most publishers.
+    pub publishers: usize,
+    /// Most subscribers.
+    pub subscribers: usize,
+    /// The payload's size [bytes].
+    pub payload: usize,
+}
+
+/// The publish-subscribe services of a rig, with their shapes (one table: [`Endpoints`] opens
+/// them by it and [`shm_needed`] sizes them by it).
+pub fn spec(kind: ServiceKind) -> PubSubSpec {
+    use std::mem::size_of;
+    let (history, buffer, publishers, subscribers, payload) = match kind {
+        ServiceKind::Samples => (1, STREAM_BUFFER, 2, 4, size_of::<Sample>()),
+        ServiceKind::Commands => (1, STREAM_BUFFER, 2, 4, size_of::<Command>()),
+        ServiceKind::Params => (1, 4, 4, 4, size_of::<ParamsMsg>()),
+        ServiceKind::Excite => (1, 16, 4, 4, size_of::<Excite>()),
+        ServiceKind::DesignerRequests => (1, 16, 8, 4, size_of::<DesignerRequest>()),
+        ServiceKind::DesignerReplies => (4, 64, 4, 8, size_of::<DesignerReply>()),
+        ServiceKind::Status => (4, 64, 8, 8, size_of::<Status>()),
+        ServiceKind::Logged => (0, 16, 4, 4, size_of::<Logged>()),
+        ServiceKind::SampleEvent => (0, 0, 0, 0, 0),
+    };
+    PubSubSpec {
+        history,
+        buffer,
+        publishers,
+        subscribers,
+        payload,
+    }
+}
+
+/// Shared memory a rig's services take, with `publishers` publishers on each kind: each
+/// publisher's data segment holds a slot per subscriber buffer entry, the history and its
+/// loans; the management segments are small (a quarter on top covers them, measured on this
+/// rig: 45 MB for io, loop, logger and designer).
+pub fn shm_needed(publishers: &[(ServiceKind, usize)]) -> u64 {
+    let data: u64 = publishers
+        .iter()
+        .map(|&(k, n)| {
+            let s = spec(k);
+            (s.payload * (s.subscribers * s.buffer + s.history + 2) * n) as u64
+        })
+        .sum();
+    data + data / 4
+}
+
+/// The publishers a rig runs (io, loop, logger, designer and the tools beside them).
+pub fn rig_publishers(logger: bool, designer: bool) -> Vec<(ServiceKind, usize)> {
+    let mut v = vec![
+        (ServiceKind::Samples, 1),
+        (ServiceKind::Commands, 1),
+        (ServiceKind::Params, 2),
+        (ServiceKind::Status, 3 + logger as usize + designer as usize),
+    ];
+    if logger {
+        v.push((ServiceKind::Logged, 1));
+    }
+    if designer {
+        v.extend([
+            (ServiceKind::Excite, 1),
+            (ServiceKind::DesignerReplies, 1),
+            (ServiceKind::DesignerRequests, 1),
+        ]);
+    }
+    v
+}
+
+/// Free space on the shared-memory filesystem iceoryx2 uses (`/dev/shm`) [bytes].
+pub fn shm_free() -> std::io::Result<u64> {
+    let path = std::ffi::CString::new("/dev/shm").map_err(std::io::Error::other)?;
+    // SAFETY: statvfs on a NUL-terminated path into a zeroed struct.
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    if unsafe { libc::statvfs(path.as_ptr(), &mut st) } != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    Ok(st.f_bavail as u64 * st.f_frsize as u64)
+}
+
 impl ServiceKind {
     fn suffix(self) -> &'static str {
         match self {
@@ -150,11 +236,14 @@ impl Endpoints {
     fn open<T: std::fmt::Debug + ZeroCopySend + 'static>(
         &self,
         kind: ServiceKind,
-        history: usize,
-        buffer: usize,
-        publishers: usize,
-        subscribers: usize,
     ) -> Result<Factory<T>, IpcError> {
+        let PubSubSpec {
+            history,
+            buffer,
+            publishers,
+            subscribers,
+            ..
+        } = spec(kind);
         use iceoryx2::service::builder::publish_subscribe::{
             PublishSubscribeCreateError as C, PublishSubscribeOpenError as O,
             PublishSubscribeOpenOrCreateError as E,
@@ -184,42 +273,42 @@ impl Endpoints {
 
     /// `…/samples`.
     pub fn samples(&self) -> Result<Factory<Sample>, IpcError> {
-        self.open(ServiceKind::Samples, 1, STREAM_BUFFER, 2, 4)
+        self.open(ServiceKind::Samples)
     }
 
     /// `…/commands`.
     pub fn commands(&self) -> Result<Factory<Command>, IpcError> {
-        self.open(ServiceKind::Commands, 1, STREAM_BUFFER, 2, 4)
+        self.open(ServiceKind::Commands)
     }
 
     /// `…/params`.
     pub fn params(&self) -> Result<Factory<ParamsMsg>, IpcError> {
-        self.open(ServiceKind::Params, 1, 4, 4, 4)
+        self.open(ServiceKind::Params)
     }
 
     /// `…/excite`.
     pub fn excite(&self) -> Result<Factory<Excite>, IpcError> {
-        self.open(ServiceKind::Excite, 1, 16, 4, 4)
+        self.open(ServiceKind::Excite)
     }
 
     /// `…/designer_requests`.
     pub fn designer_requests(&self) -> Result<Factory<DesignerRequest>, IpcError> {
-        self.open(ServiceKind::DesignerRequests, 1, 16, 8, 4)
+        self.open(ServiceKind::DesignerRequests)
     }
 
     /// `…/designer_replies`.
     pub fn designer_replies(&self) -> Result<Factory<DesignerReply>, IpcError> {
-        self.open(ServiceKind::DesignerReplies, 4, 64, 4, 8)
+        self.open(ServiceKind::DesignerReplies)
     }
 
     /// `…/status`.
     pub fn status(&self) -> Result<Factory<Status>, IpcError> {
-        self.open(ServiceKind::Status, 4, 64, 8, 8)
+        self.open(ServiceKind::Status)
     }
 
     /// `…/logged`: the logger's progress, no history (a dead logger's last word is stale).
     pub fn logged(&self) -> Result<Factory<Logged>, IpcError> {
-        self.open(ServiceKind::Logged, 0, 16, 4, 4)
+        self.open(ServiceKind::Logged)
     }
 
     /// `modalrt/<rig>/<kind>` as text and as an iceoryx2 service name.

@@ -206,9 +206,38 @@ fn cpus() -> Vec<Check> {
     ]
 }
 
+/// Free space on /dev/shm against what a rig with logger and designer takes.
+fn shared_memory() -> Check {
+    use crate::ipc::services::{rig_publishers, shm_free, shm_needed};
+    let need = shm_needed(&rig_publishers(true, true));
+    let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
+    match shm_free() {
+        Ok(free) => check(
+            "shared memory (/dev/shm)",
+            format!(
+                "{:.0} MiB free; a rig with logger and designer needs about {:.0} MiB",
+                mib(free),
+                mib(need)
+            ),
+            free >= need,
+            if free >= need {
+                "room for a rig's iceoryx2 services"
+            } else {
+                "too little: `modalrt up` refuses to start (remount larger: mount -o remount,size=256m /dev/shm)"
+            },
+        ),
+        Err(e) => check(
+            "shared memory (/dev/shm)",
+            format!("cannot read: {e}"),
+            false,
+            "iceoryx2 keeps its services in /dev/shm: mount a tmpfs there",
+        ),
+    }
+}
+
 /// Runs every check and `seconds` of timer measurement split over the three floors.
 pub fn run(seconds: f64) -> Report {
-    let mut checks = vec![preemption(), throttling()];
+    let mut checks = vec![preemption(), throttling(), shared_memory()];
     checks.extend(limits());
     checks.extend(cpus());
     let part = seconds.max(0.3) / 3.0;

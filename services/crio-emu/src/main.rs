@@ -89,8 +89,9 @@ struct Args {
     #[arg(long, default_value_t = 0)]
     priority: u8,
     /// Lockstep: wait this long for a command before counting a miss [ms]; announced in
-    /// ACCEPT's late_after_ns (≤ 4000 ms, the u32 ns field).
-    #[arg(long, default_value_t = 2000)]
+    /// ACCEPT's late_after_ns (≤ 4000 ms, the u32 ns field; above io's own
+    /// lockstep_timeout_ms, 2000 by default).
+    #[arg(long, default_value_t = 4000)]
     lockstep_timeout_ms: u64,
 }
 

@@ -35,6 +35,9 @@ use std::time::Duration;
 pub const CONNECT_FOR: Duration = Duration::from_secs(5);
 /// One TCP connect attempt.
 const CONNECT_TIMEOUT: Duration = Duration::from_millis(500);
+/// A session that delivered this many frames (0.1 s at 10 kHz) was healthy: its loss is retried
+/// at once and resets the count of failed attempts.
+pub const HEALTHY_FRAMES: u64 = 1000;
 
 fn hw(e: impl std::fmt::Display) -> BackendError {
     BackendError::Hardware(e.to_string())
@@ -224,16 +227,15 @@ impl CrioBackend {
         self.silent_since = None;
     }
 
-    /// Ends the session (its counters kept); `poll_tick` reconnects. A session lost before it
-    /// delivered a second of samples is a failed attempt.
+    /// Ends the session (its counters kept; the frame in hand stays readable); `poll_tick`
+    /// reconnects. A session lost before it delivered [`HEALTHY_FRAMES`] is a failed attempt.
     fn lose(&mut self, why: &str) {
         let Some(l) = self.link.take() else {
             return;
         };
         self.closed = self.closed.plus(&l.rx.stats);
         self.news.unknown_applied += l.outputs.unknown;
-        (self.current, self.applied) = (None, None);
-        if l.rx.stats.accepted >= self.rate_hz as u64 {
+        if l.rx.stats.accepted >= HEALTHY_FRAMES {
             tracing::warn!("cRIO link lost ({why}); reconnecting");
             self.retry.healthy(now_ns());
         } else {

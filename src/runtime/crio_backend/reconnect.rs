@@ -1,6 +1,6 @@
 //! When io tries the box again, and when it stops trying: a pure state machine. A failed
 //! attempt (no connection, no handshake, a refusal that may pass — busy —, or a session lost
-//! before it delivered a second of samples) waits `backoff_ms`, doubling with each failure in
+//! before it delivered 1000 frames) waits `backoff_ms`, doubling with each failure in
 //! a row up to [`MAX_BACKOFF_MS`]; past `max` failures in a row io gives up. A healthy
 //! session's loss is retried at once.
 

@@ -53,6 +53,29 @@ pub struct Verifying {
     before_db: Vec<f64>,
 }
 
+/// An FRD of this rig: inputs `act1…`, `stack`, outputs `sensor1…`, `acc` — by name and count,
+/// so that an FRD of another rig is refused before anything is designed.
+fn rig_channels(frd: &Frd, na: usize, ns: usize) -> Result<(), String> {
+    let names = |c: &[crate::frf::Channel]| c.iter().map(|c| c.name.clone()).collect::<Vec<_>>();
+    let mut want_in: Vec<String> = (1..=na).map(|i| format!("act{i}")).collect();
+    want_in.push("stack".into());
+    let mut want_out: Vec<String> = (1..=ns).map(|i| format!("sensor{i}")).collect();
+    want_out.push("acc".into());
+    for (what, got, want) in [
+        ("inputs", names(frd.inputs()), want_in),
+        ("outputs", names(frd.outputs()), want_out),
+    ] {
+        if got != want {
+            return Err(format!(
+                "the FRD's {what} are {} but this rig's are {}: an FRD of another rig?",
+                got.join(", "),
+                want.join(", ")
+            ));
+        }
+    }
+    Ok(())
+}
+
 impl Designer {
     fn load_frd(&self, a: &ApplyArgs) -> Result<Frd, String> {
         let path = match (&a.frd, &self.state.last_frd) {
@@ -64,6 +87,7 @@ impl Designer {
     }
 
     fn design_set(&self, frd: &Frd, a: &ApplyArgs, version: u64) -> Result<DesignOutput, String> {
+        rig_channels(frd, self.rig.na, self.rig.ns)?;
         let ch = default_channels(frd, "stack", "acc");
         if ch.perf.is_none() {
             return Err("the FRD has no stack → acc channel: it cannot be verified".into());
@@ -79,7 +103,21 @@ impl Designer {
             version,
             ..Default::default()
         };
-        design(frd, &opts).map_err(|e| e.to_string())
+        let d = design(frd, &opts).map_err(|e| e.to_string())?;
+        let low: Vec<String> =
+            crate::design::mode_coherence(frd, &opts.sensors, &opts.actuators, &d.modes_hz)
+                .into_iter()
+                .filter(|m| m.2 < a.min_coherence)
+                .map(|(k, f, c)| format!("mode {k} ({f:.2} Hz) {c:.3}"))
+                .collect();
+        if !low.is_empty() && !a.allow_low_coherence {
+            return Err(format!(
+                "the FRD's coherence is below {} at {} (lowest actuator → sensor entry): identify again, or allow it (--ignore-coherence)",
+                a.min_coherence,
+                low.join(", ")
+            ));
+        }
+        Ok(d)
     }
 
     /// Designs from the FRD under a new version and starts recording the before.

@@ -42,6 +42,31 @@ pub enum ClientError {
     /// The designer refused or failed.
     #[error("{0}")]
     Failed(String),
+    /// `modalrt up` gave up on the designer (its restart limit); the rig runs without it.
+    #[error("the designer of rig '{rig}' is not running: {why} (io, loop and logger run on)")]
+    GivenUp {
+        /// Rig.
+        rig: String,
+        /// The supervisor's account.
+        why: String,
+    },
+}
+
+/// The supervisor's account if it gave up on rig `rig`'s designer (a short look at status).
+pub fn designer_given_up(rig: &str) -> Option<String> {
+    use crate::ipc::Status;
+    let node = format!("modalrt-designer-cli-board-{}", std::process::id());
+    let mut r = crate::runtime::status::StatusReader::new(rig, &node).ok()?;
+    let end = Instant::now() + Duration::from_millis(300);
+    while Instant::now() < end {
+        let _ = r.poll(|_| {});
+        if let Some(st) = r.board.get(Status::SUPERVISOR) {
+            let gone = st.flags & Status::GAVE_UP != 0 && st.message().contains("modalrt-designer");
+            return gone.then(|| st.message().to_string());
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    None
 }
 
 /// Progress as the designer reports it.
@@ -88,6 +113,12 @@ impl DesignerClient {
         request: &serde_json::Value,
         mut progress: impl FnMut(&Progress),
     ) -> Result<serde_json::Value, ClientError> {
+        if let Some(why) = designer_given_up(&self.rig) {
+            return Err(ClientError::GivenUp {
+                rig: self.rig.clone(),
+                why,
+            });
+        }
         let id = fresh_id();
         let msg = DesignerRequest::new(id, &request.to_string())
             .map_err(|e| ClientError::Request(e.to_string()))?;
@@ -127,9 +158,15 @@ impl DesignerClient {
 
     fn check_time(&self, start: Instant, heard: Option<Instant>) -> Result<(), ClientError> {
         match heard {
-            None if start.elapsed() > self.answer => Err(ClientError::NoAnswer {
-                rig: self.rig.clone(),
-                secs: self.answer.as_secs_f64(),
+            None if start.elapsed() > self.answer => Err(match designer_given_up(&self.rig) {
+                Some(why) => ClientError::GivenUp {
+                    rig: self.rig.clone(),
+                    why,
+                },
+                None => ClientError::NoAnswer {
+                    rig: self.rig.clone(),
+                    secs: self.answer.as_secs_f64(),
+                },
             }),
             Some(t) if t.elapsed() > self.silence => Err(ClientError::Silent {
                 rig: self.rig.clone(),

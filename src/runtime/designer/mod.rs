@@ -115,8 +115,8 @@ impl Designer {
     pub fn run(&mut self, svc: &Service) -> Result<(), DesignerError> {
         self.resume();
         while !svc.stopping() {
-            while let Some((id, text)) = self.ports.request() {
-                self.take(id, &text);
+            while let Some((id, body)) = self.ports.request() {
+                self.take(id, body);
             }
             self.step();
             self.publish_status();
@@ -170,16 +170,26 @@ impl Designer {
         }
     }
 
-    /// A request from the CLI.
-    fn take(&mut self, id: u64, text: &str) {
+    /// A request from the CLI (its body, or why it could not be read).
+    fn take(&mut self, id: u64, body: Result<String, String>) {
         let serving = self.state.job.as_ref().map(|j| j.request);
-        if id <= self.state.last_request || serving == Some(id) {
+        if self.state.taken(id) || serving == Some(id) {
             return; // a replay of one taken before
         }
+        if id == 0 || id > state::MAX_REQUEST_ID {
+            return self.fail(
+                id,
+                &format!("request id {id} is out of range (1 … 2^63 − 1)"),
+            );
+        }
         // taken, whatever comes of it: a restarted designer must not serve it from history
-        self.state.last_request = id;
+        self.state.take_request(id);
         self.save();
-        let req = match protocol::parse(text) {
+        let text = match body {
+            Ok(t) => t,
+            Err(why) => return self.fail(id, &format!("unreadable request: {why}")),
+        };
+        let req = match protocol::parse(&text) {
             Ok(r) => r,
             Err(e) => return self.fail(id, &e),
         };
@@ -193,13 +203,15 @@ impl Designer {
                 let s = self.status_json();
                 self.reply(id, DesignerReply::DONE, (0, 0), s);
             }
-            Request::Identify(a) => match a.resolve(&self.cfg, self.rig.limit_v) {
-                Ok(spec) => {
-                    self.set_job(JobKind::Identify, id, &spec);
-                    self.start_identify(id, spec);
+            Request::Identify(a) => {
+                match a.resolve(&self.cfg, self.rig.limit_v, self.rig.na, self.rig.fs) {
+                    Ok(spec) => {
+                        self.set_job(JobKind::Identify, id, &spec);
+                        self.start_identify(id, spec);
+                    }
+                    Err(e) => self.fail(id, &e),
                 }
-                Err(e) => self.fail(id, &e),
-            },
+            }
             Request::Apply(a) => match a.check() {
                 Ok(()) => {
                     self.set_job(JobKind::Apply, id, &a);

@@ -48,15 +48,15 @@ impl Ports {
         let _ = self.excite.update_connections();
     }
 
-    /// The next request, if one arrived (unreadable ones are skipped with a warning).
-    pub fn request(&mut self) -> Option<(u64, String)> {
-        loop {
-            let r = self.requests.receive().ok()??;
-            match r.text() {
-                Ok(t) => return Some((r.id, t.to_string())),
-                Err(e) => tracing::warn!("request {}: {e}", r.id),
-            }
-        }
+    /// The next request, if one arrived: its id and its body, or why the body cannot be
+    /// read (too long, not UTF-8, another layout) — the id is always readable, so every
+    /// request gets an answer.
+    pub fn request(&mut self) -> Option<(u64, Result<String, String>)> {
+        let r = self.requests.receive().ok()??;
+        Some((
+            r.id,
+            r.text().map(str::to_string).map_err(|e| e.to_string()),
+        ))
     }
 
     /// Sends a reply.

@@ -43,6 +43,11 @@ pub struct ApplyArgs {
     pub ppf: String,
     /// Verify from live data after the switch (and roll back if worse than predicted).
     pub verify: bool,
+    /// Refuse an FRD whose coherence at a listed mode (lowest actuator → sensor entry) is
+    /// below this.
+    pub min_coherence: f64,
+    /// Design even below `min_coherence` (the report still says so).
+    pub allow_low_coherence: bool,
 }
 
 impl Default for ApplyArgs {
@@ -52,6 +57,8 @@ impl Default for ApplyArgs {
             targets: vec![3],
             ppf: "auto".into(),
             verify: true,
+            min_coherence: 0.9,
+            allow_low_coherence: false,
         }
     }
 }
@@ -68,8 +75,15 @@ pub struct Identify {
 }
 
 impl IdentifyArgs {
-    /// Fills in the defaults and checks the ranges (as `[designer]` does).
-    pub fn resolve(&self, d: &DesignerConfig, max_v: f64) -> Result<Identify, String> {
+    /// Fills in the defaults and checks the ranges (as `[designer]` does) and that the
+    /// record is long enough to estimate `na` actuators (and the stack) at rate `fs`.
+    pub fn resolve(
+        &self,
+        d: &DesignerConfig,
+        max_v: f64,
+        na: usize,
+        fs: f64,
+    ) -> Result<Identify, String> {
         let mut c = d.clone();
         c.identify_seconds = self.seconds.unwrap_or(d.identify_seconds);
         c.amplitude_v = self.amplitude_v.unwrap_or(d.amplitude_v);
@@ -77,12 +91,53 @@ impl IdentifyArgs {
         c.validate(f64::MAX, max_v)
             .map_err(|e| e.replace("designer.identify_seconds", "seconds"))
             .map_err(|e| e.replace("designer.", ""))?;
-        Ok(Identify {
+        let spec = Identify {
             seconds: c.identify_seconds,
             amplitude_v: c.amplitude_v,
             signal: c.signal,
-        })
+        };
+        long_enough(&spec, d, na, fs)?;
+        Ok(spec)
     }
+}
+
+/// Welch segments of `seg` samples with half overlap in `n` samples.
+fn welch_segments(n: usize, seg: usize) -> usize {
+    if n < seg {
+        0
+    } else {
+        (n - seg) / (seg / 2).max(1) + 1
+    }
+}
+
+/// Refuses, before anything runs, a record too short for the estimate: random excitation
+/// needs twice as many Welch segments as references (every actuator and the stack) for
+/// S_rr to be well conditioned; a sweep or multisine, two segments in each actuator's piece.
+fn long_enough(spec: &Identify, d: &DesignerConfig, na: usize, fs: f64) -> Result<(), String> {
+    let pieces = super::identify::segments(spec.signal, na);
+    let per_piece = (spec.seconds * fs / pieces as f64).round() as usize;
+    let usable = per_piece.saturating_sub((d.settle_s * fs).round() as usize);
+    let have = welch_segments(usable, d.nperseg);
+    let (want, per) = match spec.signal {
+        IdentSignal::Random => (2 * (na + 1), 1),
+        _ => (2, pieces),
+    };
+    if have >= want {
+        return Ok(());
+    }
+    let need_samples = d.nperseg + (want - 1) * (d.nperseg / 2);
+    let need_s = (need_samples as f64 / fs + d.settle_s) * per as f64;
+    Err(format!(
+        "seconds {} is too short: it gives {have} Welch segments of {} samples{} where {want} are needed; give seconds ≥ {:.1}",
+        spec.seconds,
+        d.nperseg,
+        if per > 1 {
+            format!(" per actuator ({per} actuators in turn)")
+        } else {
+            format!(" for {} references", na + 1)
+        },
+        (need_s * 10.0).ceil() / 10.0
+    ))
 }
 
 impl ApplyArgs {
@@ -120,7 +175,7 @@ mod tests {
             panic!("{r:?}")
         };
         let d = DesignerConfig::default();
-        let id = a.resolve(&d, 10.0).unwrap();
+        let id = a.resolve(&d, 10.0, 2, 1e4).unwrap();
         assert_eq!(
             (id.seconds, id.signal, id.amplitude_v),
             (8.0, IdentSignal::Sweep, 1.0)
@@ -130,7 +185,7 @@ mod tests {
             ..Default::default()
         };
         assert!(
-            bad.resolve(&d, 10.0)
+            bad.resolve(&d, 10.0, 2, 1e4)
                 .unwrap_err()
                 .contains("amplitude_v = 11")
         );
@@ -138,7 +193,36 @@ mod tests {
             seconds: Some(f64::NAN),
             ..Default::default()
         };
-        assert!(nan.resolve(&d, 10.0).unwrap_err().contains("seconds"));
+        assert!(
+            nan.resolve(&d, 10.0, 2, 1e4)
+                .unwrap_err()
+                .contains("seconds")
+        );
+        // too short for the estimate: refused before anything runs, with the length needed
+        let short = IdentifyArgs {
+            seconds: Some(5.0),
+            ..Default::default()
+        };
+        let e = short.resolve(&d, 10.0, 4, 1e4).unwrap_err();
+        assert!(
+            e.contains("gives 4 Welch segments of 16384 samples for 5 references where 10 are needed; give seconds ≥ 9.6"),
+            "{e}"
+        );
+        let long = IdentifyArgs {
+            seconds: Some(9.6),
+            ..Default::default()
+        };
+        assert!(
+            long.resolve(&d, 10.0, 4, 1e4).is_ok(),
+            "the length it names is enough"
+        );
+        let sweep = IdentifyArgs {
+            seconds: Some(8.0),
+            signal: Some(IdentSignal::Sweep),
+            ..Default::default()
+        };
+        let e = sweep.resolve(&d, 10.0, 4, 1e4).unwrap_err();
+        assert!(e.contains("per actuator (4 actuators in turn)"), "{e}");
         assert!(
             parse(r#"{"op":"identify","secs":8}"#).is_err(),
             "unknown field"

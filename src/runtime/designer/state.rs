@@ -83,10 +83,21 @@ pub struct DesignerState {
     pub published: Vec<Published>,
     /// The running job.
     pub job: Option<Job>,
-    /// Highest request id taken (a replayed request is not served twice).
+    /// Highest request id taken.
     #[serde(default)]
     pub last_request: u64,
+    /// The ids of the newest requests taken, oldest first (at most [`RECENT_REQUESTS`]): a
+    /// request replayed from the service's history is not served twice. A set, not a high-water
+    /// mark, so that no id — u64::MAX included — can make the designer deaf.
+    #[serde(default)]
+    pub recent_requests: Vec<u64>,
 }
+
+/// Request ids remembered.
+pub const RECENT_REQUESTS: usize = 64;
+/// The largest request id (the state file is TOML, whose integers are i64; clients use the
+/// wall clock in ns, about 1.8·10¹⁸ now).
+pub const MAX_REQUEST_ID: u64 = i64::MAX as u64;
 
 impl Default for DesignerState {
     fn default() -> Self {
@@ -98,6 +109,7 @@ impl Default for DesignerState {
             published: Vec::new(),
             job: None,
             last_request: 0,
+            recent_requests: Vec::new(),
         }
     }
 }
@@ -123,7 +135,12 @@ impl DesignerState {
         let path = file(dir);
         match read(&path) {
             Ok(None) => (DesignerState::default(), None),
-            Ok(Some(s)) => (s, None),
+            Ok(Some(mut s)) => {
+                if s.recent_requests.is_empty() && s.last_request > 0 {
+                    s.recent_requests.push(s.last_request); // a state of an older designer
+                }
+                (s, None)
+            }
             Err(why) => {
                 let aside = dir.join("state.toml.corrupt");
                 let _ = std::fs::rename(&path, &aside);
@@ -144,6 +161,20 @@ impl DesignerState {
             source: std::io::Error::other(e),
         })?;
         write_atomic(dir, "state.toml", &text)
+    }
+
+    /// Whether request `id` was taken already (a replay).
+    pub fn taken(&self, id: u64) -> bool {
+        self.recent_requests.contains(&id)
+    }
+
+    /// Request `id` is taken.
+    pub fn take_request(&mut self, id: u64) {
+        self.recent_requests.push(id);
+        if self.recent_requests.len() > RECENT_REQUESTS {
+            self.recent_requests.remove(0);
+        }
+        self.last_request = self.last_request.max(id);
     }
 
     /// The version for the next set: above every version this designer published and above
@@ -205,13 +236,17 @@ fn read(path: &Path) -> Result<Option<DesignerState>, String> {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
         Err(e) => return Err(e.to_string()),
     };
+    if !meta.is_file() {
+        return Err("not a regular file".into());
+    }
     if meta.len() > MAX_STATE_BYTES {
         return Err(format!(
             "{} bytes, more than a state file holds ({MAX_STATE_BYTES})",
             meta.len()
         ));
     }
-    let text = std::fs::read_to_string(path).map_err(|e| e.to_string())?;
+    // read at most that far whatever the metadata said (a file can grow under us)
+    let text = crate::model::config::read_text(path, MAX_STATE_BYTES).map_err(|e| e.to_string())?;
     let s: DesignerState =
         toml::from_str(&text).map_err(|e| crate::model::config::toml_error(&e, &text))?;
     if s.format != STATE_FORMAT {

@@ -29,6 +29,7 @@ pub struct StatusEvents {
     sessions: u64,
     faults: u64,
     restarts: Option<u64>,
+    gave_up: bool,
 }
 
 impl StatusEvents {
@@ -79,6 +80,10 @@ impl StatusEvents {
                 (!said.is_empty()).then(|| (st.last_seq, said.join("; ")))
             }
             Status::SUPERVISOR => {
+                let gave_up = st.flags & Status::GAVE_UP != 0;
+                if gave_up && !std::mem::replace(&mut self.gave_up, true) {
+                    return Some((st.last_seq, format!("up: {}", st.message())));
+                }
                 let before = self.restarts.replace(st.restarts);
                 if before == Some(st.restarts) || (before.is_none() && st.restarts == 0) {
                     return None;

@@ -64,6 +64,8 @@ pub struct Supervisor {
     status: Option<StatusPublisher>,
     restarts: u64,
     message: String,
+    /// Optional processes given up on, with why.
+    gave_up: Vec<String>,
 }
 
 impl Supervisor {
@@ -78,7 +80,13 @@ impl Supervisor {
             status,
             restarts: 0,
             message: String::new(),
+            gave_up: Vec::new(),
         }
+    }
+
+    /// The optional processes given up on so far, each with why.
+    pub fn given_up(&self) -> &[String] {
+        &self.gave_up
     }
 
     /// Starts a process now; it is stopped in the reverse order of starting.
@@ -182,6 +190,13 @@ impl Supervisor {
                 Ok(None)
             }
             Decision::StopRig(why) => Err(SupervisorError::Stopped(why)),
+            Decision::GiveUp(why) => {
+                tracing::error!("gave up on {why}");
+                self.message = format!("gave up on {why}");
+                self.gave_up.push(why);
+                self.hurry_status();
+                Ok(None)
+            }
         }
     }
 
@@ -202,7 +217,14 @@ impl Supervisor {
         let mut st = Status::new(Status::SUPERVISOR);
         st.restarts = self.restarts;
         st.cycles = self.children.iter().filter(|m| m.child.is_some()).count() as u64;
-        st.set_message(&self.message);
+        match self.gave_up.first() {
+            // the account of what the rig runs without stays on status
+            Some(why) => {
+                st.flags |= Status::GAVE_UP;
+                st.set_message(&format!("gave up on {why}"));
+            }
+            None => st.set_message(&self.message),
+        }
         s.publish(st);
     }
 

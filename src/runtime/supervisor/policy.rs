@@ -1,6 +1,8 @@
 //! The restart decision for one supervised process, as a pure state machine: a process under
 //! `restart` comes back after a back-off that doubles with each restart (up to a maximum),
-//! until its restart limit; a process under `stop` — or one past its limit — stops the rig.
+//! until its restart limit; a process under `stop` — or one past its limit — stops the rig,
+//! unless the process is *optional* to the rig (the designer: the loop never depends on it),
+//! which is then given up on while the rig runs on.
 
 use crate::rig::RestartPolicy;
 use std::time::Duration;
@@ -17,6 +19,8 @@ pub enum Decision {
     },
     /// Stop the rig, for this reason.
     StopRig(String),
+    /// Leave this optional process stopped, for this reason; the rig runs on.
+    GiveUp(String),
 }
 
 /// Restart bookkeeping of one process.
@@ -27,6 +31,7 @@ pub struct RestartTracker {
     backoff: Duration,
     max_backoff: Duration,
     restarts: u32,
+    optional: bool,
 }
 
 impl RestartTracker {
@@ -43,11 +48,27 @@ impl RestartTracker {
             backoff,
             max_backoff: max_backoff.max(backoff),
             restarts: 0,
+            optional: false,
         }
+    }
+
+    /// The process is optional to the rig: its end is never the rig's.
+    pub fn optional(mut self) -> Self {
+        self.optional = true;
+        self
     }
 
     /// `name` exited with `how` (e.g. "signal 9") while the rig was running.
     pub fn on_exit(&mut self, name: &str, how: &str) -> Decision {
+        match self.decide(name, how) {
+            Decision::StopRig(why) if self.optional => {
+                Decision::GiveUp(format!("{why}; the rig runs on without it"))
+            }
+            d => d,
+        }
+    }
+
+    fn decide(&mut self, name: &str, how: &str) -> Decision {
         match self.policy {
             RestartPolicy::Stop => {
                 Decision::StopRig(format!("{name} exited ({how}); its policy is stop"))
@@ -112,5 +133,31 @@ mod tests {
         let mut none =
             RestartTracker::new(RestartPolicy::Restart, 0, Duration::ZERO, Duration::ZERO);
         assert!(matches!(none.on_exit("x", "y"), Decision::StopRig(_)));
+    }
+
+    #[test]
+    fn an_optional_process_past_its_limit_is_given_up_on_never_the_rig() {
+        let ms = Duration::from_millis;
+        let mut t = RestartTracker::new(RestartPolicy::Restart, 2, ms(1), ms(1)).optional();
+        assert!(matches!(
+            t.on_exit("modalrt-designer", "exit status: 1"),
+            Decision::Restart { .. }
+        ));
+        assert!(matches!(
+            t.on_exit("modalrt-designer", "exit status: 1"),
+            Decision::Restart { .. }
+        ));
+        match t.on_exit("modalrt-designer", "exit status: 1") {
+            Decision::GiveUp(why) => assert!(
+                why.contains("restart limit reached; the rig runs on without it"),
+                "{why}"
+            ),
+            d => panic!("{d:?}"),
+        }
+        let mut stop = RestartTracker::new(RestartPolicy::Stop, 5, ms(1), ms(1)).optional();
+        assert!(matches!(
+            stop.on_exit("modalrt-designer", "x"),
+            Decision::GiveUp(_)
+        ));
     }
 }

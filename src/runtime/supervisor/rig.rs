@@ -80,6 +80,7 @@ impl RigRun {
         if let Some(d) = &self.disturbance {
             disturbance_kind(d).map_err(setup)?;
         }
+        self.check_shared_memory()?;
         std::fs::create_dir_all(&self.run_dir)
             .map_err(|e| setup(format!("cannot create {}: {e}", self.run_dir.display())))?;
         for f in [active_file(&self.run_dir), io_end_file(&self.run_dir)] {
@@ -92,6 +93,26 @@ impl RigRun {
                 }
                 _ => {}
             }
+        }
+        Ok(())
+    }
+
+    /// Refuses to start when /dev/shm cannot hold the rig's services (a process touching a
+    /// page past a full tmpfs dies of SIGBUS, which says nothing of shared memory).
+    fn check_shared_memory(&self) -> Result<(), SupervisorError> {
+        use crate::ipc::services::{rig_publishers, shm_free, shm_needed};
+        let need = shm_needed(&rig_publishers(
+            self.log_dir.is_some(),
+            self.cfg.designer.is_some(),
+        ));
+        let free = shm_free().map_err(|e| SupervisorError::Setup(format!("/dev/shm: {e}")))?;
+        if free < need {
+            let mib = |b: u64| b.div_ceil(1 << 20);
+            return Err(SupervisorError::Setup(format!(
+                "/dev/shm has {} MiB free; this rig's iceoryx2 services need about {} MiB (free some, or remount it larger: mount -o remount,size=256m /dev/shm)",
+                free >> 20,
+                mib(need)
+            )));
         }
         Ok(())
     }
@@ -269,11 +290,12 @@ impl RigRun {
     pub fn run(&self, stop: Arc<AtomicBool>) -> Result<RunEnd, SupervisorError> {
         let _lock = super::lock::RigLock::take(&self.cfg.rig)
             .map_err(|e| SupervisorError::Setup(e.to_string()))?;
-        self.preflight()?;
+        // stale segments of dead nodes first: they hold shared memory the check counts
         let (ok, failed) = cleanup_dead_nodes().unwrap_or((0, 0));
         if ok + failed > 0 {
             tracing::info!("removed stale resources of {ok} dead iceoryx2 nodes ({failed} failed)");
         }
+        self.preflight()?;
         // every spec first: a missing binary fails before anything runs
         let log = match &self.log_dir {
             Some(d) => {
@@ -308,7 +330,8 @@ impl RigRun {
         sup.start(lp, self.tracker(sup_cfg.control))?;
         sup.start(io, self.tracker(sup_cfg.io))?;
         if let Some(spec) = designer {
-            sup.start(spec, self.tracker(sup_cfg.designer))?;
+            // the loop never depends on the designer: its failures never stop the rig
+            sup.start(spec, self.tracker(sup_cfg.designer).optional())?;
         }
         tracing::info!(
             "rig '{}': io pid {}, loop pid {}{}{}{}",
@@ -322,6 +345,9 @@ impl RigRun {
             if self.lockstep { " (lockstep)" } else { "" }
         );
         let end = sup.run("modalrt-io");
+        for why in sup.given_up() {
+            tracing::warn!("this run went on without {why}");
+        }
         let failed = sup.shutdown();
         if let Some((dir, run)) = &log {
             self.record_end(dir, *run);

@@ -509,11 +509,22 @@ fn frd_plot_shows_the_coherence_and_design_warns_where_it_is_low() {
 
 #[test]
 fn a_wrong_option_is_one_line_and_exit_1_in_the_cli_and_the_services() {
-    let cases: [(&str, &[&str], &str); 4] = [
+    let cases: [(&str, &[&str], &str); 6] = [
         (
             "modalrt",
             &["frd", "model", "--f-max", "abc"],
             "'--f-max <F_MAX>'",
+        ),
+        // a NaN or infinite identification length is refused, not replaced by the default
+        (
+            "modalrt",
+            &["designer", "identify", "--seconds", "NaN", "--out", "x.csv"],
+            "'--seconds <SECONDS>'",
+        ),
+        (
+            "modalrt",
+            &["designer", "identify", "--seconds", "inf", "--out", "x.csv"],
+            "'--seconds <SECONDS>'",
         ),
         ("modalrt", &["nosuchcmd"], "'nosuchcmd'"),
         ("modalrt-io", &["--bogus"], "'--bogus'"),

@@ -478,3 +478,56 @@ fn requests_out_of_range_are_refused_and_no_designer_means_no_hang() {
     assert_eq!(o.status.code(), Some(1), "{err}");
     assert!(err.contains("no designer on rig"), "{err}");
 }
+
+#[test]
+fn a_designer_that_keeps_failing_is_given_up_on_and_io_loop_logger_run_on() {
+    // its state directory is a file: every start fails; past its limit the rig runs without it
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("beam.toml"), DEFAULT_BEAM_TOML).unwrap();
+    std::fs::write(dir.path().join("not-a-dir"), "x").unwrap();
+    let name = format!("d{}-giveup", std::process::id());
+    let config = dir.path().join("rig.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "rig = \"{name}\"\nbeam = \"beam.toml\"\nrate_hz = 10000.0\n[designer]\nstate_dir = \"not-a-dir\"\n\
+             [supervise]\nmax_restarts = 2\nbackoff_ms = 10\nmax_backoff_ms = 20\n"
+        ),
+    )
+    .unwrap();
+    let log = dir.path().join("log");
+    let up = common::up_lockstep(
+        &config,
+        dir.path(),
+        &["--seconds", "100000", "--log-dir", log.to_str().unwrap()],
+    );
+    let loop_pid = wait_for(30.0, || rig_pid(&name, "modalrt-loop")).expect("the loop runs");
+    // the CLI says what happened instead of timing out
+    let said = wait_for(30.0, || {
+        let o = Command::new(bin("modalrt"))
+            .args(["designer", "status", "--rig", &name])
+            .output()
+            .unwrap();
+        let e = String::from_utf8_lossy(&o.stderr).into_owned();
+        (!o.status.success() && e.contains("is not running")).then_some(e)
+    })
+    .expect("designer status says the designer was given up on");
+    assert!(
+        said.contains("restart limit reached; the rig runs on without it"),
+        "{said}"
+    );
+    common::await_seq(&name, 50_000);
+    assert_eq!(
+        rig_pid(&name, "modalrt-loop"),
+        Some(loop_pid),
+        "the loop never stopped"
+    );
+    let (status, err) = common::stop_with_stderr(up);
+    assert!(status.success(), "{err}");
+    let ev = common::events(&log);
+    assert!(
+        ev.iter()
+            .any(|e| e.starts_with("up: gave up on modalrt-designer")),
+        "{ev:?}"
+    );
+}

@@ -300,12 +300,14 @@ fn exports_of_mixed_layouts_stay_aligned_and_gaps_of_any_length_are_whole() {
         .unwrap();
     w.write_rows(&(3..5).map(|s| row(s, 2)).collect::<Vec<_>>())
         .unwrap(); // fewer actuators
-    w.write_gap(5, 5_000_000_000).unwrap(); // more than a u32 record holds
+    // a gap is one record: longer than its u32 count holds is refused, not split
+    assert!(w.write_gap(5, 5_000_000_000).is_err());
+    w.write_gap(5, u32::MAX as u64).unwrap();
     w.close().unwrap();
     let log = LogFiles::open(&dir).unwrap();
     let v = log.verify().unwrap();
-    assert_eq!((v.gap_records, v.gap_samples), (2, 5_000_000_000));
-    assert_eq!(v.last_seq, Some(5_000_000_004));
+    assert_eq!((v.gap_records, v.gap_samples), (1, u32::MAX as u64));
+    assert_eq!(v.last_seq, Some(4 + u32::MAX as u64));
     assert_eq!(
         v.channels,
         Some(Layout {

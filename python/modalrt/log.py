@@ -107,9 +107,48 @@ def _header(path, b):
             "fs_hz": fs_hz, "file_index": index}
 
 
+_HEADER = np.dtype([("magic", "S4"), ("kind", "u1"), ("n_act", "u1"), ("n_sens", "u1"),
+                    ("n_modal", "u1"), ("plen", "<u4"), ("first", "<u8"), ("count", "<u4"),
+                    ("hcrc", "<u4"), ("pcrc", "<u4")])
+_EMPTY_CRC = zlib.crc32(b"")
+
+
+def _crc_table():
+    t = np.arange(256, dtype=np.uint32)
+    for _ in range(8):
+        t = np.where(t & 1, (t >> 1) ^ np.uint32(0xEDB88320), t >> 1).astype(np.uint32)
+    return t
+
+
+_CRC_TABLE = _crc_table()
+
+
+def _crc32_rows(b):
+    """zlib.crc32 of every row of a uint8 matrix, vectorized over the rows."""
+    crc = np.full(len(b), 0xFFFFFFFF, dtype=np.uint32)
+    for i in range(b.shape[1]):
+        crc = _CRC_TABLE[(crc ^ b[:, i]) & 0xFF] ^ (crc >> 8)
+    return crc ^ np.uint32(0xFFFFFFFF)
+
+
+def _gap_run(data, pos, n):
+    """How many intact gap chunks follow one another from ``pos`` (at most 65 536), and their
+    first seqs and counts — many gaps are read as arrays, not one by one."""
+    m = min((n - pos) // CHUNK_HEADER_LEN, 1 << 16)
+    if m < 64:
+        return 0, None, None
+    h = np.frombuffer(data, _HEADER, m, pos)
+    raw = np.frombuffer(data, np.uint8, m * CHUNK_HEADER_LEN, pos).reshape(m, CHUNK_HEADER_LEN)
+    ok = ((h["magic"] == CHUNK_MAGIC) & (h["kind"] == KIND_GAP) & (h["plen"] == 0)
+          & (h["pcrc"] == _EMPTY_CRC) & (_crc32_rows(raw[:, :24]) == h["hcrc"]))
+    k = m if ok.all() else int(np.argmin(ok))
+    return k, h["first"][:k].copy(), h["count"][:k].astype(np.uint64)
+
+
 class _Scan:
     """The chunks of one mapped file, linear in its size whatever the damage (as
-    ``src/log/scan.rs``): yields (kind, first_seq, count, layout, payload offset, length)."""
+    ``src/log/scan.rs``): yields (kind, first_seq, count, layout, payload offset, length), and
+    for a run of gap chunks one ("gaps", firsts, counts, None, 0, 0) with arrays."""
 
     def __init__(self, data):
         self.data, self.pos = data, FILE_HEADER_LEN
@@ -125,6 +164,13 @@ class _Scan:
             if n - self.pos < CHUNK_HEADER_LEN:
                 self.truncated_bytes += n - self.pos
                 return
+            if data[self.pos + 4] == KIND_GAP:
+                k, firsts, counts = _gap_run(data, self.pos, n)
+                if k:
+                    self.pos += k * CHUNK_HEADER_LEN
+                    self._in_damage = False
+                    yield "gaps", firsts, counts, None, 0, 0
+                    continue
             h = data[self.pos:self.pos + CHUNK_HEADER_LEN]
             (kind, n_act, n_sens, n_modal, plen, first, count, hcrc, pcrc) = struct.unpack(
                 "<4xBBBBIQIII", h)
@@ -204,6 +250,26 @@ class _Accounting:
         else:
             self.see(first, first + length - 1)
 
+    def gaps(self, firsts, counts):
+        """A run of gap records at once; one by one where any is out of order or empty."""
+        last = firsts + (counts - np.uint64(1))
+        in_order = (counts.all() and not self.ended and (last >= firsts).all()
+                    and (self.next is None or int(firsts[0]) >= self.next)
+                    and (firsts[1:] > last[:-1]).all())
+        if not in_order:
+            for f, c in zip(firsts.tolist(), counts.tolist()):
+                self.gap(f, c)
+            return
+        if self.first_seq is None:
+            self.first_seq = int(firsts[0])
+        prev = np.concatenate(([self.next if self.next is not None else int(firsts[0])],
+                               last[:-1] + np.uint64(1))).astype(np.uint64)
+        holes = np.flatnonzero(firsts > prev)
+        self.unaccounted.extend(zip(prev[holes].tolist(), (firsts[holes] - prev[holes]).tolist()))
+        self.last_seq = int(last[-1])
+        self.next = self.last_seq + 1 if self.last_seq < U64_MAX else None
+        self.ended = self.next is None
+
 
 class Log(Mapping):
     """A read log: ``log["sensor1"]`` is a numpy array (the CSV export's columns; f64 signals,
@@ -247,14 +313,24 @@ class Log(Mapping):
             "samples": self.n_samples, "first_seq": self.first_seq, "last_seq": self.last_seq,
             "channels": None if widest is None else dict(zip(("n_act", "n_sens", "n_modal"), widest)),
             "gap_records": len(self.gaps),
-            "gap_samples": int(self.gaps[:, 1].sum(dtype=object)) if len(self.gaps) else 0,
+            "gap_samples": int(self.gaps[:, 1].sum(dtype=np.uint64)) if len(self.gaps) else 0,
             "crc_errors": self.crc_errors,
             "unaccounted_samples": sum(n for _, n in self.unaccounted),
             "rows_without_command": self._without_command,
             "events": len(self.events), "files": len(self.files),
             "missing_files": self.missing_files, "truncated_bytes": self.truncated_bytes,
             "out_of_order_count": len(self.out_of_order),
+            "ended": self.ended, "end_of_run": self.end_of_run,
+            "clean_end": self.ended and self.end_of_run is not None,
+            "missing_at_end": self._missing_at_end(),
         }
+
+    def _missing_at_end(self):
+        """Samples io published after the last one the log accounts for."""
+        s = (self.end_of_run or {}).get("io_last_seq")
+        if s is None:
+            return 0
+        return s + 1 if self.last_seq is None else max(0, s - self.last_seq)
 
     def __repr__(self):
         return (f"<modalrt.Log {self.rig!r} run {self.run_id}: {self.n_samples} samples at "
@@ -302,7 +378,8 @@ def read_log(path, columns=None):
     meta = {
         "fs_hz": h.get("fs_hz"), "rig": h.get("rig"), "run_id": h.get("run_id"),
         "created_ns": h.get("created_ns"), "files": [p for p, _, _ in opened],
-        "missing_files": missing, "gaps": np.array(r.gaps, dtype=np.uint64).reshape(-1, 2),
+        "missing_files": missing, "gaps": r.all_gaps(),
+        "ended": r.end is not None, "end_of_run": r.end[1] if r.end else None,
         "events": r.events, "params": _params(r.first_use, r.events),
         "unaccounted": r.acc.unaccounted, "out_of_order": r.acc.out_of_order,
         "first_seq": r.acc.first_seq, "last_seq": r.acc.last_seq, "crc_errors": r.crc_errors,
@@ -318,24 +395,44 @@ class _Reader:
 
     def __init__(self, wanted):
         self.wanted = None if wanted is None else list(wanted)
-        self.acc, self.pieces, self.gaps, self.events, self.first_use = (
-            _Accounting(), [], [], [], {})
+        self.acc, self.pieces, self.events, self.first_use = _Accounting(), [], [], {}
+        self.gap_arrays, self.gap_singles = [], []
+        self.end = None  # (ended, {"io_published", "io_last_seq"} or None)
         self.widest, self.crc_errors, self.truncated = None, 0, 0
         self.n_rows, self.without_command = 0, 0
 
     def file(self, data):
         scan = _Scan(data)
         for kind, first, count, layout, start, plen in scan:
-            if kind == KIND_SAMPLES:
+            if kind == "gaps":
+                self._flush_singles()
+                self.gap_arrays.append(np.stack((first, count), axis=1))
+                self.acc.gaps(first, count)
+            elif kind == KIND_SAMPLES:
                 self.rows(np.frombuffer(data, row_dtype(*layout), count, start), layout)
             elif kind == KIND_GAP:
-                self.gaps.append((first, count))
+                self.gap_singles.append((first, count))
                 self.acc.gap(first, count)
             else:
                 text = bytes(data[start:start + plen]).decode("utf-8", "replace")
                 self.events.append((first, text))
+                end = end_of_run(text)
+                if end is not False:
+                    self.end = (True, end)
         self.crc_errors += scan.damaged
         self.truncated += scan.truncated_bytes
+
+    def _flush_singles(self):
+        if self.gap_singles:
+            self.gap_arrays.append(np.array(self.gap_singles, dtype=np.uint64).reshape(-1, 2))
+            self.gap_singles = []
+
+    def all_gaps(self):
+        """Every gap record, k × 2 (first, length), in file order."""
+        self._flush_singles()
+        if not self.gap_arrays:
+            return np.zeros((0, 2), dtype=np.uint64)
+        return np.concatenate(self.gap_arrays).astype(np.uint64)
 
     def rows(self, rows, layout):
         self.acc.rows(rows["seq"])
@@ -369,6 +466,26 @@ def _note_params(rows, first_use):
     versions, at = np.unique(answered["param_version"], return_index=True)
     for v, i in sorted(zip(versions.tolist(), at.tolist()), key=lambda x: x[1]):
         first_use.setdefault(v, int(answered["seq"][i]))
+
+
+END_OF_RUN = "end of run: "
+
+
+def end_of_run(event):
+    """The end-of-run record ``modalrt up`` appends (``src/log/end_of_run.rs``): False if
+    ``event`` is not one, None if io did not report, else {"io_published", "io_last_seq"}."""
+    if not event.startswith(END_OF_RUN):
+        return False
+    rest = event[len(END_OF_RUN):]
+    if rest.startswith("io did not report"):
+        return None
+    if rest == "io published 0 samples":
+        return {"io_published": 0, "io_last_seq": None}
+    head, sep, last = rest.partition(" samples, the last seq ")
+    n = head[len("io published "):] if head.startswith("io published ") else ""
+    if not (sep and n.isdigit() and last.isdigit()):
+        return False
+    return {"io_published": int(n), "io_last_seq": int(last)}
 
 
 def set_toml(event, version):

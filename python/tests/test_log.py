@@ -170,6 +170,54 @@ class Synthetic(Exported):
         self.assertTrue(np.all(np.isnan(log["act3"][:10])) and np.all(np.isnan(log["modal_y1"][10:])))
         self.assertEqual((log.first_seq, log.last_seq, log.unaccounted), (0, 41, []))
 
+    def test_two_million_gap_records_are_read_as_arrays_with_the_same_accounting(self):
+        # runs of gap chunks with holes between them (unaccounted), one damaged in the middle,
+        # one out of order, then rows: the fast path must agree with modalrt log verify
+        n = 2_000_000
+        firsts = np.arange(n, dtype=np.uint64) * 3 + 10
+        firsts[n // 2:] += 1  # a hole of 1 unaccounted sample halfway
+        one = bytearray(chunk(2, (0, 0, 0), 0, 2))
+        hdr = np.frombuffer(bytes(one), np.uint8).copy()
+        block = np.tile(hdr, (n, 1))
+        block[:, 12:20] = firsts.view(np.uint8).reshape(n, 8)
+        crc = [zlib.crc32(bytes(r[:24])) for r in block[:: n // 8]]  # spot check below
+        # header CRCs of every record, vectorized through the reader's own routine
+        from modalrt.log import _crc32_rows
+        block[:, 24:28] = _crc32_rows(block[:, :24]).view(np.uint8).reshape(n, 4)
+        self.assertEqual([int(x) for x in block[:: n // 8, 24:28].copy().view("<u4").ravel()], crc)
+        block[1_234_567, 20] ^= 1  # a damaged count: its header CRC fails, the loss unaccounted
+        n_ok = n - 1
+        tail = rows((1, 1, 0), list(range(int(firsts[-1]) + 2, int(firsts[-1]) + 12)))
+        path = self.write("g.mrtlog", block.tobytes(), chunk(2, (0, 0, 0), 5, 1), tail)
+        import time
+        t = time.perf_counter()
+        log = modalrt.read_log(path)
+        took = time.perf_counter() - t
+        verify = json.loads(rig.modalrt("log", "verify", "--json", path, check=False).stdout)
+        s = log.summary()
+        for key in set(s) & set(verify):
+            self.assertEqual(s[key], verify[key], key)
+        self.assertEqual([list(g) for g in log.gaps[:1000].tolist()], verify["gaps"])
+        self.assertEqual(log.unaccounted[:1000], [tuple(u) for u in verify["unaccounted"]])
+        self.assertEqual((s["gap_records"], s["crc_errors"], s["out_of_order_count"]), (n_ok + 1, 1, 1))
+        self.assertEqual(log.gaps.shape, (n_ok + 1, 2))
+        # the n − 1 holes, one more halfway, and the damaged record joining two of them
+        self.assertEqual(s["unaccounted_samples"], n + 2)
+        print(f"\n2e6 gap records: read_log in {took:.2f} s", end=" ")
+
+    def test_the_end_of_run_record_says_what_is_missing_at_the_end(self):
+        end = "end of run: io published 30 samples, the last seq 29".encode()
+        path = self.write("e.mrtlog", rows((1, 1, 0), list(range(0, 20))),
+                          chunk(3, (0, 0, 0), 29, 1, end))
+        log, verify = self.assert_same_as_modalrt(path, self.tmp)
+        s = log.summary()
+        self.assertEqual((s["ended"], s["clean_end"], s["missing_at_end"]), (True, True, 10))
+        self.assertEqual(s["end_of_run"], {"io_published": 30, "io_last_seq": 29})
+        self.assertEqual(verify["missing_at_end"], 10)
+        bare = self.write("f.mrtlog", rows((1, 1, 0), list(range(0, 20))))
+        s = modalrt.read_log(bare).summary()
+        self.assertEqual((s["ended"], s["clean_end"], s["missing_at_end"]), (False, False, 0))
+
     def test_a_damaged_header_resyncs_and_the_loss_is_unaccounted(self):
         bad = bytearray(rows((1, 1, 0), list(range(5, 10))))
         bad[9] ^= 1  # the payload length: the header CRC fails

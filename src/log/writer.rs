@@ -321,17 +321,20 @@ impl LogWriter {
         Ok(())
     }
 
-    /// Records that `len` samples from `first_seq` were never received (one record per
-    /// u32::MAX samples).
-    pub fn write_gap(&mut self, mut first_seq: u64, mut len: u64) -> std::io::Result<()> {
-        while len > 0 {
-            let n = len.min(u32::MAX as u64);
-            let c = format::chunk(KIND_GAP, Layout::NONE, first_seq, n as u32, &[]);
-            self.put(c)?;
-            len -= n;
-            first_seq = first_seq.saturating_add(n);
+    /// Records that `len` samples from `first_seq` were never received: one record, so a gap
+    /// holds at most u32::MAX samples (longer: an error, nothing written).
+    pub fn write_gap(&mut self, first_seq: u64, len: u64) -> std::io::Result<()> {
+        // one record whatever happens: a longer gap is refused, never split into millions
+        let n = u32::try_from(len).map_err(|_| {
+            std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                format!("a gap of {len} samples does not fit one record"),
+            )
+        })?;
+        if n == 0 {
+            return Ok(());
         }
-        Ok(())
+        self.put(format::chunk(KIND_GAP, Layout::NONE, first_seq, n, &[]))
     }
 
     /// Records an event text at sample `seq` (cut to [`MAX_EVENT_LEN`] bytes).

@@ -85,7 +85,7 @@ impl Joiner {
                 };
             }
         }
-        self.expected = Some(s.seq + 1);
+        self.expected = Some(s.seq.saturating_add(1));
         self.newest = s.seq;
         // orphans of samples before this one can never be joined: each leaves once
         while let Some(e) = self.orphans.first_entry() {

@@ -76,6 +76,15 @@ fn rig_channels(frd: &Frd, na: usize, ns: usize) -> Result<(), String> {
     Ok(())
 }
 
+/// The listed modes where the lowest actuator → sensor coherence is below `min`, described.
+fn low_coherence(frd: &Frd, opts: &DesignOptions, modes_hz: &[f64], min: f64) -> Vec<String> {
+    crate::design::mode_coherence(frd, &opts.sensors, &opts.actuators, modes_hz)
+        .into_iter()
+        .filter(|m| m.2 < min)
+        .map(|(k, f, c)| format!("mode {k} ({f:.2} Hz) {c:.3}"))
+        .collect()
+}
+
 impl Designer {
     fn load_frd(&self, a: &ApplyArgs) -> Result<Frd, String> {
         let path = match (&a.frd, &self.state.last_frd) {
@@ -104,12 +113,7 @@ impl Designer {
             ..Default::default()
         };
         let d = design(frd, &opts).map_err(|e| e.to_string())?;
-        let low: Vec<String> =
-            crate::design::mode_coherence(frd, &opts.sensors, &opts.actuators, &d.modes_hz)
-                .into_iter()
-                .filter(|m| m.2 < a.min_coherence)
-                .map(|(k, f, c)| format!("mode {k} ({f:.2} Hz) {c:.3}"))
-                .collect();
+        let low = low_coherence(frd, &opts, &d.modes_hz, a.min_coherence);
         if !low.is_empty() && !a.allow_low_coherence {
             return Err(format!(
                 "the FRD's coherence is below {} at {} (lowest actuator → sensor entry): identify again, or allow it (--ignore-coherence)",
@@ -469,4 +473,43 @@ fn measured_targets(v: &Verdict) -> Vec<f64> {
         .filter(|m| m.target)
         .map(|m| m.measured_db)
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{BeamConfig, ModalModel};
+
+    fn model_frd() -> Frd {
+        let beam =
+            BeamConfig::from_toml_str(crate::model::config::DEFAULT_BEAM_TOML, "beam").unwrap();
+        let m = ModalModel::from_config(&beam).unwrap();
+        let f: Vec<f64> = (1..=600).map(|k| k as f64 * 0.5).collect();
+        Frd::from_model(&m, f).unwrap()
+    }
+
+    #[test]
+    fn an_frd_of_another_rig_or_without_coherence_at_the_modes_is_refused() {
+        let frd = model_frd();
+        rig_channels(&frd, 4, 4).unwrap();
+        let e = rig_channels(&frd, 3, 3).unwrap_err();
+        assert!(e.contains("inputs are act1, act2, act3, act4, stack but this rig's are act1, act2, act3, stack"), "{e}");
+        let opts = DesignOptions {
+            actuators: vec![0, 1, 2, 3],
+            sensors: vec![0, 1, 2, 3],
+            ..Default::default()
+        };
+        assert!(
+            low_coherence(&frd, &opts, &[8.8, 54.0], 0.9).is_empty(),
+            "no coherence, no claim"
+        );
+        let zero = vec![0.0; frd.len() * frd.ny() * frd.nu()];
+        let bad = frd.clone().with_coherence(zero).unwrap();
+        let low = low_coherence(&bad, &opts, &[8.8, 54.0], 0.9);
+        assert_eq!(low.len(), 2, "{low:?}");
+        assert!(
+            low[0].starts_with("mode 1 (8.") && low[0].ends_with(" 0.000"),
+            "{low:?}"
+        );
+    }
 }

@@ -142,7 +142,14 @@ impl DesignerState {
                 (s, None)
             }
             Err(why) => {
-                let aside = dir.join("state.toml.corrupt");
+                // a name not taken yet (a directory cannot replace a file of an earlier one)
+                let aside = (0..10)
+                    .map(|i| match i {
+                        0 => dir.join("state.toml.corrupt"),
+                        i => dir.join(format!("state.toml.corrupt.{i}")),
+                    })
+                    .find(|p| std::fs::symlink_metadata(p).is_err())
+                    .unwrap_or_else(|| dir.join("state.toml.corrupt"));
                 let _ = std::fs::rename(&path, &aside);
                 let msg = format!(
                     "{}: {why}; starting with a fresh state (the old file is {})",
@@ -351,6 +358,49 @@ mod tests {
             let (s, warn) = DesignerState::load(d.path());
             assert!(warn.is_some() && s == DesignerState::default());
         }
+    }
+
+    #[test]
+    fn a_state_that_is_a_device_or_a_directory_is_set_aside_at_once() {
+        let t = tempfile::tempdir().unwrap();
+        std::os::unix::fs::symlink("/dev/zero", t.path().join("state.toml")).unwrap();
+        let start = std::time::Instant::now();
+        let (s, w) = DesignerState::load(t.path());
+        assert!(w.unwrap().contains("not a regular file"));
+        assert!(
+            start.elapsed() < std::time::Duration::from_secs(5),
+            "never read /dev/zero"
+        );
+        assert_eq!(s.last_version, 0);
+        s.save(t.path()).unwrap();
+        // a directory where the state was, and a `.corrupt` from before: set aside under a
+        // new name, and the designer can save again
+        std::fs::remove_file(t.path().join("state.toml")).unwrap();
+        std::fs::create_dir_all(t.path().join("state.toml/x")).unwrap();
+        let (s, w) = DesignerState::load(t.path());
+        assert!(w.unwrap().contains("state.toml.corrupt.1"));
+        s.save(t.path()).unwrap();
+    }
+
+    #[test]
+    fn any_request_id_is_one_more_id_and_a_replay_is_known() {
+        let t = tempfile::tempdir().unwrap();
+        let mut s = DesignerState::default();
+        for id in [5, MAX_REQUEST_ID, 3] {
+            assert!(!s.taken(id));
+            s.take_request(id);
+        }
+        assert!(
+            s.taken(MAX_REQUEST_ID) && s.taken(3) && !s.taken(4),
+            "not a high-water mark"
+        );
+        s.save(t.path()).unwrap();
+        let (back, w) = DesignerState::load(t.path());
+        assert!(w.is_none() && back.taken(5) && back.taken(MAX_REQUEST_ID));
+        for id in 10..10 + RECENT_REQUESTS as u64 {
+            s.take_request(id);
+        }
+        assert!(!s.taken(5), "only the newest {RECENT_REQUESTS} are kept");
     }
 
     #[test]

@@ -22,6 +22,9 @@ use std::path::PathBuf;
 
 /// Rows waiting this many samples for their command are written without it.
 pub const JOIN_WINDOW: u64 = 2000;
+/// The longest gap one record holds (its count is a u32: 5 days at 10 kHz); a longer jump of
+/// the sample seq is no outage of this run, and is one event instead.
+pub const MAX_GAP: u64 = u32::MAX as u64;
 
 /// How the logger runs (its command line).
 #[derive(Debug, Clone)]
@@ -109,13 +112,24 @@ pub fn run(svc: &Service, opts: &LoggerOptions) -> Result<LoggerReport, LoggerEr
                 report.rows += out.len() as u64;
                 w.write_rows(&out)?;
                 out.clear();
-                w.write_gap(first, len)?;
-                report.gaps += 1;
-                report.gap_samples += len;
-                tracing::warn!(
-                    "gap: samples {first}…{} ({len}) were not received",
-                    first + len - 1
-                );
+                if len > MAX_GAP {
+                    // not a gap any link or outage can make: one event, never 2³² records
+                    let text = format!(
+                        "logger: sample seq jumped from {} to {}: not a gap of this run ({len} samples); the log goes on from there",
+                        first.saturating_sub(1),
+                        s.seq
+                    );
+                    tracing::error!("{text}");
+                    w.write_event(s.seq, &text)?;
+                } else {
+                    w.write_gap(first, len)?;
+                    report.gaps += 1;
+                    report.gap_samples += len;
+                    tracing::warn!(
+                        "gap: samples {first}…{} ({len}) were not received",
+                        first + len - 1
+                    );
+                }
             }
         }
         for c in std::iter::from_fn(|| commands.receive().ok().flatten()).take(STREAM_BUFFER) {

@@ -553,3 +553,92 @@ fn a_wrong_option_is_one_line_and_exit_1_in_the_cli_and_the_services() {
         assert!(o.status.success() && !o.stdout.is_empty(), "{args:?}");
     }
 }
+
+#[test]
+fn design_checks_a_set_against_the_rigs_limits_and_names_the_setting_without_one() {
+    // sensors 1000× less sensitive: the PPF's static gain rises above the default limit (1000)
+    let t = tempfile::tempdir().unwrap();
+    let beam = modalrt::model::config::DEFAULT_BEAM_TOML
+        .replace("sensor_gain = 1.0e6", "sensor_gain = 1.0e3");
+    std::fs::write(t.path().join("beam.toml"), beam).unwrap();
+    let p = |n: &str| t.path().join(n).to_str().unwrap().to_string();
+    ok(&[
+        "frd",
+        "model",
+        "--config",
+        &p("beam.toml"),
+        "--out",
+        &p("g.csv"),
+    ]);
+    let o = modalrt(&[
+        "design",
+        "--frd",
+        &p("g.csv"),
+        "--target",
+        "3",
+        "--out",
+        &p("a.toml"),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "a warning, not a refusal: {err}");
+    assert!(
+        err.contains(
+            "default [loop.limits] max_abs_dc_gain = 1000 refuses this set; set max_abs_dc_gain ≥"
+        ),
+        "{err}"
+    );
+    assert!(Path::new(&p("a.toml")).is_file(), "the set is written");
+    // against a rig: its limits decide
+    let rig = |extra: &str| {
+        let f = p("rig.toml");
+        std::fs::write(
+            &f,
+            format!("rig = \"lim\"\nbeam = \"beam.toml\"\nrate_hz = 10000.0\n{extra}"),
+        )
+        .unwrap();
+        f
+    };
+    let f = rig("");
+    let o = modalrt(&[
+        "design",
+        "--frd",
+        &p("g.csv"),
+        "--target",
+        "3",
+        "--rig",
+        &f,
+        "--out",
+        &p("b.toml"),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("would be refused by rig 'lim'"),
+        "{err}"
+    );
+    let f = rig(
+        "[loop.limits]\nmax_abs_dc_gain = 1e7\nmax_actuator_limit_v = 10.0\nunit_norm_tol = 1e-6\nmax_channels = 8\n",
+    );
+    ok(&[
+        "design",
+        "--frd",
+        &p("g.csv"),
+        "--target",
+        "3",
+        "--rig",
+        &f,
+        "--out",
+        &p("c.toml"),
+    ]);
+    let o = modalrt(&[
+        "design",
+        "--frd",
+        &p("g.csv"),
+        "--target",
+        "3",
+        "--param-version",
+        "next",
+        "--out",
+        &p("d.toml"),
+    ]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--param-version next needs --rig"));
+}

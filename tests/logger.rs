@@ -522,3 +522,56 @@ fn the_set_up_starts_the_loop_with_is_in_the_log_with_its_toml() {
     assert_eq!(set.to_toml(), want.to_toml());
     assert_eq!(set.channels[0].b, want.channels[0].b);
 }
+
+#[test]
+fn a_published_set_is_in_the_log_as_published_names_and_report_included() {
+    let (dir, rig_name, cfg) = rig("pubset", "");
+    let params = common::mode3_params(dir.path());
+    let log = dir.path().join("log");
+    let up = common::up_lockstep(
+        &cfg,
+        dir.path(),
+        &["--seconds", "100000", "--log-dir", log.to_str().unwrap()],
+    );
+    common::await_seq(&rig_name, 1000);
+    // version 2 of the designed set, as a user would publish it
+    let mut want = modalrt::control::params::ParamSet::load(&params).unwrap();
+    want.version = 2;
+    assert!(
+        !want.actuators.is_empty() && want.report.is_some(),
+        "{want:?}"
+    );
+    let p2 = dir.path().join("p2.toml");
+    std::fs::write(&p2, want.to_toml()).unwrap();
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_modalrt"))
+        .args(["params", "publish"])
+        .arg(&p2)
+        .args(["--rig", &rig_name])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // the same file again under the next free version: 3
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_modalrt"))
+        .args(["params", "publish"])
+        .arg(&p2)
+        .args(["--rig", &rig_name, "--version", "next"])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success() && out.contains("accepted version 3"),
+        "{out}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    common::await_seq(&rig_name, 20_000);
+    let (status, err) = common::stop_with_stderr(up);
+    assert!(status.success(), "{err}");
+    let events = common::events(&log);
+    let toml = events
+        .iter()
+        .find_map(|e| modalrt::log::param_events::set_toml(e, 2))
+        .unwrap_or_else(|| panic!("no event with set 2: {events:?}"));
+    let got = modalrt::control::params::ParamSet::from_toml_str(toml, "the event").unwrap();
+    assert_eq!(got, want, "a lossless copy: names, channels, report");
+    assert_eq!(toml, want.to_toml());
+}

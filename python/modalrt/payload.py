@@ -13,6 +13,7 @@ import os
 
 MAX_CHANNELS = 8
 """Fixed capacity of the sensor/actuator arrays (``control::kernel::MAX_CHANNELS``)."""
+PARAMS_TEXT_BYTES = 16384
 MAX_MODAL = 8
 """Fixed capacity of the modal arrays (``control::kernel::MAX_MODAL``)."""
 MAX_STAGES = 4
@@ -106,12 +107,13 @@ class ParamsChannel(_Payload):
 class ParamsMsg(_Payload):
     """A parameter set on the wire (``…/params``)."""
 
-    TYPE_NAME = "modalrt::Params_v2"
+    TYPE_NAME = "modalrt::Params_v3"
     _fields_ = [
         ("layout", _u32), ("format", _u32), ("n_actuators", _u32), ("n_sensors", _u32),
         ("n_channels", _u32), ("reserved", _u32), ("version", _u64),
         ("activate_at_seq", _u64), ("t_pub_ns", _u64), ("rate_hz", _f64),
         ("actuator_limit_v", _f64), ("channels", ParamsChannel * MAX_MODAL),
+        ("text_len", _u32), ("reserved2", _u32), ("text", _u8 * PARAMS_TEXT_BYTES),
     ]
 
 

@@ -70,9 +70,15 @@ pub struct DesignArgs {
     /// Per-actuator saturation written into the parameter set [V].
     #[arg(long, default_value_t = 10.0)]
     actuator_limit: f64,
-    /// Parameter-set version (must increase from one published set to the next).
-    #[arg(long, default_value_t = 1, value_name = "N")]
-    param_version: u64,
+    /// Parameter-set version (must increase from one published set to the next): a number, or
+    /// `next` — one above the highest the running loop of `--rig` has seen.
+    #[arg(long, default_value = "1", value_name = "N|next")]
+    param_version: String,
+    /// The rig file the set is for: checked against its channels, rate and `[loop.limits]`
+    /// (refused if its loop would refuse it). Without, the loop's default limits give a
+    /// warning naming the setting that would accept the set, and the set is written.
+    #[arg(long, value_name = "R.toml")]
+    rig: Option<PathBuf>,
     /// Parameter-set file to write.
     #[arg(long, short, default_value = "params.toml")]
     out: PathBuf,
@@ -102,8 +108,50 @@ fn one_based(v: &[usize], what: &str) -> Result<Vec<usize>, String> {
         .collect()
 }
 
+/// Whether the loop would take the set: the rig's limits (refused), or the defaults (a
+/// warning per limit, naming the setting).
+fn check_for_loop(
+    p: &modalrt::control::params::ParamSet,
+    rig: Option<&modalrt::rig::RigConfig>,
+    fs: f64,
+) -> Result<(), String> {
+    use modalrt::control::params::ParamLimits;
+    if let Some(r) = rig {
+        let ch = r.channels();
+        return p
+            .validate(ch.actuators, ch.sensors, r.rate_hz, &r.control.limits, None)
+            .map_err(|e| format!("the designed set would be refused by rig '{}': {e}", r.rig));
+    }
+    let defaults = ParamLimits::default();
+    let Err(e) = p.validate(p.n_actuators, p.n_sensors, fs, &defaults, None) else {
+        return Ok(());
+    };
+    p.validate(p.n_actuators, p.n_sensors, fs, &ParamLimits::widest(), None)
+        .map_err(|e| format!("the designed set would be refused by any loop: {e}"))?;
+    for (key, limit, need) in defaults.exceeded_by(p) {
+        eprintln!(
+            "warning: {e}: a loop with the default [loop.limits] {key} = {limit} refuses this set; set {key} ≥ {need} in the rig file to accept it (check with --rig R.toml)"
+        );
+    }
+    Ok(())
+}
+
 pub fn run_design(a: DesignArgs) -> Result<(), Box<dyn std::error::Error>> {
     let frd = frf::read(&a.frd)?;
+    let rig = a
+        .rig
+        .as_ref()
+        .map(|p| modalrt::rig::RigConfig::load(p))
+        .transpose()?;
+    let version = match (a.param_version.as_str(), &rig) {
+        ("next", None) => {
+            return Err(
+                "--param-version next needs --rig R.toml (the rig whose loop is asked)".into(),
+            );
+        }
+        (v, Some(r)) => super::runtime::version_arg(v, &r.rig)?,
+        (v, None) => super::runtime::version_arg(v, "")?,
+    };
     let defaults = default_channels(&frd, &a.perf_input, &a.perf_output);
     let actuators = if a.actuators.is_empty() {
         defaults.actuators
@@ -133,7 +181,7 @@ pub fn run_design(a: DesignArgs) -> Result<(), Box<dyn std::error::Error>> {
         prewarp: a.prewarp,
         perf: defaults.perf,
         actuator_limit_v: a.actuator_limit,
-        version: a.param_version,
+        version,
         ..Default::default()
     };
     let d = design(&frd, &opts)?;
@@ -145,10 +193,7 @@ pub fn run_design(a: DesignArgs) -> Result<(), Box<dyn std::error::Error>> {
             a.min_coherence
         );
     }
-    // a set the loop would refuse (with its default limits) is not written
-    let p = &d.params;
-    p.validate(p.n_actuators, p.n_sensors, a.fs, &Default::default(), None)
-        .map_err(|e| format!("the designed set would be refused by the loop: {e}"))?;
+    check_for_loop(&d.params, rig.as_ref(), a.fs)?;
     std::fs::write(&a.out, d.params.to_toml())
         .map_err(|e| format!("cannot write {}: {e}", a.out.display()))?;
     if let Some(p) = &a.plot {

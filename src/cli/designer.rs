@@ -55,9 +55,10 @@ pub enum DesignerCmd {
         /// Switch on without verifying.
         #[arg(long)]
         no_verify: bool,
-        /// Refuse an FRD whose coherence at a listed mode (lowest actuator → sensor entry) is
-        /// below this.
-        #[arg(long, default_value_t = 0.9, value_parser = modalrt::runtime::args::non_negative)]
+        /// Refuse an FRD whose coherence at a listed mode (its actuator → sensor entries
+        /// weighted by |G|²) is below this (a good identification through this rig's loop has
+        /// 0.5 at mode 1, where 0.61 Hz bins leak, and 0.7–0.9 at modes 2–3).
+        #[arg(long, default_value_t = 0.3, value_parser = modalrt::runtime::args::non_negative)]
         min_coherence: f64,
         /// Design even when the coherence is below --min-coherence.
         #[arg(long)]

@@ -72,7 +72,23 @@ pub enum ParamsCmd {
         /// at once).
         #[arg(long)]
         past_ok: bool,
+        /// Publish under this version instead of the file's: a number, or `next` (one above
+        /// the highest version the running loop has seen).
+        #[arg(long, value_name = "N|next")]
+        version: Option<String>,
     },
+}
+
+/// `N` or `next` for rig `rig`.
+pub fn version_arg(v: &str, rig: &str) -> Result<u64, String> {
+    match v {
+        "next" => modalrt::runtime::params_client::next_version(rig),
+        n => n
+            .parse::<u64>()
+            .ok()
+            .filter(|n| (1..=modalrt::control::params::MAX_VERSION).contains(n))
+            .ok_or_else(|| format!("version '{n}': a number 1 … 2^53, or next")),
+    }
 }
 
 /// Latency tools.
@@ -208,11 +224,15 @@ pub fn run_params(cmd: ParamsCmd) -> Result<(), Box<dyn std::error::Error>> {
         activate_at,
         timeout,
         past_ok,
+        version,
     } = cmd;
     if !(timeout.is_finite() && timeout > 0.0 && timeout <= 3600.0) {
         return Err(format!("--timeout {timeout} must be in (0, 3600] s").into());
     }
-    let set = ParamSet::load(&file)?;
+    let mut set = ParamSet::load(&file)?;
+    if let Some(v) = version {
+        set.version = version_arg(&v, &rig)?;
+    }
     if activate_at > 0 && !past_ok {
         let board =
             StatusReader::collect(&rig, "modalrt-params-cli-now", Duration::from_millis(300))?;

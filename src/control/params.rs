@@ -109,6 +109,80 @@ impl ParamLimits {
     }
 }
 
+impl ParamLimits {
+    /// The widest limits there are: only the checks that no setting relaxes remain.
+    pub fn widest() -> Self {
+        ParamLimits {
+            max_abs_dc_gain: f64::MAX,
+            max_actuator_limit_v: 1000.0,
+            unit_norm_tol: 0.499,
+            max_channels: crate::control::kernel::MAX_MODAL,
+        }
+    }
+
+    /// The `[loop.limits]` settings under which `set` fails, with the value that fails each
+    /// (its TOML key, the limit, what the set needs), for a message that names the way out.
+    pub fn exceeded_by(&self, set: &ParamSet) -> Vec<(&'static str, String, String)> {
+        let ok = |l: &ParamLimits| {
+            set.validate(set.n_actuators, set.n_sensors, set.rate_hz, l, None)
+                .is_ok()
+        };
+        let wide = ParamLimits::widest();
+        let mut out = Vec::new();
+        let mut one = |key: &'static str, mine: String, l: ParamLimits| {
+            if !ok(&l) {
+                out.push((key, mine, String::new()));
+            }
+        };
+        one(
+            "max_abs_dc_gain",
+            self.max_abs_dc_gain.to_string(),
+            ParamLimits {
+                max_abs_dc_gain: self.max_abs_dc_gain,
+                ..wide
+            },
+        );
+        one(
+            "max_actuator_limit_v",
+            self.max_actuator_limit_v.to_string(),
+            ParamLimits {
+                max_actuator_limit_v: self.max_actuator_limit_v,
+                ..wide
+            },
+        );
+        one(
+            "unit_norm_tol",
+            self.unit_norm_tol.to_string(),
+            ParamLimits {
+                unit_norm_tol: self.unit_norm_tol,
+                ..wide
+            },
+        );
+        one(
+            "max_channels",
+            self.max_channels.to_string(),
+            ParamLimits {
+                max_channels: self.max_channels,
+                ..wide
+            },
+        );
+        for (key, _, need) in &mut out {
+            *need = match *key {
+                "max_abs_dc_gain" => set
+                    .channels
+                    .iter()
+                    .map(|c| c.biquad().dc_gain().abs())
+                    .fold(0.0, f64::max)
+                    .to_string(),
+                "max_actuator_limit_v" => set.actuator_limit_v.to_string(),
+                "max_channels" => set.channels.len().to_string(),
+                _ => "more".into(),
+            };
+        }
+        out
+    }
+}
+
 impl Default for ParamLimits {
     fn default() -> Self {
         ParamLimits {

@@ -286,6 +286,27 @@ impl Frd {
             .map(|c| c[(k * self.ny() + i) * self.nu() + j])
     }
 
+    /// The coherence over the (output, input) pairs (0-based) at the bin nearest `f_hz`,
+    /// weighted by |G|² (Σ|G_ij|² γ_ij / Σ|G_ij|²): the entries that carry the response count,
+    /// an entry near a node of the mode shape hardly; `None` without coherence.
+    pub fn weighted_coherence_at(
+        &self,
+        f_hz: f64,
+        outputs: &[usize],
+        inputs: &[usize],
+    ) -> Option<f64> {
+        let k = self.nearest(f_hz);
+        let (mut num, mut den) = (0.0, 0.0);
+        for &i in outputs.iter().filter(|&&i| i < self.ny()) {
+            for &j in inputs.iter().filter(|&&j| j < self.nu()) {
+                let w = self.get(k, i, j).norm_sqr();
+                num += w * self.coherence(k, i, j)?;
+                den += w;
+            }
+        }
+        (den > 0.0).then_some(num / den)
+    }
+
     /// The lowest coherence over the (output, input) pairs (0-based) at the bin nearest `f_hz`;
     /// `None` without coherence.
     pub fn min_coherence_at(&self, f_hz: f64, outputs: &[usize], inputs: &[usize]) -> Option<f64> {

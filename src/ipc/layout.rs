@@ -197,6 +197,9 @@ pub fn types() -> Vec<TypeLayout> {
             rate_hz: f64,
             actuator_limit_v: f64,
             channels: ParamsChannel,
+            text_len: u32,
+            reserved2: u32,
+            text: u8,
         }),
         layout!(Excite {
             layout: u32,

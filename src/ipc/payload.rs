@@ -154,9 +154,13 @@ pub struct ParamsChannel {
     pub a: [f64; 3],
 }
 
+/// Bytes of a parameter set's text a [`ParamsMsg`] carries (the TOML with its names and
+/// report: a designed set is 2–4 KiB).
+pub const PARAMS_TEXT_BYTES: usize = 16_384;
+
 /// A parameter set on the wire (`…/params`, history 1).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("modalrt::Params_v2")]
+#[type_name("modalrt::Params_v3")]
 #[repr(C)]
 pub struct ParamsMsg {
     /// [`LAYOUT_VERSION`].
@@ -183,6 +187,13 @@ pub struct ParamsMsg {
     pub actuator_limit_v: f64,
     /// Modal channels.
     pub channels: [ParamsChannel; MAX_MODAL],
+    /// Bytes of `text` in use.
+    pub text_len: u32,
+    /// Reserved.
+    pub reserved2: u32,
+    /// The set as published — its TOML, names and report included — for the log's copy (the
+    /// loop runs the fields above; it never reads this).
+    pub text: [u8; PARAMS_TEXT_BYTES],
 }
 
 /// Why a parameter set does not fit the wire format.
@@ -255,7 +266,7 @@ impl ParamsMsg {
             slot.b = c.b;
             slot.a = c.a;
         }
-        Ok(ParamsMsg {
+        ParamsMsg {
             layout: LAYOUT_VERSION,
             format: p.format,
             n_actuators: p.n_actuators as u32,
@@ -268,7 +279,33 @@ impl ParamsMsg {
             rate_hz: p.rate_hz,
             actuator_limit_v: p.actuator_limit_v,
             channels,
-        })
+            text_len: 0,
+            reserved2: 0,
+            text: [0; PARAMS_TEXT_BYTES],
+        }
+        .with_text(&p.to_toml())
+    }
+
+    /// Carries `text` as the set's published text.
+    fn with_text(mut self, text: &str) -> Result<Self, ParamsMsgError> {
+        let b = text.as_bytes();
+        if b.len() > PARAMS_TEXT_BYTES {
+            return Err(ParamsMsgError::Capacity(format!(
+                "its text is {} bytes, more than the {PARAMS_TEXT_BYTES} a message carries",
+                b.len()
+            )));
+        }
+        self.text[..b.len()].copy_from_slice(b);
+        self.text_len = b.len() as u32;
+        Ok(self)
+    }
+
+    /// The set's text as published, if it came with one (checked: length and UTF-8).
+    pub fn text(&self) -> Option<&str> {
+        let n = self.text_len as usize;
+        (n > 0 && n <= PARAMS_TEXT_BYTES)
+            .then(|| std::str::from_utf8(&self.text[..n]).ok())
+            .flatten()
     }
 
     /// Unpacks into a parameter set, vectors at their sent lengths (so a wrong dimension is

@@ -132,6 +132,19 @@ pub fn verdict(s: &Status, version: u64, scheduled: bool) -> Option<Result<(), S
     (seen && (s.active_version == version || scheduled)).then_some(Ok(()))
 }
 
+/// The next free parameter-set version of rig `rig`: one above the highest its loop has seen
+/// (active, or published and rejected) — what `--version next` takes.
+pub fn next_version(rig: &str) -> Result<u64, String> {
+    let node = format!("modalrt-next-version-{}", std::process::id());
+    let board =
+        crate::runtime::status::StatusReader::collect(rig, &node, Duration::from_millis(300))
+            .map_err(|e| e.to_string())?;
+    let l = board
+        .get(Status::LOOP)
+        .ok_or_else(|| format!("no loop of rig '{rig}' on status: is it running?"))?;
+    Ok(l.active_version.max(l.last_seen_version) + 1)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -155,7 +155,16 @@ impl Manager {
 
     /// Validates and prepares one received set; the verdict goes into `v`.
     fn consider(&self, msg: &ParamsMsg, v: &mut Verdicts) -> Option<(ParamSet, Prepared)> {
-        let p = msg.to_params();
+        let mut p = msg.to_params();
+        // the names and report of the set as published, for the active file (the loop runs
+        // the message's fields; the text never changes what it runs)
+        if let Some(t) = msg
+            .text()
+            .and_then(|t| ParamSet::from_toml_str(t, "params").ok())
+            .filter(|t| t.version == p.version)
+        {
+            (p.actuators, p.sensors, p.report) = (t.actuators, t.sensors, t.report);
+        }
         v.last_seen = v.last_seen.max(p.version);
         let ch = self.cfg.channels();
         match Prepared::from_params(

@@ -76,12 +76,16 @@ fn rig_channels(frd: &Frd, na: usize, ns: usize) -> Result<(), String> {
     Ok(())
 }
 
-/// The listed modes where the lowest actuator → sensor coherence is below `min`, described.
+/// The listed modes where the actuator → sensor coherence, weighted by |G|², is below `min`,
+/// described.
 fn low_coherence(frd: &Frd, opts: &DesignOptions, modes_hz: &[f64], min: f64) -> Vec<String> {
-    crate::design::mode_coherence(frd, &opts.sensors, &opts.actuators, modes_hz)
-        .into_iter()
-        .filter(|m| m.2 < min)
-        .map(|(k, f, c)| format!("mode {k} ({f:.2} Hz) {c:.3}"))
+    modes_hz
+        .iter()
+        .enumerate()
+        .filter_map(|(k, &f)| {
+            let c = frd.weighted_coherence_at(f, &opts.sensors, &opts.actuators)?;
+            (c < min).then(|| format!("mode {} ({f:.2} Hz) {c:.3}", k + 1))
+        })
         .collect()
 }
 
@@ -116,7 +120,7 @@ impl Designer {
         let low = low_coherence(frd, &opts, &d.modes_hz, a.min_coherence);
         if !low.is_empty() && !a.allow_low_coherence {
             return Err(format!(
-                "the FRD's coherence is below {} at {} (lowest actuator → sensor entry): identify again, or allow it (--ignore-coherence)",
+                "the FRD's coherence is below {} at {} (actuator → sensor entries weighted by |G|²): identify again, or allow it (--ignore-coherence)",
                 a.min_coherence,
                 low.join(", ")
             ));

@@ -43,8 +43,8 @@ pub struct ApplyArgs {
     pub ppf: String,
     /// Verify from live data after the switch (and roll back if worse than predicted).
     pub verify: bool,
-    /// Refuse an FRD whose coherence at a listed mode (lowest actuator → sensor entry) is
-    /// below this.
+    /// Refuse an FRD whose coherence at a listed mode (its actuator → sensor entries weighted
+    /// by |G|²) is below this.
     pub min_coherence: f64,
     /// Design even below `min_coherence` (the report still says so).
     pub allow_low_coherence: bool,
@@ -57,7 +57,7 @@ impl Default for ApplyArgs {
             targets: vec![3],
             ppf: "auto".into(),
             verify: true,
-            min_coherence: 0.9,
+            min_coherence: 0.3,
             allow_low_coherence: false,
         }
     }

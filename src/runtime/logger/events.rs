@@ -7,7 +7,11 @@ use crate::ipc::{ParamsMsg, Status};
 
 /// The event for a published parameter set.
 pub fn params_event(m: &ParamsMsg) -> String {
-    crate::log::param_events::published(m.version, m.activate_at_seq, &m.to_params().to_toml())
+    // the set as published (names and report included); a message without text, unpacked
+    let text = m
+        .text()
+        .map_or_else(|| m.to_params().to_toml(), str::to_string);
+    crate::log::param_events::published(m.version, m.activate_at_seq, &text)
 }
 
 /// The name of a box's `FAULT` code (`docs/crio-protocol.md` § 3.5).

@@ -8,6 +8,7 @@
 //! Module layering, lowest first (a module only imports those above it in this list):
 //!
 //! - [`linalg`]: decompositions with bounded iterations (every solver uses them).
+//! - [`figure`]: figures as data, drawn into SVG or PNG (every plot uses it).
 //! - [`model`]: Euler–Bernoulli FEM of the clamped beam, piezo actuators and sensors, the
 //!   modal state-space model, its exact transfer matrix and a discrete-time simulator.
 //! - [`frf`]: the FRD type, CSV and UFF-58 formats, excitation signals, H1 estimation and
@@ -32,6 +33,7 @@ pub mod checks;
 pub mod control;
 pub mod crio;
 pub mod design;
+pub mod figure;
 pub mod frf;
 pub mod ipc;
 pub mod linalg;

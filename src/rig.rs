@@ -499,12 +499,24 @@ impl RigConfig {
         })
     }
 
+    /// Points a cRIO backend at `address` (`--crio-address`), checked as the file's would be.
+    pub fn set_crio_address(&mut self, address: &str) -> Result<(), ConfigError> {
+        let BackendConfig::Crio { address: a, .. } = &mut self.io.backend else {
+            return Err(ConfigError::Invalid(
+                "--crio-address: the rig's io.backend is not a cRIO link".into(),
+            ));
+        };
+        *a = address.to_string();
+        self.validate_crio()
+    }
+
     /// The cRIO backend's values: address, converter, calibration names and values, the
     /// reconnection policy, an integer rate (the link carries it as one).
     fn validate_crio(&self) -> Result<(), ConfigError> {
         let bad = |m: String| Err(ConfigError::Invalid(m));
         let BackendConfig::Crio {
             address,
+            emulator,
             ai_bits,
             range_v,
             calibration,
@@ -515,8 +527,14 @@ impl RigConfig {
         else {
             return Ok(());
         };
-        if address.parse::<std::net::SocketAddr>().is_err() {
-            return bad(format!("io.backend.address '{address}' is not ip:port"));
+        match address.parse::<std::net::SocketAddr>() {
+            Err(_) => return bad(format!("io.backend.address '{address}' is not ip:port")),
+            Ok(a) if a.port() == 0 && !emulator => {
+                return bad(format!(
+                    "io.backend.address '{address}': port 0 (a free one) is for an emulated box; a real box has its port"
+                ));
+            }
+            Ok(_) => {}
         }
         if !((1..=16).contains(ai_bits) && range_v.is_finite() && *range_v > 0.0) {
             return bad("io.backend: ai_bits must be 1…16 and range_v > 0".into());

@@ -315,30 +315,42 @@ fn ppf_command_prints_the_thesis_reference() {
 }
 
 #[test]
-fn design_does_not_write_a_set_the_loop_would_refuse() {
+fn design_does_not_write_a_set_no_loop_would_take_and_warns_of_a_default_limit() {
     let dir = tempfile::tempdir().unwrap();
     let frd = dir.path().join("m.csv");
     let out = dir.path().join("p.toml");
     ok(&["frd", "model", "--out", frd.to_str().unwrap()]);
-    let args = [
-        "design",
-        "--frd",
-        frd.to_str().unwrap(),
-        "--target",
-        "3",
-        "--actuator-limit",
-        "50",
-        "--out",
-        out.to_str().unwrap(),
-    ];
-    let o = modalrt(&args);
+    let design = |limit: &str| {
+        modalrt(&[
+            "design",
+            "--frd",
+            frd.to_str().unwrap(),
+            "--target",
+            "3",
+            "--actuator-limit",
+            limit,
+            "--out",
+            out.to_str().unwrap(),
+        ])
+    };
+    // above every loop's reach (max_actuator_limit_v ≤ 1000 V): refused, nothing written
+    let o = design("1500");
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{err}");
     assert!(
-        err.contains("would be refused by the loop") && err.contains("actuator_limit_v 50"),
+        err.contains("would be refused by any loop") && err.contains("actuator_limit_v 1500"),
         "{err}"
     );
     assert!(!out.exists(), "nothing written");
+    // above the default limit only: written, with the setting that would accept it
+    let o = design("50");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("[loop.limits] max_actuator_limit_v = 10 refuses this set; set max_actuator_limit_v ≥ 50"),
+        "{err}"
+    );
+    assert!(out.exists());
 }
 
 #[test]

@@ -722,3 +722,64 @@ fn conformance_passes_the_emulator_and_names_what_a_defective_box_gets_wrong() {
     let (ok, text) = conformance(&["--frames-from-other-port"], true);
     assert!(ok, "frames from another port are allowed (§ 2): {text}");
 }
+
+#[test]
+fn two_crio_rigs_run_side_by_side_and_a_taken_port_is_refused_before_anything_starts() {
+    // port 0: each up takes a free port for its emulated box
+    let runs: Vec<_> = ["side1", "side2"]
+        .iter()
+        .map(|tag| {
+            let (rig, cfg, dir) = rig_file(
+                tag,
+                DEFAULT_BEAM_TOML,
+                "kind = \"crio\", address = \"127.0.0.1:0\"",
+                "",
+                "",
+            );
+            let child = spawn_up(&cfg, dir.path(), &["--lockstep", "--seconds", "0.3"]);
+            (rig, child, dir)
+        })
+        .collect();
+    for (rig, child, _dir) in runs {
+        let (status, err) = finish(&rig, child);
+        assert!(status.success(), "{err}");
+        assert!(err.contains("1 sessions, 3000 samples"), "{err}");
+    }
+    // a fixed port someone holds
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap().port();
+    let (rig, cfg, dir) = rig_file(
+        "taken",
+        DEFAULT_BEAM_TOML,
+        &format!("kind = \"crio\", address = \"127.0.0.1:{port}\""),
+        "",
+        "",
+    );
+    let (status, err) = finish(
+        &rig,
+        spawn_up(&cfg, dir.path(), &["--lockstep", "--seconds", "0.3"]),
+    );
+    assert_eq!(status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("is not free") && err.contains("--crio-address 127.0.0.1:0"),
+        "{err}"
+    );
+    assert!(!err.contains("loop pid"), "nothing was started: {err}");
+    // --crio-address moves it
+    let (status, err) = finish(
+        &rig,
+        spawn_up(
+            &cfg,
+            dir.path(),
+            &[
+                "--lockstep",
+                "--seconds",
+                "0.3",
+                "--crio-address",
+                "127.0.0.1:0",
+            ],
+        ),
+    );
+    assert!(status.success(), "{err}");
+    drop(taken);
+}

@@ -142,13 +142,13 @@ impl Drop for Hop {
 fn the_link_over_a_lossy_delayed_hop_accounts_for_every_lost_frame() {
     // SAFETY: geteuid has no preconditions
     if unsafe { libc::geteuid() } != 0 {
-        eprintln!("skipped: network namespaces need root");
+        common::skip("crio_netns", "network namespaces need root");
         return;
     }
     let (hop, box_ip, netem) = match Hop::new(10, 200) {
         Ok(h) => h,
         Err(e) => {
-            eprintln!("skipped: cannot build the hop ({e})");
+            common::skip("crio_netns", &format!("cannot build the hop ({e})"));
             return;
         }
     };

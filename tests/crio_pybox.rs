@@ -26,11 +26,7 @@ fn python() -> Option<()> {
         .output()
         .is_ok_and(|o| o.status.success());
     if !ok {
-        assert!(
-            std::env::var("CI").as_deref() != Ok("true"),
-            "CI=true but no python3: .ci/run should have it"
-        );
-        eprintln!("skipped the Python box tests: no python3");
+        common::skip("the Python box tests", "no python3");
     }
     ok.then_some(())
 }

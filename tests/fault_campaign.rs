@@ -250,7 +250,10 @@ fn a_full_disk_stops_the_logger_loudly_and_leaves_a_log_that_verifies() {
     let r = rig("full", "max_restarts = 2\n");
     let disk = r.dir.path().join("disk");
     let Some(_fs) = Tmpfs::mount(&disk) else {
-        eprintln!("skipped: cannot mount a tmpfs here (not root?)");
+        common::skip(
+            "a_full_disk_stops_the_logger",
+            "cannot mount a tmpfs here (not root?)",
+        );
         return;
     };
     let log = disk.join("log");

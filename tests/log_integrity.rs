@@ -437,7 +437,7 @@ fn the_h5_export_reads_back_exactly_with_rate_names_units_gaps_events_and_versio
             );
         }
         Ok(o) if String::from_utf8_lossy(&o.stderr).contains("No module named 'h5py'") => {
-            eprintln!("skipped the h5py check: no h5py here");
+            common::skip("h5 export read by h5py", "no h5py here");
         }
         other => panic!("h5py could not read the export: {other:?}"),
     }

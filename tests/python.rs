@@ -60,7 +60,7 @@ fn python() -> Result<(), String> {
 #[test]
 fn the_python_packages_own_tests_pass_against_this_build() {
     if let Err(why) = python() {
-        eprintln!("skipped the Python package's tests: {why}");
+        common::skip("the Python package's tests", &why);
         return;
     }
     let bin_dir = common::bin("modalrt").parent().unwrap().to_path_buf();
@@ -75,7 +75,7 @@ fn the_python_packages_own_tests_pass_against_this_build() {
         .unwrap();
     let report = String::from_utf8_lossy(&o.stderr);
     for line in report.lines().filter(|l| l.contains("skipped")) {
-        eprintln!("python: {line}");
+        common::skip("a Python package test", line.trim());
     }
     assert!(o.status.success(), "python/tests failed:\n{report}");
     assert!(report.contains("\nOK"), "{report}");
@@ -84,7 +84,7 @@ fn the_python_packages_own_tests_pass_against_this_build() {
 #[test]
 fn pip_installs_the_package_with_its_layout_file() {
     if let Err(why) = python() {
-        eprintln!("skipped the pip install check: {why}");
+        common::skip("the pip install check", &why);
         return;
     }
     let tmp = tempfile::tempdir().unwrap();
@@ -106,7 +106,7 @@ fn pip_installs_the_package_with_its_layout_file() {
         "Failed to establish",
     ];
     if !o.status.success() && offline.iter().any(|m| err.contains(m)) {
-        eprintln!("skipped the pip install check: {}", err.trim());
+        common::skip("the pip install check", err.trim());
         return;
     }
     assert!(o.status.success(), "pip install ./python failed: {err}");

@@ -325,11 +325,10 @@ fn too_little_shared_memory_is_refused_with_the_figure_needed_not_a_sigbus() {
         .ok()
         .filter(|o| !String::from_utf8_lossy(&o.stderr).contains("unshare failed"));
     let Some(out) = out else {
-        assert!(
-            std::env::var("CI").as_deref() != Ok("true"),
-            "CI=true: unshare -m must work (root)"
+        common::skip(
+            "the small /dev/shm test",
+            "unshare -m is not available here",
         );
-        eprintln!("skipped: unshare -m is not available here");
         return;
     };
     let err = String::from_utf8_lossy(&out.stderr);

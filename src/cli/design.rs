@@ -1,14 +1,10 @@
 //! `modalrt design …` and `modalrt ppf …`
 
 use clap::{Args, ValueEnum};
-use modalrt::design::plot::{Curve, bode_svg};
 use modalrt::design::ppf::{Ppf, labview_order};
-use modalrt::design::predict::blended_channel;
 use modalrt::design::shapes::ShapeMethod;
 use modalrt::design::{DesignOptions, DesignOutput, default_channels, design, parse_ppf};
 use modalrt::frf::{self, Frd};
-use nalgebra::DVector;
-use plotters::style::RGBColor;
 use serde_json::json;
 use std::f64::consts::PI;
 use std::path::{Path, PathBuf};
@@ -82,6 +78,10 @@ pub struct DesignArgs {
     /// Parameter-set file to write.
     #[arg(long, short, default_value = "params.toml")]
     out: PathBuf,
+    /// Also write each modal loop's gain L(jω) (the others open, u = K y) as an FRD: one
+    /// output `L`, one input per target (`mode3`, …) — for python-control, MATLAB's `frd`.
+    #[arg(long, value_name = "F.csv")]
+    loop_frd: Option<PathBuf>,
     /// Bode plot (SVG): blended channel vs performance channel, predicted open vs closed loop.
     #[arg(long)]
     plot: Option<PathBuf>,
@@ -199,6 +199,9 @@ pub fn run_design(a: DesignArgs) -> Result<(), Box<dyn std::error::Error>> {
     if let Some(p) = &a.plot {
         plot(&d, p)?;
     }
+    if let Some(p) = &a.loop_frd {
+        write_loop_frd(&d, p)?;
+    }
     if a.json {
         let mut j = report_json(&d);
         j["coherence"] = json!(
@@ -232,7 +235,8 @@ fn report_json(d: &DesignOutput) -> serde_json::Value {
     let designs: Vec<_> = d
         .targets
         .iter()
-        .map(|t| {
+        .zip(&d.margins)
+        .map(|(t, m)| {
             let iso: serde_json::Map<String, serde_json::Value> =
                 t.isolation_db.iter().map(|(k, v)| (k.to_string(), json!(v))).collect();
             let ratio: serde_json::Map<String, serde_json::Value> =
@@ -254,6 +258,7 @@ fn report_json(d: &DesignOutput) -> serde_json::Value {
                     "feedback_b": t.k_b,
                     "labview_num": t.labview_num, "labview_den": t.labview_den,
                 },
+                "margins": m,
             })
         })
         .collect();
@@ -266,10 +271,26 @@ fn report_json(d: &DesignOutput) -> serde_json::Value {
     })
 }
 
+/// One line of a loop's margins.
+fn margins_line(m: &modalrt::design::margins::Margins) -> String {
+    let at = |v: Option<f64>, f: Option<f64>, unit: &str| match (v, f) {
+        (Some(v), Some(f)) => format!("{v:.1} {unit} at {f:.2} Hz"),
+        _ => "none (no crossing)".into(),
+    };
+    format!(
+        "  loop gain L (others open): gain margin {}, phase margin {}, modulus margin {:.3} at {:.2} Hz (sensitivity peak {:.1} dB)",
+        at(m.gain_margin_db, m.phase_crossover_hz, "dB"),
+        at(m.phase_margin_deg, m.gain_crossover_hz, "°"),
+        m.modulus_margin,
+        m.modulus_margin_hz,
+        m.sensitivity_peak_db
+    )
+}
+
 fn print_report(d: &DesignOutput) {
     let modes: Vec<String> = d.modes_hz.iter().map(|m| format!("{m:.2}")).collect();
     println!("modes [Hz]: {}", modes.join(", "));
-    for t in &d.targets {
+    for (i, t) in d.targets.iter().enumerate() {
         println!(
             "\ntarget mode {} ({:.2} Hz), isolating {:?}",
             t.target, t.target_hz, t.isolated
@@ -298,6 +319,9 @@ fn print_report(d: &DesignOutput) {
             e3(&t.labview_num),
             f3(&t.labview_den)
         );
+        if let Some(m) = d.margins.get(i) {
+            println!("{}", margins_line(m));
+        }
     }
     println!(
         "\nstatic loop gain λ_max(G(0)K(0)) = {:.3} (< 1: stable at DC)",
@@ -320,62 +344,26 @@ fn print_report(d: &DesignOutput) {
     }
 }
 
+fn write_loop_frd(d: &DesignOutput, path: &Path) -> Result<(), Box<dyn std::error::Error>> {
+    use modalrt::frf::Channel;
+    let f = d.g_yu.freqs_hz().to_vec();
+    let inputs: Vec<Channel> = d
+        .targets
+        .iter()
+        .map(|t| Channel::new(format!("mode{}", t.target), "1"))
+        .collect();
+    let n = inputs.len();
+    let data = (0..f.len())
+        .flat_map(|k| d.loop_gains.iter().map(move |l| l[k]))
+        .collect();
+    debug_assert_eq!(d.loop_gains.len(), n);
+    let frd = Frd::new(f, vec![Channel::new("L", "1")], inputs, data)?;
+    frf::write(&frd, path)?;
+    Ok(())
+}
+
 fn plot(d: &DesignOutput, path: &Path) -> Result<(), Box<dyn std::error::Error>> {
-    let colors = [
-        RGBColor(200, 30, 30),
-        RGBColor(30, 120, 30),
-        RGBColor(150, 60, 200),
-        RGBColor(230, 140, 0),
-    ];
-    let blended: Vec<_> = d
-        .targets
-        .iter()
-        .map(|t| {
-            blended_channel(
-                &d.g_yu,
-                &DVector::from_column_slice(&t.tu),
-                &DVector::from_column_slice(&t.ty),
-            )
-        })
-        .collect();
-    let mut first: Vec<Curve<'_>> = d
-        .targets
-        .iter()
-        .zip(&blended)
-        .zip(colors.iter().cycle())
-        .map(|((t, v), c)| Curve {
-            label: format!("blended channel, mode {}", t.target),
-            values: v,
-            color: *c,
-        })
-        .collect();
-    let mut panels = Vec::new();
-    if let Some(pred) = &d.prediction {
-        first.push(Curve {
-            label: "performance channel (open loop)".into(),
-            values: &pred.open,
-            color: RGBColor(30, 30, 200),
-        });
-        panels.push(("Blended channel vs performance channel".to_string(), first));
-        panels.push((
-            "Predicted performance channel".to_string(),
-            vec![
-                Curve {
-                    label: "open loop".into(),
-                    values: &pred.open,
-                    color: RGBColor(30, 30, 200),
-                },
-                Curve {
-                    label: "closed loop (predicted)".into(),
-                    values: &pred.closed,
-                    color: RGBColor(200, 30, 30),
-                },
-            ],
-        ));
-    } else {
-        panels.push(("Blended channel".to_string(), first));
-    }
-    bode_svg(path, d.g_yu.freqs_hz(), &panels)?;
+    modalrt::figure::write(&modalrt::design::plot::design_figure(d), path)?;
     Ok(())
 }
 

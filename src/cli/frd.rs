@@ -395,7 +395,7 @@ pub fn run(cmd: FrdCmd) -> Result<(), Box<dyn std::error::Error>> {
                 .iter()
                 .flat_map(|&a| i.iter().map(move |&b| (a, b)))
                 .collect();
-            frf::plot::frd_svg(&out, &frd, &pairs)
+            frf::plot::frd_plot(&out, &frd, &pairs, &[])
                 .map_err(|e| format!("{}: {e}", out.display()))?;
             eprintln!(
                 "wrote {} ({} channel pairs{})",

@@ -50,6 +50,10 @@ pub struct UpArgs {
     /// The logger starts a new file after this many MiB (default 256).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1 << 20))]
     log_rotate_mb: Option<u64>,
+    /// The cRIO box's control address instead of the rig file's io.backend.address; with an
+    /// emulated box, port 0 takes a free port (two crio rigs side by side).
+    #[arg(long, value_name = "IP:PORT")]
+    crio_address: Option<String>,
 }
 
 /// Parameter sets.
@@ -125,6 +129,7 @@ pub fn run_up(a: UpArgs) -> Result<(), Box<dyn std::error::Error>> {
         log_dir: a.log_dir,
         log_dir_used: a.on_used_log_dir,
         log_rotate_mb: a.log_rotate_mb,
+        crio_address: a.crio_address,
     };
     run.run(signals::termination_flag())?;
     Ok(())

@@ -8,6 +8,7 @@
 //! gain is positive → PPF ([`ppf`]) → static stability test → prediction ([`predict`]).
 
 pub mod blend;
+pub mod margins;
 pub mod nullspace;
 pub mod optim;
 pub mod plot;
@@ -24,6 +25,7 @@ use crate::linalg::NotConverged;
 use blend::{Blend, blended};
 use nalgebra::{DMatrix, DVector};
 use nullspace::NullSpaceError;
+use num_complex::Complex64;
 use ppf::{Ppf, PpfError, labview_order};
 use predict::{LoopPlant, ModalLoop, PeakChange, Prediction};
 use serde::Serialize;
@@ -239,6 +241,10 @@ pub struct DesignOutput {
     pub targets: Vec<TargetDesign>,
     /// λ_max(G(0)K(0)) of all channels together.
     pub static_loop_gain: f64,
+    /// Per target: its loop gain L (the others open) on the FRD grid.
+    pub loop_gains: Vec<Vec<Complex64>>,
+    /// Per target: the margins of that loop ([`margins`]).
+    pub margins: Vec<margins::Margins>,
     /// The restricted FRD (sensors × actuators).
     pub g_yu: Frd,
     /// The four loop blocks, when a performance channel exists.
@@ -518,6 +524,18 @@ pub fn design(frd: &Frd, opts: &DesignOptions) -> Result<DesignOutput, DesignErr
     if !(static_loop_gain < 1.0) {
         return Err(DesignError::Unstable(static_loop_gain));
     }
+    let lp = ModalLoop {
+        channels: loop_channels,
+        fs: opts.fs,
+        delay_samples: opts.loop_delay,
+    };
+    let loop_gains: Vec<Vec<Complex64>> = (0..lp.channels.len())
+        .map(|i| margins::loop_gain(&g_yu, &lp, i))
+        .collect();
+    let loop_margins: Vec<margins::Margins> = loop_gains
+        .iter()
+        .map(|l| margins::margins(g_yu.freqs_hz(), l))
+        .collect();
     let (plant, prediction, peak_changes) = match opts.perf {
         Some((w, z)) => {
             check_channels(&[w], frd.nu(), "disturbance input")?;
@@ -527,11 +545,6 @@ pub fn design(frd: &Frd, opts: &DesignOptions) -> Result<DesignOutput, DesignErr
                 g_yw: frd.select(&opts.sensors, &[w])?,
                 g_zu: frd.select(&[z], &opts.actuators)?,
                 g_zw: frd.select(&[z], &[w])?,
-            };
-            let lp = ModalLoop {
-                channels: loop_channels,
-                fs: opts.fs,
-                delay_samples: opts.loop_delay,
             };
             let pred = predict::closed_loop(&plant, &lp);
             let changes = predict::peak_changes(&pred, &modes);
@@ -579,6 +592,21 @@ pub fn design(frd: &Frd, opts: &DesignOptions) -> Result<DesignOutput, DesignErr
         for (k, v) in &t.isolation_db {
             r.insert(format!("isolation_db_mode{k}"), toml::Value::Float(*v));
         }
+        if let Some(m) = targets
+            .iter()
+            .position(|x| x.target == t.target)
+            .and_then(|i| loop_margins.get(i))
+        {
+            let mut put = |k: &str, v: Option<f64>| {
+                if let Some(v) = v.filter(|v| v.is_finite()) {
+                    r.insert(k.into(), toml::Value::Float(v));
+                }
+            };
+            put("gain_margin_db", m.gain_margin_db);
+            put("phase_margin_deg", m.phase_margin_deg);
+            put("modulus_margin", Some(m.modulus_margin));
+            put("sensitivity_peak_db", Some(m.sensitivity_peak_db));
+        }
         report.insert(format!("mode{}", t.target), toml::Value::Table(r));
     }
     for p in &peak_changes {
@@ -603,6 +631,8 @@ pub fn design(frd: &Frd, opts: &DesignOptions) -> Result<DesignOutput, DesignErr
         modes_hz: modes,
         targets,
         static_loop_gain,
+        loop_gains,
+        margins: loop_margins,
         g_yu,
         plant,
         prediction,

@@ -1,88 +1,172 @@
-//! Bode plots of a design (plotters, SVG): the blended channel against the performance channel
-//! (the thesis's Fig. 3.6 / 4.1) and the predicted open vs closed performance channel.
+//! The design report's figure: the blended channels against the performance channel (the
+//! thesis's Fig. 3.6 / 4.1), the predicted performance channel open vs closed, each modal
+//! loop's gain L (Bode) and its Nyquist plot in negative-feedback form (−L around −1), the
+//! modes marked everywhere.
 
-use crate::frf::plot::{db, decimate, phase_deg};
+use super::DesignOutput;
+use super::predict::blended_channel;
+use crate::figure::{Axis, Figure, Marker, PALETTE, Panel, Series};
+use crate::frf::plot::{Curve, bode_panels};
+use nalgebra::DVector;
 use num_complex::Complex64;
-use plotters::prelude::*;
-use std::path::Path;
+use plotters::style::RGBColor;
 
-/// One curve.
-pub struct Curve<'a> {
-    /// Legend text.
-    pub label: String,
-    /// Values on the shared frequency grid.
-    pub values: &'a [Complex64],
-    /// Colour.
-    pub color: RGBColor,
+const OPEN: RGBColor = RGBColor(30, 30, 200);
+const CLOSED: RGBColor = RGBColor(200, 30, 30);
+const GREY: RGBColor = RGBColor(120, 120, 120);
+
+/// The modes as markers `1`, `2`, … at their frequencies.
+pub fn mode_markers(modes_hz: &[f64]) -> Vec<Marker> {
+    modes_hz
+        .iter()
+        .enumerate()
+        .map(|(k, f)| Marker {
+            x: *f,
+            label: format!("{}", k + 1),
+        })
+        .collect()
 }
 
-/// Writes an SVG with, per panel, magnitude [dB] and phase [deg] over log frequency.
-/// `panels` are (title, curves) pairs stacked vertically.
-pub fn bode_svg(
-    path: &Path,
-    freqs: &[f64],
-    panels: &[(String, Vec<Curve<'_>>)],
-) -> Result<(), String> {
-    let h = 420 * panels.len() as u32;
-    let root = SVGBackend::new(path, (1000, h)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
-    let rows = root.split_evenly((panels.len(), 1));
-    let (f0, f1) = (freqs[0].max(1e-3), freqs[freqs.len() - 1]);
-    for (area, (title, curves)) in rows.iter().zip(panels) {
-        let (mag_area, ph_area) = area.split_vertically(260);
-        let (lo, hi) = curves
-            .iter()
-            .flat_map(|c| c.values.iter().map(db))
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
-                (a.min(v), b.max(v))
-            });
-        let (lo, hi) = ((lo - 5.0).max(hi - 160.0), hi + 5.0);
-        let mut mag = ChartBuilder::on(&mag_area)
-            .caption(title, ("sans-serif", 18))
-            .margin(8)
-            .x_label_area_size(0)
-            .y_label_area_size(60)
-            .build_cartesian_2d((f0..f1).log_scale(), lo..hi)
-            .map_err(|e| e.to_string())?;
-        mag.configure_mesh()
-            .y_desc("magnitude [dB]")
-            .draw()
-            .map_err(|e| e.to_string())?;
-        for c in curves {
-            let col = c.color;
-            let pts = decimate(freqs, c.values, 1500);
-            mag.draw_series(LineSeries::new(
-                pts.iter().map(|(f, v)| (*f, db(v))),
-                col.stroke_width(2),
-            ))
-            .map_err(|e| e.to_string())?
-            .label(c.label.clone())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], col.stroke_width(2)));
-        }
-        mag.configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|e| e.to_string())?;
-        let mut ph = ChartBuilder::on(&ph_area)
-            .margin(8)
-            .x_label_area_size(40)
-            .y_label_area_size(60)
-            .build_cartesian_2d((f0..f1).log_scale(), -180.0..180.0)
-            .map_err(|e| e.to_string())?;
-        ph.configure_mesh()
-            .x_desc("frequency [Hz]")
-            .y_desc("phase [deg]")
-            .draw()
-            .map_err(|e| e.to_string())?;
-        for c in curves {
-            let pts = decimate(freqs, c.values, 1500);
-            ph.draw_series(LineSeries::new(
-                pts.iter().map(|(f, v)| (*f, phase_deg(v))),
-                c.color.stroke_width(1),
-            ))
-            .map_err(|e| e.to_string())?;
-        }
+/// The whole figure of a design.
+pub fn design_figure(d: &DesignOutput) -> Figure {
+    let f = d.g_yu.freqs_hz();
+    let marks = mode_markers(&d.modes_hz);
+    let blended: Vec<Vec<Complex64>> = d
+        .targets
+        .iter()
+        .map(|t| {
+            blended_channel(
+                &d.g_yu,
+                &DVector::from_column_slice(&t.tu),
+                &DVector::from_column_slice(&t.ty),
+            )
+        })
+        .collect();
+    let mut first: Vec<Curve<'_>> = d
+        .targets
+        .iter()
+        .zip(&blended)
+        .enumerate()
+        .map(|(n, (t, v))| Curve {
+            label: format!("blended channel, mode {}", t.target),
+            freqs: f,
+            values: v,
+            color: PALETTE[(n + 1) % PALETTE.len()],
+            dashed: false,
+        })
+        .collect();
+    let mut panels = Vec::new();
+    if let Some(pred) = &d.prediction {
+        first.push(Curve {
+            label: "performance channel".into(),
+            freqs: f,
+            values: &pred.open,
+            color: OPEN,
+            dashed: false,
+        });
+        panels.extend(bode_panels(
+            "Blended channels and the performance channel",
+            &first,
+            &marks,
+        ));
+        let pc = [
+            Curve {
+                label: "open loop".into(),
+                freqs: f,
+                values: &pred.open,
+                color: OPEN,
+                dashed: false,
+            },
+            Curve {
+                label: "closed loop (predicted)".into(),
+                freqs: f,
+                values: &pred.closed,
+                color: CLOSED,
+                dashed: true,
+            },
+        ];
+        panels.extend(bode_panels("Performance channel, predicted", &pc, &marks));
+    } else {
+        panels.extend(bode_panels("Blended channels", &first, &marks));
     }
-    root.present().map_err(|e| e.to_string())
+    panels.extend(loop_panels(d, &marks));
+    panels.push(nyquist_panel(d));
+    Figure {
+        width: 1000,
+        panels,
+    }
+}
+
+fn loop_panels(d: &DesignOutput, marks: &[Marker]) -> Vec<Panel> {
+    let f = d.g_yu.freqs_hz();
+    let curves: Vec<Curve<'_>> = d
+        .targets
+        .iter()
+        .zip(&d.loop_gains)
+        .enumerate()
+        .map(|(n, (t, l))| Curve {
+            label: format!("loop gain L, mode {}", t.target),
+            freqs: f,
+            values: l,
+            color: PALETTE[(n + 1) % PALETTE.len()],
+            dashed: false,
+        })
+        .collect();
+    let mut p = bode_panels("Loop gain of each modal loop (u = K y)", &curves, marks);
+    let zero = vec![(f[0].max(1e-3), 0.0), (f[f.len() - 1], 0.0)];
+    p[0].series
+        .push(Series::line("0 dB", GREY, 1, zero).dashed());
+    p
+}
+
+fn nyquist_panel(d: &DesignOutput) -> Panel {
+    let mut series: Vec<Series> = d
+        .targets
+        .iter()
+        .zip(&d.loop_gains)
+        .enumerate()
+        .map(|(n, (t, l))| {
+            let pts = l.iter().map(|v| (-v.re, -v.im)).collect();
+            Series::line(
+                &format!("−L, mode {}", t.target),
+                PALETTE[(n + 1) % PALETTE.len()],
+                2,
+                pts,
+            )
+        })
+        .collect();
+    // the critical point −1, as a cross
+    let c = 0.06;
+    let black = RGBColor(0, 0, 0);
+    series.push(Series::line(
+        "−1",
+        black,
+        2,
+        vec![(-1.0 - c, 0.0), (-1.0 + c, 0.0)],
+    ));
+    series.push(Series::line("", black, 2, vec![(-1.0, -c), (-1.0, c)]));
+    let reach = d
+        .loop_gains
+        .iter()
+        .flatten()
+        .map(|v| v.norm())
+        .filter(|v| v.is_finite())
+        .fold(1.2f64, f64::max)
+        .min(1e6);
+    Panel {
+        title: "Nyquist, negative-feedback form −L: stable while −1 stays outside".into(),
+        height: 420,
+        x: Axis {
+            label: "Re".into(),
+            log: false,
+            range: Some((-reach * 1.1, reach * 1.1)),
+        },
+        y: Axis {
+            label: "Im".into(),
+            log: false,
+            range: Some((-reach * 1.1, reach * 1.1)),
+        },
+        series,
+        markers: Vec::new(),
+    }
 }

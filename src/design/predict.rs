@@ -21,6 +21,25 @@ pub struct ModalLoop {
 }
 
 impl ModalLoop {
+    /// The loop a parameter set runs, `delay_samples` of loop delay.
+    pub fn from_params(set: &crate::control::params::ParamSet, delay_samples: u32) -> Self {
+        ModalLoop {
+            channels: set
+                .channels
+                .iter()
+                .map(|c| {
+                    (
+                        DVector::from_vec(c.tu.clone()),
+                        DVector::from_vec(c.ty.clone()),
+                        c.biquad(),
+                    )
+                })
+                .collect(),
+            fs: set.rate_hz,
+            delay_samples,
+        }
+    }
+
     /// K at `f_hz`, n_u × n_y.
     pub fn k_at(&self, f_hz: f64, nu: usize, ny: usize) -> DMatrix<Complex64> {
         let delay = Complex64::from_polar(

@@ -205,3 +205,23 @@ pub fn events(log: &std::path::Path) -> Vec<String> {
         })
         .collect()
 }
+
+/// A test that cannot run here says why, once, on stderr and in `target/test-skips.txt` (which
+/// `.ci/run` prints after the suite, so a skip never looks like a pass). Under `CI=true` —
+/// where `.ci/run` installed the means for every test — a skip is a failure instead.
+pub fn skip(test: &str, why: &str) {
+    assert!(
+        std::env::var("CI").as_deref() != Ok("true"),
+        "{test}: would skip under CI=true ({why}); .ci/run installs what it needs"
+    );
+    eprintln!("skipped {test}: {why}");
+    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("target/test-skips.txt");
+    if let Ok(mut f) = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(file)
+    {
+        use std::io::Write;
+        let _ = writeln!(f, "{test}: {why}");
+    }
+}

@@ -33,12 +33,18 @@ struct Args {
     /// Write latency histograms (.hgrm) and a JSON summary here on exit.
     #[arg(long)]
     latency_dir: Option<PathBuf>,
+    /// The cRIO box's control address (ip:port), instead of the rig file's io.backend.address.
+    #[arg(long)]
+    crio_address: Option<String>,
 }
 
 fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     let mut svc = Service::start("modalrt-io", &a.config, a.rig.as_deref())?;
     if let Some(d) = &a.disturbance {
         svc.cfg.io.disturbance = disturbance_kind(d)?;
+    }
+    if let Some(addr) = &a.crio_address {
+        svc.cfg.set_crio_address(addr)?;
     }
     let opts = IoOptions {
         seconds: a.seconds,

@@ -5,8 +5,8 @@
 
 pub mod from_log;
 
-use crate::design::plot::{Curve, bode_svg};
 use crate::frf::Frd;
+use crate::frf::plot::{Curve, bode_panels};
 use crate::log::LogReader;
 use crate::rig::RigConfig;
 use crate::runtime::designer::client::{DesignerClient, Progress};
@@ -109,6 +109,7 @@ pub fn run(
         log_dir: Some(opts.dir.join("log")),
         log_dir_used: crate::log::writer::UsedDir::Refuse,
         log_rotate_mb: None,
+        crio_address: None,
     };
     let rig_stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&rig_stop);
@@ -127,7 +128,14 @@ pub fn run(
     let ba = from_log::before_after(&log, version, n, cfg.rate_hz, &welch, &modes)
         .map_err(DemoError::Log)?;
     let plot = opts.dir.join("demo_bode.svg");
-    plot_before_after(&plot, &ba).map_err(DemoError::Log)?;
+    let set = opts
+        .dir
+        .join("run/designer")
+        .join(format!("set-v{version}.toml"));
+    let pred = predicted(&frd, &set);
+    plot_before_after(&plot, &ba, pred.as_ref(), &modes).map_err(DemoError::Log)?;
+    plot_before_after(&plot.with_extension("png"), &ba, pred.as_ref(), &modes)
+        .map_err(DemoError::Log)?;
     Ok(DemoReport {
         frd,
         version,
@@ -171,25 +179,65 @@ fn designer_cycle(
     Ok((frd, version, verdict))
 }
 
-fn plot_before_after(path: &Path, ba: &BeforeAfter) -> Result<(), String> {
+/// The closed loop the design predicted on the identified FRD: (frequencies, stack → acc).
+fn predicted(frd: &Path, set: &Path) -> Option<(Vec<f64>, Vec<Complex64>)> {
+    use crate::design::predict::{LoopPlant, ModalLoop, closed_loop};
+    let frd = crate::frf::read(frd).ok()?;
+    let set = crate::control::params::ParamSet::load(set).ok()?;
+    let ch = crate::design::default_channels(&frd, "stack", "acc");
+    let (w, z) = ch.perf?;
+    let plant = LoopPlant {
+        g_yu: frd.select(&ch.sensors, &ch.actuators).ok()?,
+        g_yw: frd.select(&ch.sensors, &[w]).ok()?,
+        g_zu: frd.select(&[z], &ch.actuators).ok()?,
+        g_zw: frd.select(&[z], &[w]).ok()?,
+    };
+    let p = closed_loop(&plant, &ModalLoop::from_params(&set, 1));
+    Some((p.freqs_hz, p.closed))
+}
+
+/// Before and after from the log, the design's prediction dashed, the modes marked.
+fn plot_before_after(
+    path: &Path,
+    ba: &BeforeAfter,
+    prediction: Option<&(Vec<f64>, Vec<Complex64>)>,
+    modes: &[f64],
+) -> Result<(), String> {
     let values = |h: &Frd| {
         (0..h.len())
             .map(|k| h.get(k, 0, 0))
             .collect::<Vec<Complex64>>()
     };
     let (b, a) = (values(&ba.before), values(&ba.after));
-    let curves = vec![
+    let mut curves = vec![
         Curve {
             label: "before (open loop, from the log)".into(),
+            freqs: ba.before.freqs_hz(),
             values: &b,
             color: plotters::style::RGBColor(120, 120, 120),
+            dashed: false,
         },
         Curve {
             label: "after (modal control, from the log)".into(),
+            freqs: ba.after.freqs_hz(),
             values: &a,
             color: plotters::style::RGBColor(200, 30, 30),
+            dashed: false,
         },
     ];
-    let title = "stack → acc, measured before and after".to_string();
-    bode_svg(path, ba.before.freqs_hz(), &[(title, curves)])
+    if let Some((f, v)) = prediction {
+        curves.push(Curve {
+            label: "after, predicted from the identified FRD".into(),
+            freqs: f,
+            values: v,
+            color: plotters::style::RGBColor(30, 30, 200),
+            dashed: true,
+        });
+    }
+    let marks = crate::design::plot::mode_markers(modes);
+    let fig = crate::figure::Figure {
+        width: 1000,
+        panels: bode_panels("stack → acc, measured before and after", &curves, &marks),
+    };
+    crate::figure::write(&fig, path)
 }

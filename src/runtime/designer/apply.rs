@@ -22,7 +22,6 @@ use crate::design::{DesignOptions, DesignOutput, default_channels, design, parse
 use crate::frf::Frd;
 use crate::frf::estimate::WelchOptions;
 use crate::ipc::DesignerReply;
-use nalgebra::DVector;
 use serde_json::json;
 use std::time::{Duration, Instant};
 
@@ -445,21 +444,7 @@ impl Designer {
 
 /// A parameter set as the prediction's modal loop (one sample of loop delay, as the runtime).
 fn modal_loop(set: &ParamSet) -> ModalLoop {
-    ModalLoop {
-        channels: set
-            .channels
-            .iter()
-            .map(|c| {
-                (
-                    DVector::from_vec(c.tu.clone()),
-                    DVector::from_vec(c.ty.clone()),
-                    c.biquad(),
-                )
-            })
-            .collect(),
-        fs: set.rate_hz,
-        delay_samples: 1,
-    }
+    ModalLoop::from_params(set, 1)
 }
 
 /// Predicted change at each target mode [dB].

@@ -43,6 +43,9 @@ pub struct RigRun {
     pub log_dir_used: UsedDir,
     /// The logger's file rotation size [MiB] (none: its default).
     pub log_rotate_mb: Option<u64>,
+    /// The cRIO box's address instead of the rig file's (`--crio-address`; a port 0 with an
+    /// emulated box: a free one).
+    pub crio_address: Option<String>,
 }
 
 /// Time a process gets between SIGTERM and SIGKILL.
@@ -94,6 +97,34 @@ impl RigRun {
                 _ => {}
             }
         }
+        Ok(())
+    }
+
+    /// The emulated box's address settled before anything starts: `--crio-address` or the
+    /// file's, a port 0 replaced by a free one, and a port in use refused (another rig's box)
+    /// — so io and its box agree and a second rig never fails halfway through its start.
+    fn settle_crio_address(&mut self) -> Result<(), SupervisorError> {
+        let BackendConfig::Crio {
+            address,
+            emulator: true,
+            ..
+        } = &self.cfg.io.backend
+        else {
+            return Ok(());
+        };
+        let want = self.crio_address.clone().unwrap_or_else(|| address.clone());
+        let setup = |m: String| SupervisorError::Setup(m);
+        let probe = std::net::TcpListener::bind(&want).map_err(|e| {
+            setup(format!(
+                "the emulated box's address {want} is not free ({e}): another rig's box? give `--crio-address 127.0.0.1:0` (a free port) or another io.backend.address"
+            ))
+        })?;
+        let got = probe.local_addr().map_err(|e| setup(e.to_string()))?;
+        drop(probe);
+        self.cfg
+            .set_crio_address(&got.to_string())
+            .map_err(|e| setup(e.to_string()))?;
+        self.crio_address = Some(got.to_string());
         Ok(())
     }
 
@@ -197,6 +228,7 @@ impl RigRun {
         else {
             return Ok(None);
         };
+        let address = self.crio_address.as_ref().unwrap_or(address);
         let mut a: Vec<OsString> = vec![
             "--listen".into(),
             address.into(),
@@ -279,6 +311,7 @@ impl RigRun {
         opt("--seconds", self.seconds.map(|s| s.to_string().into()));
         opt("--disturbance", self.disturbance.clone().map(Into::into));
         opt("--record", self.record.clone().map(Into::into));
+        opt("--crio-address", self.crio_address.clone().map(Into::into));
         let mut spec = self.spec("modalrt-io", a)?;
         if self.record.is_some() {
             spec.grace = RECORD_GRACE; // writing up to 10 minutes of samples as CSV
@@ -287,7 +320,7 @@ impl RigRun {
     }
 
     /// Runs the rig under a supervisor until it ends; every child is reaped on every path.
-    pub fn run(&self, stop: Arc<AtomicBool>) -> Result<RunEnd, SupervisorError> {
+    pub fn run(mut self, stop: Arc<AtomicBool>) -> Result<RunEnd, SupervisorError> {
         let _lock = super::lock::RigLock::take(&self.cfg.rig)
             .map_err(|e| SupervisorError::Setup(e.to_string()))?;
         // stale segments of dead nodes first: they hold shared memory the check counts
@@ -296,6 +329,7 @@ impl RigRun {
             tracing::info!("removed stale resources of {ok} dead iceoryx2 nodes ({failed} failed)");
         }
         self.preflight()?;
+        self.settle_crio_address()?;
         // every spec first: a missing binary fails before anything runs
         let log = match &self.log_dir {
             Some(d) => {

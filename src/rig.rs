@@ -11,8 +11,10 @@ use std::path::{Path, PathBuf};
 /// Disturbance driven into the stack by the simulated backend (seeded where random).
 pub use crate::frf::excite::StreamSpec as Disturbance;
 pub use designer::{DesignerConfig, IdentSignal};
+pub use verdict::VerdictConfig;
 
 mod designer;
+mod verdict;
 
 /// An excitation the loop adds to one actuator (identification through the loop).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -416,6 +418,9 @@ pub struct RigConfig {
     /// The designer process (`modalrt up` starts it when present).
     #[serde(default)]
     pub designer: Option<DesignerConfig>,
+    /// The thresholds of a run's verdict (`up`, `demo`).
+    #[serde(default)]
+    pub verdict: VerdictConfig,
 }
 
 fn default_status_hz() -> f64 {
@@ -620,6 +625,7 @@ impl RigConfig {
             ));
         }
         self.supervise.validate().map_err(ConfigError::Invalid)?;
+        self.verdict.validate().map_err(ConfigError::Invalid)?;
         self.validate_crio()?;
         self.io
             .rt

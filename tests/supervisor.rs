@@ -333,8 +333,13 @@ fn too_little_shared_memory_is_refused_with_the_figure_needed_not_a_sigbus() {
     };
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
+    use modalrt::ipc::services::{rig_publishers, shm_needed};
+    let need = shm_needed(&rig_publishers(false, true)).div_ceil(1 << 20);
+    assert!(need > 16, "the estimate of what the rig takes: {need} MiB");
     assert!(
-        err.contains("/dev/shm has 16 MiB free; this rig's iceoryx2 services need about 44 MiB"),
+        err.contains(&format!(
+            "/dev/shm has 16 MiB free; this rig's iceoryx2 services need about {need} MiB"
+        )),
         "{err}"
     );
 }

@@ -80,4 +80,5 @@ fn print_report(r: &DemoReport) {
         "(open: stack → acc peak before, from the log; measured: after − before, from the log)"
     );
     println!("wrote {} ; {:.0} s in all", r.plot.display(), r.seconds);
+    println!("{}", r.run.line);
 }

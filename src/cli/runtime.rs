@@ -54,6 +54,14 @@ pub struct UpArgs {
     /// emulated box, port 0 takes a free port (two crio rigs side by side).
     #[arg(long, value_name = "IP:PORT")]
     crio_address: Option<String>,
+    /// Exit 1 unless the run's verdict is clean (the last line: misses against the machine's
+    /// floor, watchdog trips, log gaps, restarts; thresholds in the rig file's [verdict]).
+    #[arg(long)]
+    strict: bool,
+    /// Measure the machine's floor this long after a real-time run, for the verdict (default:
+    /// the one `modalrt doctor` measured within the hour, if any).
+    #[arg(long, default_value_t = 0.0, value_parser = modalrt::runtime::args::non_negative)]
+    floor_seconds: f64,
 }
 
 /// Parameter sets.
@@ -130,8 +138,17 @@ pub fn run_up(a: UpArgs) -> Result<(), Box<dyn std::error::Error>> {
         log_dir_used: a.on_used_log_dir,
         log_rotate_mb: a.log_rotate_mb,
         crio_address: a.crio_address,
+        floor_seconds: a.floor_seconds.min(60.0),
     };
-    run.run(signals::termination_flag())?;
+    let r = run.run(signals::termination_flag())?;
+    r.end?;
+    if a.strict && r.verdict.grade != modalrt::runtime::verdict::Grade::Clean {
+        return Err(format!(
+            "--strict: the run was not clean ({})",
+            r.verdict.reasons.join("; ")
+        )
+        .into());
+    }
     Ok(())
 }
 
@@ -316,6 +333,7 @@ pub fn run_doctor(seconds: f64, json: bool) -> Result<(), Box<dyn std::error::Er
         return Err(format!("--seconds {seconds} must be in [0.3, 600]").into());
     }
     let r = modalrt::runtime::doctor::run(seconds);
+    modalrt::runtime::doctor::save_floor(&r);
     if json {
         println!("{}", serde_json::to_string_pretty(&r)?);
     } else {

@@ -235,9 +235,107 @@ fn shared_memory() -> Check {
     }
 }
 
+/// A thread's (comm, policy, rt priority, kernel thread) from its `stat`.
+fn thread_sched(stat: &str) -> Option<(String, u32, u32, bool)> {
+    let (open, close) = (stat.find('(')?, stat.rfind(')')?);
+    let comm = stat.get(open + 1..close)?.to_string();
+    let f: Vec<&str> = stat.get(close + 2..)?.split_whitespace().collect();
+    // after the comm: state is field 3, flags 9, rt_priority 40, policy 41 (1-based)
+    let flags: u64 = f.get(6)?.parse().ok()?;
+    let prio: u32 = f.get(37)?.parse().ok()?;
+    let policy: u32 = f.get(38)?.parse().ok()?;
+    Some((comm, policy, prio, flags & 0x0020_0000 != 0))
+}
+
+/// The CPUs in a `Cpus_allowed_list` such as `0-3,6`.
+fn cpu_list(s: &str) -> Vec<usize> {
+    s.trim()
+        .split(',')
+        .filter_map(|r| match r.split_once('-') {
+            Some((a, b)) => Some((a.parse().ok()?..=b.parse().ok()?).collect::<Vec<usize>>()),
+            None => Some(vec![r.parse().ok()?]),
+        })
+        .flatten()
+        .collect()
+}
+
+/// Other processes' SCHED_FIFO / SCHED_RR threads that may run on `cpu` (where io and the
+/// loop go by default): they preempt the rig's real-time threads or share their priority band.
+fn fifo_threads(cpu: usize) -> Check {
+    let me = std::process::id().to_string();
+    let (mut user, mut kernel) = (Vec::new(), 0usize);
+    let pids = std::fs::read_dir("/proc").into_iter().flatten().flatten();
+    for p in pids.filter(|p| {
+        p.file_name()
+            .to_string_lossy()
+            .bytes()
+            .all(|b| b.is_ascii_digit())
+    }) {
+        let pid = p.file_name().to_string_lossy().into_owned();
+        if pid == me {
+            continue;
+        }
+        let tasks = std::fs::read_dir(p.path().join("task"))
+            .into_iter()
+            .flatten()
+            .flatten();
+        for t in tasks {
+            let Some((comm, policy, prio, kthread)) =
+                std::fs::read_to_string(t.path().join("stat"))
+                    .ok()
+                    .and_then(|s| thread_sched(&s))
+            else {
+                continue;
+            };
+            let allowed = std::fs::read_to_string(t.path().join("status"))
+                .ok()
+                .and_then(|s| {
+                    s.lines()
+                        .find_map(|l| l.strip_prefix("Cpus_allowed_list:").map(cpu_list))
+                })
+                .unwrap_or_default();
+            if !(policy == 1 || policy == 2) || !allowed.contains(&cpu) {
+                continue;
+            }
+            if kthread {
+                kernel += 1;
+            } else if user.len() < 20 {
+                user.push(format!(
+                    "{comm} (pid {pid}, {} {prio})",
+                    if policy == 1 { "FIFO" } else { "RR" }
+                ));
+            }
+        }
+    }
+    let value = if user.is_empty() {
+        format!("none on CPU {cpu} ({kernel} kernel threads, such as migration/{cpu})")
+    } else {
+        format!(
+            "on CPU {cpu}: {} (and {kernel} kernel threads)",
+            user.join(", ")
+        )
+    };
+    check(
+        "other real-time threads",
+        value,
+        user.is_empty(),
+        if user.is_empty() {
+            "io and the loop have their priority band to themselves"
+        } else {
+            "these preempt io (80) and the loop (70) or share their band: stop them, or move the rig ([io.rt] core, placement)"
+        },
+    )
+}
+
 /// Runs every check and `seconds` of timer measurement split over the three floors.
 pub fn run(seconds: f64) -> Report {
-    let mut checks = vec![preemption(), throttling(), shared_memory()];
+    let last_cpu = std::thread::available_parallelism().map_or(0, |n| n.get() - 1);
+    let mut checks = vec![
+        preemption(),
+        throttling(),
+        shared_memory(),
+        fifo_threads(last_cpu),
+    ];
     checks.extend(limits());
     checks.extend(cpus());
     let part = seconds.max(0.3) / 3.0;
@@ -323,4 +421,64 @@ pub fn render(r: &Report) -> String {
         }
     );
     s
+}
+
+/// Where `modalrt doctor` keeps the floor it measured (`$XDG_CACHE_HOME` or `~/.cache`).
+fn floor_file() -> Option<std::path::PathBuf> {
+    let base = std::env::var_os("XDG_CACHE_HOME")
+        .map(std::path::PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| std::path::PathBuf::from(h).join(".cache")))?;
+    Some(base.join("modalrt").join("floor.json"))
+}
+
+/// Keeps the SCHED_FIFO floor of a report for the verdicts of the runs after it.
+pub fn save_floor(r: &Report) {
+    let (Some(f), Some(path)) = (r.floor.get(1), floor_file()) else {
+        return;
+    };
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let body = serde_json::json!({"miss_fraction": f.miss_fraction(), "unix_s": now});
+    if let Some(d) = path.parent() {
+        let _ = std::fs::create_dir_all(d);
+    }
+    let _ = std::fs::write(path, body.to_string());
+}
+
+/// The floor `modalrt doctor` measured within the hour: (miss fraction, "doctor, N min ago").
+pub fn saved_floor() -> Option<(f64, String)> {
+    let v: serde_json::Value =
+        serde_json::from_str(&crate::model::config::read_text(&floor_file()?, 4096).ok()?).ok()?;
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .ok()?
+        .as_secs();
+    let age = now.checked_sub(v["unix_s"].as_u64()?)?;
+    let f = v["miss_fraction"]
+        .as_f64()
+        .filter(|f| f.is_finite() && *f >= 0.0)?;
+    (age < 3600).then(|| (f, format!("doctor, {} min ago", age / 60)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_threads_policy_priority_and_cpus_are_read_from_proc() {
+        // fields 3 … 41 of a SCHED_FIFO 80 user thread whose name has spaces and parentheses
+        let mut f = vec!["0"; 39];
+        (f[0], f[6], f[37], f[38]) = ("S", "4194560", "80", "1");
+        let stat = format!("4242 (modalrt io (x)) {}", f.join(" "));
+        assert_eq!(
+            thread_sched(&stat),
+            Some(("modalrt io (x)".into(), 1, 80, false))
+        );
+        f[6] = "2097152"; // PF_KTHREAD
+        let stat = format!("7 (migration/0) {}", f.join(" "));
+        assert!(thread_sched(&stat).unwrap().3, "a kernel thread");
+        assert_eq!(cpu_list("0-2,5\n"), vec![0, 1, 2, 5]);
+        assert!(fifo_threads(0).value.contains("CPU 0"));
+    }
 }

@@ -30,6 +30,7 @@ pub mod procs;
 pub mod service;
 pub mod status;
 pub mod supervisor;
+pub mod verdict;
 pub mod watchdog;
 
 pub use backend::{Backend, BackendError, Clocking};

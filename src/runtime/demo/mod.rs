@@ -51,6 +51,8 @@ pub struct DemoReport {
     pub plot: PathBuf,
     /// Wall time [s].
     pub seconds: f64,
+    /// The run's verdict (misses against the machine's floor, trips, gaps, restarts).
+    pub run: crate::runtime::verdict::Verdict,
 }
 
 /// Why the demo failed.
@@ -110,17 +112,22 @@ pub fn run(
         log_dir_used: crate::log::writer::UsedDir::Refuse,
         log_rotate_mb: None,
         crio_address: None,
+        floor_seconds: if opts.lockstep { 0.0 } else { 2.0 },
     };
     let rig_stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&rig_stop);
-    let up = std::thread::spawn(move || run.run(flag).map_err(|e| e.to_string()));
+    let up = std::thread::spawn(move || {
+        let r = run.run(flag).map_err(|e| e.to_string())?;
+        r.end.map_err(|e| e.to_string())?;
+        Ok::<_, String>(r.verdict)
+    });
     let cycle = designer_cycle(&rig, opts, &stop, progress);
     rig_stop.store(true, Ordering::Relaxed);
     let ended = up
         .join()
         .map_err(|_| DemoError::Rig("the supervisor panicked".into()))?;
     let (frd, version, verdict) = cycle?;
-    ended.map_err(DemoError::Rig)?;
+    let run_verdict = ended.map_err(DemoError::Rig)?;
     let log = LogReader::open(&opts.dir.join("log")).map_err(|e| DemoError::Log(e.to_string()))?;
     let modes: Vec<f64> = verdict.modes.iter().map(|m| m.freq_hz).collect();
     let d = cfg.designer.clone().unwrap_or_default();
@@ -143,6 +150,7 @@ pub fn run(
         log: ba,
         plot,
         seconds: t0.elapsed().as_secs_f64(),
+        run: run_verdict,
     })
 }
 

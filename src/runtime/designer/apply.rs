@@ -50,6 +50,8 @@ pub struct Verifying {
     design: DesignOutput,
     targets: Vec<usize>,
     before_db: Vec<f64>,
+    /// io's (samples, misses) when the record began.
+    io_from: Option<(u64, u64)>,
 }
 
 /// An FRD of this rig: inputs `act1…`, `stack`, outputs `sensor1…`, `acc` — by name and count,
@@ -196,6 +198,7 @@ impl Designer {
             design,
             targets: a.targets.clone(),
             before_db,
+            io_from: self.ports.io_counts(),
         };
         self.work = Some((request, Work::Verify(Box::new(v))));
     }
@@ -231,6 +234,7 @@ impl Designer {
         self.save();
         self.ports.stream.discard();
         v.phase = Phase::After;
+        v.io_from = self.ports.io_counts();
         v.job = Recording::new(
             Some(version),
             self.verify_samples(),
@@ -361,28 +365,57 @@ impl Designer {
             p.measured_db = measured_targets(&verdict);
         }
         self.save();
-        match &verdict.rollback {
-            None => Ok(json!({"version": version, "verdict": verdict})),
-            Some(why) => {
-                let restored = match self.rollback() {
-                    Ok(r) => format!("rolled back to {}", r["restored"].as_str().unwrap_or("?")),
-                    Err(e) => format!("rollback failed: {e}"),
-                };
+        let missed = self.record_misses(v);
+        match (&verdict.rollback, missed) {
+            (None, _) => Ok(json!({"version": version, "verdict": verdict})),
+            (Some(why), Some(m)) if m > self.miss_degraded => {
+                // the record says more of the host than of the design: safe, but not bad
+                let restored = self.restore(false);
+                Err(format!(
+                    "version {version} rolled back: {why}; the loop missed {:.1} % of its deadlines during the record: not the design. {restored}; the set is not marked bad — run the same apply again when the host is quieter",
+                    100.0 * m
+                ))
+            }
+            (Some(why), _) => {
+                let restored = self.restore(true);
                 Err(format!("version {version} rolled back: {why}; {restored}"))
             }
+        }
+    }
+
+    /// io's deadline misses per sample since the record began (none: no io status).
+    fn record_misses(&mut self, v: &Verifying) -> Option<f64> {
+        let (c0, m0) = v.io_from?;
+        let (c1, m1) = self.ports.io_counts()?;
+        let n = c1.checked_sub(c0).filter(|n| *n > 0)?;
+        Some(m1.saturating_sub(m0) as f64 / n as f64)
+    }
+
+    /// The rollback's account, the newest set marked bad or not.
+    fn restore(&mut self, bad: bool) -> String {
+        match self.rollback_marking(bad) {
+            Ok(r) => format!("rolled back to {}", r["restored"].as_str().unwrap_or("?")),
+            Err(e) => format!("rollback failed: {e}"),
         }
     }
 
     /// Marks the newest set bad and publishes the newest good one before it (or an open-loop
     /// set when there is none) under a new version.
     pub(super) fn rollback(&mut self) -> Result<serde_json::Value, String> {
+        self.rollback_marking(true)
+    }
+
+    /// As [`Designer::rollback`], the newest set marked bad only when `bad`.
+    fn rollback_marking(&mut self, bad: bool) -> Result<serde_json::Value, String> {
         let newest = self
             .state
             .published
             .last()
             .map(|p| p.version)
             .ok_or("nothing to roll back: this designer has published no set")?;
-        self.mark_bad(newest);
+        if bad {
+            self.mark_bad(newest);
+        }
         let target = self.state.previous().cloned();
         let mut set = match &target {
             Some(p) => ParamSet::load(&self.dir.join(&p.file)).map_err(|e| e.to_string())?,

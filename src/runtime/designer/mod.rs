@@ -70,6 +70,9 @@ pub struct Designer {
     work: Option<(u64, Work)>,
     last_progress: Instant,
     phase: String,
+    /// Deadline misses per sample above which a record says more of the host than of the
+    /// design (the rig's `[verdict] miss_degraded`).
+    miss_degraded: f64,
 }
 
 impl Designer {
@@ -106,6 +109,7 @@ impl Designer {
             work: None,
             last_progress: Instant::now(),
             phase: "idle".into(),
+            miss_degraded: svc.cfg.verdict.miss_degraded,
         };
         d.state.save(&d.dir)?;
         Ok(d)

@@ -71,6 +71,15 @@ impl Ports {
         let _ = self.replies.update_connections();
     }
 
+    /// io's samples published and deadline misses so far, from its newest status.
+    pub fn io_counts(&mut self) -> Option<(u64, u64)> {
+        let _ = self.board.poll(|_| {});
+        self.board
+            .board
+            .get(Status::IO)
+            .map(|s| (s.cycles, s.misses))
+    }
+
     /// The loop's newest status.
     pub fn loop_status(&mut self) -> Option<Status> {
         let _ = self.board.poll(|_| {});

@@ -84,6 +84,11 @@ impl Supervisor {
         }
     }
 
+    /// Process restarts so far.
+    pub fn restarts(&self) -> u64 {
+        self.restarts
+    }
+
     /// The optional processes given up on so far, each with why.
     pub fn given_up(&self) -> &[String] {
         &self.gave_up

@@ -46,6 +46,18 @@ pub struct RigRun {
     /// The cRIO box's address instead of the rig file's (`--crio-address`; a port 0 with an
     /// emulated box: a free one).
     pub crio_address: Option<String>,
+    /// Measure the machine's floor this long after a real-time run, for the verdict (0: use
+    /// `modalrt doctor`'s, if it measured within the hour).
+    pub floor_seconds: f64,
+}
+
+/// How a run that started went: how it ended, and the verdict on it.
+#[derive(Debug)]
+pub struct RunReport {
+    /// The end, or the error that ended it.
+    pub end: Result<RunEnd, SupervisorError>,
+    /// The verdict (its line was printed).
+    pub verdict: crate::runtime::verdict::Verdict,
 }
 
 /// Time a process gets between SIGTERM and SIGKILL.
@@ -319,8 +331,66 @@ impl RigRun {
         Ok(spec)
     }
 
+    /// What the run's processes counted, for its verdict.
+    fn facts(
+        &self,
+        sup: &Supervisor,
+        log: Option<&Path>,
+        error: Option<String>,
+    ) -> crate::runtime::verdict::RunFacts {
+        use crate::runtime::verdict::{LogFacts, RunFacts};
+        let json = |p: PathBuf| -> Option<serde_json::Value> {
+            serde_json::from_str(&std::fs::read_to_string(p).ok()?).ok()
+        };
+        let end = json(io_end_file(&self.run_dir));
+        let io = json(self.run_dir.join("io_summary.json")).unwrap_or_default();
+        let log = log
+            .and_then(|d| crate::log::LogReader::open(d).ok())
+            .map(|r| {
+                let v = r.verify();
+                LogFacts {
+                    gap_samples: v.gap_samples,
+                    gap_records: v.gap_records,
+                    unaccounted: v.unaccounted_samples,
+                    missing_at_end: v.missing_at_end,
+                }
+            });
+        let floor = if self.floor_seconds > 0.0 && !self.lockstep {
+            let f = crate::rt::floor::measure(
+                crate::rt::floor::FloorSpec {
+                    priority: 80,
+                    core: None,
+                    idle_keeper: false,
+                },
+                self.floor_seconds,
+                self.cfg.rate_hz,
+            );
+            Some((
+                f.miss_fraction(),
+                format!("measured {} s after the run", self.floor_seconds),
+            ))
+        } else if self.lockstep {
+            None
+        } else {
+            crate::runtime::doctor::saved_floor()
+        };
+        RunFacts {
+            lockstep: self.lockstep,
+            expected: self.seconds.map(|s| (s * self.cfg.rate_hz).round() as u64),
+            published: end.as_ref().and_then(|e| e["io_published"].as_u64()),
+            misses: io["misses"].as_u64().unwrap_or(0),
+            watchdog_trips: io["watchdog_trips"].as_u64().unwrap_or(0),
+            log,
+            restarts: sup.restarts(),
+            given_up: sup.given_up().to_vec(),
+            floor,
+            error,
+        }
+    }
+
     /// Runs the rig under a supervisor until it ends; every child is reaped on every path.
-    pub fn run(mut self, stop: Arc<AtomicBool>) -> Result<RunEnd, SupervisorError> {
+    /// An error before anything started is the `Err`; afterwards the report carries it.
+    pub fn run(mut self, stop: Arc<AtomicBool>) -> Result<RunReport, SupervisorError> {
         let _lock = super::lock::RigLock::take(&self.cfg.rig)
             .map_err(|e| SupervisorError::Setup(e.to_string()))?;
         // stale segments of dead nodes first: they hold shared memory the check counts
@@ -359,7 +429,7 @@ impl RigRun {
         }
         if sup.stopping() {
             sup.shutdown();
-            return Ok(RunEnd::Signalled);
+            return Err(SupervisorError::Setup("stopped during start-up".into()));
         }
         sup.start(lp, self.tracker(sup_cfg.control))?;
         sup.start(io, self.tracker(sup_cfg.io))?;
@@ -387,14 +457,18 @@ impl RigRun {
             self.record_end(dir, *run);
         }
         tracing::info!("latency files in {}", self.run_dir.display());
-        let end = end?;
-        if !failed.is_empty() {
-            return Err(SupervisorError::Stopped(format!(
+        let end = end.and_then(|e| match failed.is_empty() {
+            true => Ok(e),
+            false => Err(SupervisorError::Stopped(format!(
                 "did not stop cleanly: {}",
                 failed.join(", ")
-            )));
-        }
-        Ok(end)
+            ))),
+        });
+        let error = end.as_ref().err().map(|e| e.to_string());
+        let facts = self.facts(&sup, log.as_ref().map(|l| l.0.as_path()), error);
+        let verdict = crate::runtime::verdict::judge(&facts, &self.cfg.verdict);
+        tracing::info!("{}", verdict.line);
+        Ok(RunReport { end, verdict })
     }
 }
 

@@ -236,12 +236,26 @@ fn print_status(r: &Value) {
     if let Some(f) = r["last_frd"].as_str() {
         println!("last FRD: {f}");
     }
+    let db = |v: &Value| -> String {
+        let x: Vec<String> = v
+            .as_array()
+            .into_iter()
+            .flatten()
+            .filter_map(|x| x.as_f64())
+            .map(|x| format!("{x:+.1} dB"))
+            .collect();
+        if x.is_empty() {
+            "–".into()
+        } else {
+            x.join(", ")
+        }
+    };
     for p in r["published"].as_array().into_iter().flatten() {
         println!(
-            "  version {:>4}: predicted {} measured {}{}",
+            "  version {:>4}: targets predicted {:<18} measured {}{}",
             p["version"],
-            p["predicted_db"],
-            p["measured_db"],
+            db(&p["predicted_db"]),
+            db(&p["measured_db"]),
             if p["bad"].as_bool() == Some(true) {
                 "  (rolled back)"
             } else {

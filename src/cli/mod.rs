@@ -34,14 +34,19 @@ enum Command {
     Ppf(design::PpfArgs),
     /// Start io and loop as separate processes on a rig; Ctrl-C stops them cleanly.
     Up(runtime::UpArgs),
-    /// Live status of a running rig (per process: cycles, misses, versions, latency).
+    /// Live status of a running rig, per process what it counts: io's samples, deadline
+    /// misses and watchdog trips, the loop's commands and versions, the logger's rows and gaps,
+    /// the designer's phase, the supervisor's restarts; latency stages, the cRIO link.
     Status {
         /// Rig name.
         #[arg(long, default_value = "sim")]
         rig: String,
-        /// JSON instead of a table.
+        /// JSON instead of text.
         #[arg(long)]
         json: bool,
+        /// Refresh in place every half second until Ctrl-C.
+        #[arg(long)]
+        watch: bool,
     },
     /// Parameter sets.
     #[command(subcommand)]
@@ -94,7 +99,7 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Design(a) => design::run_design(a),
         Command::Ppf(a) => design::run_ppf(a),
         Command::Up(a) => runtime::run_up(a),
-        Command::Status { rig, json } => runtime::run_status(&rig, json),
+        Command::Status { rig, json, watch } => runtime::run_status(&rig, json, watch),
         Command::Params(c) => runtime::run_params(c),
         Command::Latency(c) => runtime::run_latency(c),
         Command::Log(c) => logcmd::run(c),

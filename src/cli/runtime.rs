@@ -9,7 +9,7 @@ use modalrt::rig::RigConfig;
 use modalrt::rt::signals;
 use modalrt::runtime::ParamsClient;
 use modalrt::runtime::latency_report::{plot_percentiles, summaries};
-use modalrt::runtime::status::{StatusReader, source_name, status_json};
+use modalrt::runtime::status::{StatusReader, render, status_json};
 use modalrt::runtime::supervisor::rig::RigRun;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -152,90 +152,35 @@ pub fn run_up(a: UpArgs) -> Result<(), Box<dyn std::error::Error>> {
     Ok(())
 }
 
-pub fn run_status(rig: &str, json: bool) -> Result<(), Box<dyn std::error::Error>> {
-    let board = StatusReader::collect(rig, "modalrt-status-cli", Duration::from_millis(400))?;
-    let st = board.all();
-    if st.is_empty() {
-        return Err(format!("no status on modalrt/{rig}/status: is the rig running?").into());
-    }
-    if json {
-        let v: Vec<_> = st.iter().map(status_json).collect();
-        println!("{}", serde_json::to_string_pretty(&v)?);
-        return Ok(());
-    }
-    for s in st {
-        print_status(s);
-    }
-    Ok(())
-}
-
-fn print_status(s: &Status) {
-    let versions = if s.source == Status::LOOP {
-        format!(
-            " (seen v{}, rejected v{})",
-            s.last_seen_version, s.rejected_version
-        )
-    } else {
-        String::new()
-    };
-    let flag = |bit: u32, text: &'static str| if s.flags & bit != 0 { text } else { "" };
-    println!(
-        "{:<6} cycles {:>10}  misses {:>6}  last seq {:>10}  params v{}{versions}  gaps {}  restarts {}{}{}",
-        source_name(s.source),
-        s.cycles,
-        s.misses,
-        s.last_seq,
-        s.active_version,
-        s.gaps,
-        s.restarts,
-        flag(Status::WATCHDOG, "  WATCHDOG"),
-        flag(Status::LOCKSTEP, "  lockstep"),
-    );
-    for (n, x) in s.stage_names().iter().zip(&s.stages) {
-        let us = |v: u64| v as f64 / 1e3;
-        println!(
-            "       {n:<18} n {:>9}  p50 {:>8.2} µs  p99 {:>8.2} µs  p99.9 {:>8.2} µs  max {:>9.2} µs",
-            x.count,
-            us(x.p50_ns),
-            us(x.p99_ns),
-            us(x.p999_ns),
-            us(x.max_ns)
-        );
-    }
-    let l = &s.link;
-    if l.sessions > 0 || l.failed_attempts > 0 {
-        println!(
-            "       link: {} sessions  {} frames  {} lost  {} skipped for outages  {} stale  {} duplicate  {} malformed ({} CRC)  {} of another session  {} from another address  {} seq jumps",
-            l.sessions,
-            l.accepted,
-            l.lost,
-            l.outage,
-            l.stale,
-            l.duplicate,
-            l.malformed,
-            l.bad_crc,
-            l.wrong_session,
-            l.foreign,
-            l.jumped
-        );
-        println!(
-            "             {} late at the box  {} box faults{}  {} failed attempts in a row",
-            l.late_at_box,
-            l.faults,
-            if l.faults > 0 {
-                format!(
-                    " (last: code {} at sample {})",
-                    l.last_fault_code, l.last_fault_seq
-                )
-            } else {
-                String::new()
-            },
-            l.failed_attempts
-        );
-    }
-    let m = s.message();
-    if !m.is_empty() {
-        println!("       {m}");
+pub fn run_status(rig: &str, json: bool, watch: bool) -> Result<(), Box<dyn std::error::Error>> {
+    let stop = signals::termination_flag();
+    let mut reader = StatusReader::new(rig, "modalrt-status-cli")?;
+    let mut first = true;
+    loop {
+        let end = std::time::Instant::now() + Duration::from_millis(if first { 400 } else { 500 });
+        while std::time::Instant::now() < end {
+            reader.poll(|_| {})?;
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let st = reader.board.all();
+        if st.is_empty() && first {
+            return Err(format!("no status on modalrt/{rig}/status: is the rig running?").into());
+        }
+        if json {
+            let v: Vec<_> = st.iter().map(status_json).collect();
+            println!("{}", serde_json::to_string_pretty(&v)?);
+        } else {
+            let text: Vec<String> = st.iter().map(render).collect();
+            if watch {
+                print!("\x1b[H\x1b[2J"); // in place
+                println!("modalrt status --rig {rig} (Ctrl-C to end)\n");
+            }
+            println!("{}", text.join("\n"));
+        }
+        first = false;
+        if !watch || stop.load(std::sync::atomic::Ordering::Relaxed) {
+            return Ok(());
+        }
     }
 }
 

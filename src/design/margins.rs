@@ -53,7 +53,9 @@ pub fn loop_gain(g_yu: &Frd, lp: &ModalLoop, i: usize) -> Vec<Complex64> {
 pub fn margins(freqs: &[f64], l: &[Complex64]) -> Margins {
     let neg: Vec<Complex64> = l.iter().map(|v| -v).collect();
     let lerp = |a: Complex64, b: Complex64, t: f64| a + (b - a) * t;
-    let (mut gm, mut pm): (Option<(f64, f64)>, Option<(f64, f64)>) = (None, None);
+    // (margin, frequency) of the nearest crossover of each kind
+    let mut gm: Option<(f64, f64)> = None;
+    let mut pm: Option<(f64, f64)> = None;
     for k in 1..neg.len() {
         let (a, b) = (neg[k - 1], neg[k]);
         let (fa, fb) = (freqs[k - 1], freqs[k]);

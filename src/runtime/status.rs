@@ -158,6 +158,102 @@ pub fn source_name(s: u32) -> &'static str {
     }
 }
 
+/// The first line of a process's status, with the columns that mean something for it.
+fn headline(s: &Status) -> String {
+    let pct = |a: u64, b: u64| 100.0 * a as f64 / b.max(1) as f64;
+    let on = |bit: u32, t: &str| {
+        if s.flags & bit != 0 {
+            t.to_string()
+        } else {
+            String::new()
+        }
+    };
+    match s.source {
+        Status::IO => format!(
+            "io       samples {:>10}  deadline misses {:>8} ({:.2} %)  watchdog trips {:>4}{}  last seq {:>10}  applied version {}{}",
+            s.cycles,
+            s.misses,
+            pct(s.misses, s.cycles),
+            s.restarts,
+            on(Status::WATCHDOG, " (ON)"),
+            s.last_seq,
+            s.active_version,
+            on(Status::LOCKSTEP, "  lockstep")
+        ),
+        Status::LOOP => {
+            let mut t = format!(
+                "loop     commands {:>9}  sample gaps {:>6}  active version {}",
+                s.cycles, s.gaps, s.active_version
+            );
+            if s.last_seen_version > s.active_version {
+                t += &format!("  (seen {})", s.last_seen_version);
+            }
+            if s.rejected_version > 0 {
+                t += &format!("  last rejected {}", s.rejected_version);
+            }
+            t
+        }
+        Status::LOGGER => format!(
+            "logger   rows {:>13}  gap records {:>4} ({} samples)  last seq {:>10}",
+            s.cycles, s.misses, s.gaps, s.last_seq
+        ),
+        Status::DESIGNER => format!("designer last version {}", s.active_version),
+        Status::SUPERVISOR => format!(
+            "up       processes running {}  restarts {}{}",
+            s.cycles,
+            s.restarts,
+            on(Status::GAVE_UP, "  (gave up on one: below)")
+        ),
+        _ => format!("source {}", s.source),
+    }
+}
+
+/// A status as text: the headline, the latency stages, the link's counters, the message.
+pub fn render(s: &Status) -> String {
+    let mut out = headline(s);
+    for (n, x) in s
+        .stage_names()
+        .iter()
+        .zip(&s.stages)
+        .filter(|(_, x)| x.count > 0)
+    {
+        let us = |v: u64| v as f64 / 1e3;
+        out += &format!(
+            "\n         {n:<16} n {:>9}  p50 {:>8.2} µs  p99 {:>8.2} µs  p99.9 {:>8.2} µs  max {:>9.2} µs",
+            x.count,
+            us(x.p50_ns),
+            us(x.p99_ns),
+            us(x.p999_ns),
+            us(x.max_ns)
+        );
+    }
+    let l = &s.link;
+    if l.sessions > 0 || l.failed_attempts > 0 {
+        out += &format!(
+            "\n         link: {} sessions, {} frames, {} lost, {} skipped for outages, {} stale, {} duplicate, {} malformed ({} CRC), {} of another session, {} from another address, {} seq jumps; {} late at the box, {} box faults, {} failed attempts in a row",
+            l.sessions,
+            l.accepted,
+            l.lost,
+            l.outage,
+            l.stale,
+            l.duplicate,
+            l.malformed,
+            l.bad_crc,
+            l.wrong_session,
+            l.foreign,
+            l.jumped,
+            l.late_at_box,
+            l.faults,
+            l.failed_attempts
+        );
+    }
+    let m = s.message();
+    if !m.is_empty() {
+        out += &format!("\n         {m}");
+    }
+    out
+}
+
 /// A status as JSON (what `modalrt status --json` prints per process).
 pub fn status_json(s: &Status) -> serde_json::Value {
     let stages: serde_json::Map<String, serde_json::Value> = s
@@ -187,6 +283,42 @@ pub fn status_json(s: &Status) -> serde_json::Value {
             "late_at_box": s.link.late_at_box, "failed_attempts": s.link.failed_attempts,
         })),
     })
+}
+
+#[cfg(test)]
+mod render_tests {
+    use super::*;
+
+    #[test]
+    fn each_process_shows_what_it_counts() {
+        let mut io = Status::new(Status::IO);
+        (io.cycles, io.misses, io.restarts) = (1_998_199, 843_258, 502);
+        let t = render(&io);
+        assert!(
+            t.contains("deadline misses   843258 (42.20 %)  watchdog trips  502"),
+            "{t}"
+        );
+        assert!(
+            !t.contains("restarts"),
+            "io counts trips, not restarts: {t}"
+        );
+        let mut lp = Status::new(Status::LOOP);
+        lp.active_version = 3;
+        let t = render(&lp);
+        assert!(
+            t.contains("active version 3") && !t.contains("rejected"),
+            "{t}"
+        );
+        lp.rejected_version = 4;
+        assert!(render(&lp).contains("last rejected 4"));
+        let lg = Status::new(Status::LOGGER);
+        assert!(
+            !render(&lg).contains("version"),
+            "the logger runs no parameters"
+        );
+        let d = Status::new(Status::DESIGNER);
+        assert!(!render(&d).contains("cycles") && !render(&d).contains("misses"));
+    }
 }
 
 #[cfg(test)]

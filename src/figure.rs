@@ -115,6 +115,22 @@ impl Series {
     }
 }
 
+/// Whether `path` names a figure this module writes (`.svg`, `.png`): check before long work.
+pub fn check_path(path: &Path) -> Result<(), String> {
+    match path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase)
+        .as_deref()
+    {
+        Some("svg" | "png") => Ok(()),
+        _ => Err(format!(
+            "{}: a figure is written as .svg or .png (PDF: convert the SVG, e.g. rsvg-convert -f pdf)",
+            path.display()
+        )),
+    }
+}
+
 /// Writes `fig` to `path`: SVG for `.svg`, PNG for `.png`; any other extension is refused.
 pub fn write(fig: &Figure, path: &Path) -> Result<(), String> {
     font();
@@ -124,9 +140,14 @@ pub fn write(fig: &Figure, path: &Path) -> Result<(), String> {
         .extension()
         .and_then(|e| e.to_str())
         .map(str::to_ascii_lowercase);
+    let named = |e: String| format!("{}: {e}", path.display());
     match ext.as_deref() {
-        Some("svg") => render(fig, SVGBackend::new(path, (w, h)).into_drawing_area()),
-        Some("png") => render(fig, BitMapBackend::new(path, (w, h)).into_drawing_area()),
+        Some("svg") => {
+            render(fig, SVGBackend::new(path, (w, h)).into_drawing_area()).map_err(named)
+        }
+        Some("png") => {
+            render(fig, BitMapBackend::new(path, (w, h)).into_drawing_area()).map_err(named)
+        }
         _ => Err(format!(
             "{}: a figure is written as .svg or .png (PDF: convert the SVG, e.g. rsvg-convert -f pdf)",
             path.display()

@@ -29,6 +29,16 @@
 
 #![warn(missing_docs)]
 
+/// `eprintln!` that never panics: a message to stderr, dropped when stderr cannot take it (a
+/// full disk, a closed pipe) — the run's outcome is its exit code, never a panic over a message.
+#[macro_export]
+macro_rules! say {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), $($t)*);
+    }};
+}
+
 pub mod checks;
 pub mod control;
 pub mod crio;
@@ -39,6 +49,7 @@ pub mod ipc;
 pub mod linalg;
 pub mod log;
 pub mod model;
+pub mod num;
 pub mod rig;
 pub mod rt;
 pub mod runtime;

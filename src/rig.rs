@@ -547,7 +547,7 @@ impl RigConfig {
         if self.rate_hz.fract() != 0.0 {
             return bad(format!(
                 "rate_hz {} must be a whole number of Hz with a cRIO backend (HELLO carries it as an integer)",
-                self.rate_hz
+                crate::num::Num(self.rate_hz)
             ));
         }
         if *max_reconnects > 1000 || !(1..=60_000).contains(reconnect_backoff_ms) {
@@ -566,7 +566,8 @@ impl RigConfig {
             if !(c.zero.is_finite() && c.gain.is_finite() && c.gain != 0.0 && c.zero.abs() <= 1e3) {
                 return bad(format!(
                     "io.backend.calibration.{name}: zero {} must be finite (|zero| ≤ 1000 V) and gain {} finite and ≠ 0",
-                    c.zero, c.gain
+                    crate::num::Num(c.zero),
+                    crate::num::Num(c.gain)
                 ));
             }
         }
@@ -588,13 +589,16 @@ impl RigConfig {
             ));
         }
         if !(self.rate_hz > 0.0 && self.rate_hz <= 100_000.0) {
-            return bad(format!("rate_hz {} must be in (0, 100000]", self.rate_hz));
+            return bad(format!(
+                "rate_hz {} must be in (0, 100000]",
+                crate::num::Num(self.rate_hz)
+            ));
         }
         if !(self.status_hz >= 0.5 && self.status_hz <= 1000.0) {
             // slower, and a process would not notice SIGTERM for seconds
             return bad(format!(
                 "status_hz {} must be in [0.5, 1000]",
-                self.status_hz
+                crate::num::Num(self.status_hz)
             ));
         }
         self.control
@@ -606,7 +610,7 @@ impl RigConfig {
         {
             return bad(format!(
                 "loop.enable_ramp_ms {} must be in [0, 10000]",
-                self.control.enable_ramp_ms
+                crate::num::Num(self.control.enable_ramp_ms)
             ));
         }
         let ch = self.channels();

@@ -654,3 +654,36 @@ fn design_checks_a_set_against_the_rigs_limits_and_names_the_setting_without_one
     ]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("--param-version next needs --rig"));
 }
+
+#[test]
+fn a_full_stderr_never_makes_a_panic() {
+    // /dev/full refuses every write (ENOSPC): messages are dropped, the exit code stays honest
+    let full = || {
+        std::fs::OpenOptions::new()
+            .write(true)
+            .open("/dev/full")
+            .unwrap()
+    };
+    let missing = Command::new(common::bin("modalrt"))
+        .args(["frd", "peaks", "/nonexistent.csv"])
+        .stderr(full())
+        .status()
+        .unwrap();
+    assert_eq!(
+        missing.code(),
+        Some(1),
+        "an error is exit 1, not a panic's 101"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/sim.toml");
+    let up = Command::new(common::bin("modalrt"))
+        .arg("up")
+        .arg(&config)
+        .args(["--rig", &format!("full-{}", std::process::id())])
+        .args(["--lockstep", "--seconds", "0.2", "--latency-dir"])
+        .arg(dir.path())
+        .stderr(full())
+        .status()
+        .unwrap();
+    assert_eq!(up.code(), Some(0), "up with its stderr on a full disk");
+}

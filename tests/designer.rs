@@ -199,11 +199,39 @@ fn identify_design_switch_on_verify_and_roll_back() {
     let r = rig("cycle");
     let _rig = up(&r, &[]);
     let out = r.dir.path().join("id.csv");
-    let o = designer(&r, &["identify", "--out", out.to_str().unwrap()]);
+    let (png, svg) = (
+        r.dir.path().join("id.png"),
+        r.dir.path().join("applied.svg"),
+    );
+    let path = |p: &std::path::Path| p.to_str().unwrap().to_string();
+    let o = designer(
+        &r,
+        &["identify", "--out", &path(&out), "--plot", &path(&png)],
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     eprintln!("identify: {}", String::from_utf8_lossy(&o.stdout).trim());
-    let a = ok_json(&designer(&r, &["apply", "--target", "3", "--json"]));
+    let bytes = std::fs::read(&png).unwrap();
+    assert_eq!(
+        &bytes[..8],
+        b"\x89PNG\r\n\x1a\n",
+        "identify --plot wrote a PNG"
+    );
+    let a = ok_json(&designer(
+        &r,
+        &["apply", "--target", "3", "--json", "--plot", &path(&svg)],
+    ));
     assert_eq!(a["version"], 1);
+    let figure = std::fs::read_to_string(&svg).unwrap();
+    let m3 = &a["verdict"]["modes"][2];
+    let label = format!(
+        "3: {:+.1} / {:+.1} dB",
+        m3["predicted_db"].as_f64().unwrap(),
+        m3["measured_db"].as_f64().unwrap()
+    );
+    assert!(
+        figure.contains("closed by version 1, predicted") && figure.contains(&label),
+        "apply --plot: the prediction and mode 3's marker ({label})"
+    );
     let modes = a["verdict"]["modes"].as_array().unwrap();
     assert_eq!(modes.len(), 4);
     for m in modes {

@@ -246,6 +246,28 @@ fn peaks_on_the_model_frd_are_within_one_percent_with_half_power_damping() {
     for (p, want) in peaks.iter().zip([8.68, 53.2, 149.0, 296.0, 485.0]) {
         assert!((p.freq_hz / want - 1.0).abs() < 0.03);
     }
+    // mode 1's half-power band is 2ζf = 0.21 Hz: 4.2 steps of 0.05 Hz, resolved
+    let b1 = peaks[0].bandwidth_bins.unwrap();
+    assert!(
+        (b1 - 2.0 * model.zeta[0] * truth[0] / 0.05).abs() < 0.5,
+        "{b1}"
+    );
+    assert!(b1 >= modalrt::frf::peaks::RESOLVED_BINS);
+}
+
+#[test]
+fn a_grid_too_coarse_for_the_half_power_band_is_flagged() {
+    // 0.61 Hz steps (a 16384-point Welch at 10 kHz) across mode 1's 0.21 Hz band: ζ came out
+    // 0.09 against the model's 0.012; the peak says its band is under one step
+    let cfg = BeamConfig::thesis_rig();
+    let model = ModalModel::from_config(&cfg).unwrap();
+    let frd = Frd::from_model(&model, grid(0.61, 1000.0, 0.61)).unwrap();
+    let peaks = find_peaks(&frd, &PeakOptions::default()).unwrap();
+    let p1 = &peaks[0];
+    assert!((p1.freq_hz / model.frequencies_hz()[0] - 1.0).abs() < 0.05);
+    let bins = p1.bandwidth_bins.expect("crossings found");
+    assert!(bins < modalrt::frf::peaks::RESOLVED_BINS, "{bins}");
+    assert!(p1.zeta.unwrap() > model.zeta[0], "an upper bound");
 }
 
 #[test]

@@ -317,7 +317,7 @@ fn exports_of_mixed_layouts_stay_aligned_and_gaps_of_any_length_are_whole() {
         })
     );
     let csv = t.path().join("m.csv");
-    assert_eq!(export::csv(&log, &csv).unwrap(), 5);
+    assert_eq!(export::csv(&log, &csv, &mut |_, _| {}).unwrap(), 5);
     let text = std::fs::read_to_string(&csv).unwrap();
     let lines: Vec<Vec<&str>> = text.lines().map(|l| l.split(',').collect()).collect();
     assert!(
@@ -334,7 +334,7 @@ fn exports_of_mixed_layouts_stay_aligned_and_gaps_of_any_length_are_whole() {
     );
     assert_eq!(lines[5][s1], "1", "the sensors stay under their names");
     let npy = t.path().join("npy");
-    assert_eq!(export::npy(&log, &npy).unwrap(), 5);
+    assert_eq!(export::npy(&log, &npy, &mut |_, _| {}).unwrap(), 5);
     for e in std::fs::read_dir(&npy).unwrap() {
         let b = std::fs::read(e.unwrap().path()).unwrap();
         let hl = u16::from_le_bytes([b[8], b[9]]) as usize;
@@ -374,18 +374,20 @@ fn the_h5_export_reads_back_exactly_with_rate_names_units_gaps_events_and_versio
     w.close().unwrap();
     let out = t.path().join("a.h5");
     assert_eq!(
-        modalrt::log::h5::h5(&LogFiles::open(&dir).unwrap(), &out).unwrap(),
+        modalrt::log::h5::h5(&LogFiles::open(&dir).unwrap(), &out, &mut |_, _| {}).unwrap(),
         70_000
     );
     let f = File::open(&out).unwrap();
     let attrs = f.root().attrs().unwrap();
     assert!(matches!(attrs.get("rate_hz"), Some(AttrValue::F64(x)) if *x == 10_000.0));
-    assert!(matches!(attrs.get("rig"), Some(AttrValue::String(s)) if s == "h5rig"));
+    assert!(matches!(attrs.get("rig"), Some(AttrValue::VarLenString(s)) if s == "h5rig"));
     assert!(
-        matches!(attrs.get("run_id"), Some(AttrValue::String(s)) if *s == run.run_id.to_string())
+        matches!(attrs.get("run_id"), Some(AttrValue::VarLenString(s)) if *s == run.run_id.to_string())
     );
     let s2 = f.dataset("sensor2").unwrap();
-    assert!(matches!(s2.attrs().unwrap().get("unit"), Some(AttrValue::String(u)) if u == "V"));
+    assert!(
+        matches!(s2.attrs().unwrap().get("unit"), Some(AttrValue::VarLenString(u)) if u == "V")
+    );
     let got = s2.read_f64().unwrap();
     let want: Vec<f64> = rows.iter().map(|r| r.sensors[1]).collect();
     assert_eq!(got.len(), want.len());

@@ -403,7 +403,7 @@ fn csv_export_round_trips_every_value_exactly() {
     assert!(v.files > 5, "rotation by size: {} files", v.files);
     assert_eq!((v.samples, v.gaps.clone()), (500, vec![(1500, 10)]));
     let csv = dir.path().join("x.csv");
-    assert_eq!(export::csv(&log, &csv).unwrap(), 500);
+    assert_eq!(export::csv(&log, &csv, &mut |_, _| {}).unwrap(), 500);
     let text = std::fs::read_to_string(&csv).unwrap();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
@@ -443,7 +443,7 @@ fn csv_export_round_trips_every_value_exactly() {
     }
     // .npy: raw little-endian doubles behind a NumPy v1 header
     let npy = dir.path().join("npy");
-    export::npy(&log, &npy).unwrap();
+    export::npy(&log, &npy, &mut |_, _| {}).unwrap();
     let b = std::fs::read(npy.join("sensor2.npy")).unwrap();
     assert_eq!(&b[..8], b"\x93NUMPY\x01\x00");
     let hl = u16::from_le_bytes([b[8], b[9]]) as usize;

@@ -337,6 +337,11 @@ fn bad_configs_are_clear_errors() {
             "rate_hz",
         ),
         (base.replace("[beam]", "[beam"), "configs/x.toml"),
+        // a huge value is named as written, not as 309 digits
+        (
+            base.replace("youngs_modulus = 69e9", "youngs_modulus = -1e308"),
+            "got -1e308",
+        ),
     ];
     for (text, want) in cases {
         let e = BeamConfig::from_toml_str(&text, "configs/x.toml")

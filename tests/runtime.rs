@@ -200,7 +200,7 @@ fn parameter_swap_takes_effect_at_the_documented_sample() {
     );
     let td = timedata::read(&rec).unwrap();
     let seq = td.column("seq").unwrap();
-    let ver = td.column("param_version").unwrap();
+    let ver = td.column("applied_param_version").unwrap();
     // the command answering sample S (the first with version 2) is applied by io in sample S + 1
     for (s, v) in seq.iter().zip(ver) {
         let (s, v) = (*s as u64, *v as u64);

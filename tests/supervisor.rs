@@ -108,7 +108,7 @@ fn a_killed_logger_and_loop_come_back_with_one_gap_and_the_same_parameter_set() 
         .iter()
         .map(|f| *f as u32)
         .collect();
-    let version = td.column("param_version").unwrap();
+    let version = td.column("applied_param_version").unwrap();
     assert!(
         version[1..].iter().all(|v| *v == 1.0),
         "version 1 throughout, never open loop"

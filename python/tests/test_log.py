@@ -91,6 +91,21 @@ class RealRun(Exported):
         self.assertEqual((log.fs_hz, log.rig, len(log.gaps)), (10_000.0, verify["rig"], 0))
         self.assertTrue(np.all(np.isfinite(log["sensor3"])))
 
+    def test_hdf5_strings_read_as_str_in_h5py(self):
+        try:
+            import h5py
+        except ImportError:
+            self.skipTest("no h5py here (pip install h5py)")
+        out = os.path.join(self.tmp, "log.h5")
+        rig.modalrt("log", "export", self.log_dir, "--h5", out)
+        log = modalrt.read_log(self.log_dir)
+        with h5py.File(out, "r") as f:
+            self.assertIsInstance(f.attrs["rig"], str)
+            self.assertEqual(f.attrs["rig"], log.rig)
+            self.assertEqual(sorted(f.attrs["columns"].split(",")), sorted(log))
+            self.assertEqual(f["sensor3"].attrs["unit"], "V")
+            np.testing.assert_array_equal(bits(f["sensor3"][()]), bits(log["sensor3"]))
+
     def test_the_parameter_set_is_there_with_its_toml(self):
         log = modalrt.read_log(self.log_dir)
         active = [p for p in log.params if p["version"] == 1]

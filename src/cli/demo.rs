@@ -1,7 +1,7 @@
 //! `modalrt demo`: the README's main job — the whole identify → design → switch on → verify
 //! cycle on the built-in simulated rig, in real time, with progress bars, a table and a plot.
 
-use super::designer::{bar, follow, print_mode_table};
+use super::designer::{Follow, print_mode_table};
 use clap::Args;
 use modalrt::rt::signals;
 use modalrt::runtime::demo::{self, DemoOptions, DemoReport};
@@ -35,21 +35,21 @@ pub fn run(a: DemoArgs) -> Result<(), Box<dyn std::error::Error>> {
         identify_seconds: a.identify_seconds,
         lockstep: false,
     };
-    eprintln!(
+    modalrt::say!(
         "modalrt demo: io, loop, logger and designer on the simulated beam (real time, 10 kHz); target mode{} {:?}",
         if opts.targets.len() > 1 { "s" } else { "" },
         opts.targets
     );
-    let b = bar();
+    let mut f = Follow::new("starting io, loop, logger and designer");
     let mut step = String::new();
     let r = demo::run(&opts, signals::termination_flag(), &mut |s, p| {
         if s != step {
             step = s.to_string();
-            b.reset();
+            f.step(s);
         }
-        follow(&b, p);
+        f.on(p);
     });
-    b.finish_and_clear();
+    f.finish();
     let r = r?;
     print_report(&r);
     Ok(())

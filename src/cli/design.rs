@@ -129,7 +129,7 @@ fn check_for_loop(
     p.validate(p.n_actuators, p.n_sensors, fs, &ParamLimits::widest(), None)
         .map_err(|e| format!("the designed set would be refused by any loop: {e}"))?;
     for (key, limit, need) in defaults.exceeded_by(p) {
-        eprintln!(
+        modalrt::say!(
             "warning: {e}: a loop with the default [loop.limits] {key} = {limit} refuses this set; set {key} ≥ {need} in the rig file to accept it (check with --rig R.toml)"
         );
     }
@@ -187,7 +187,7 @@ pub fn run_design(a: DesignArgs) -> Result<(), Box<dyn std::error::Error>> {
     let d = design(&frd, &opts)?;
     let coherence = mode_coherence(&frd, &opts, &d.modes_hz);
     for &(k, f, c) in coherence.iter().filter(|m| m.2 < a.min_coherence) {
-        eprintln!(
+        modalrt::say!(
             "warning: {}: coherence {c:.3} at mode {k} ({f:.2} Hz) is below {}: the FRD there is noisy, the design may not hold",
             a.frd.display(),
             a.min_coherence
@@ -223,9 +223,9 @@ pub fn run_design(a: DesignArgs) -> Result<(), Box<dyn std::error::Error>> {
                 c.join(", ")
             );
         }
-        eprintln!("wrote {}", a.out.display());
+        modalrt::say!("wrote {}", a.out.display());
         if let Some(p) = &a.plot {
-            eprintln!("wrote {}", p.display());
+            modalrt::say!("wrote {}", p.display());
         }
     }
     Ok(())

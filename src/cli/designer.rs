@@ -7,7 +7,9 @@ use modalrt::rig::IdentSignal;
 use modalrt::runtime::designer::client::{DesignerClient, Progress};
 use modalrt::runtime::designer::verify::{ModeResult, Verdict};
 use serde_json::{Value, json};
+use std::io::IsTerminal;
 use std::path::PathBuf;
+use std::time::{Duration, Instant};
 
 /// Which rig.
 #[derive(Debug, Clone, Args)]
@@ -37,6 +39,10 @@ pub enum DesignerCmd {
         /// FRD file to write (.csv, .uff).
         #[arg(long, short)]
         out: PathBuf,
+        /// Also draw the FRD (each actuator → its sensor, stack → acc; coherence under it)
+        /// as .svg or .png.
+        #[arg(long)]
+        plot: Option<PathBuf>,
     },
     /// Design from an FRD (default: the last identified), switch on, verify from live data;
     /// rolled back by the designer if worse than predicted (exit 1).
@@ -55,6 +61,10 @@ pub enum DesignerCmd {
         /// Switch on without verifying.
         #[arg(long)]
         no_verify: bool,
+        /// Draw stack → acc open and as the new set closes it (predicted on the FRD), each
+        /// mode marked with its predicted and measured change, as .svg or .png.
+        #[arg(long)]
+        plot: Option<PathBuf>,
         /// Refuse an FRD whose coherence at a listed mode (its actuator → sensor entries
         /// weighted by |G|²) is below this (a good identification through this rig's loop has
         /// 0.5 at mode 1, where 0.61 Hz bins leak, and 0.7–0.9 at modes 2–3).
@@ -82,30 +92,86 @@ pub enum DesignerCmd {
     },
 }
 
-/// A progress bar following the designer's progress replies.
-pub fn bar() -> ProgressBar {
-    let bar = ProgressBar::new(1);
-    if let Ok(s) = ProgressStyle::with_template("{msg:24} [{bar:40}] {percent:>3}% ({eta} left)") {
-        bar.set_style(s.progress_chars("=> "));
-    }
-    bar
+/// Follows the designer's progress replies: a bar on a terminal (the phase and what it waits
+/// for as its message), one line per phase when stderr is a pipe or a file.
+pub struct Follow {
+    bar: ProgressBar,
+    tty: bool,
+    t0: Instant,
+    last: String,
+    started: bool,
 }
 
-/// Updates `bar` from a progress reply.
-pub fn follow(bar: &ProgressBar, p: &Progress) {
-    bar.set_length(p.total.max(1));
-    bar.set_position(p.done);
-    if let Some(phase) = p.body["phase"].as_str() {
-        bar.set_message(phase.to_string());
+impl Follow {
+    /// A follower; `first` is shown until the first progress reply.
+    pub fn new(first: &str) -> Self {
+        let tty = std::io::stderr().is_terminal();
+        let bar = ProgressBar::new(1);
+        if let Ok(s) =
+            ProgressStyle::with_template("{spinner} {msg:48} [{bar:30}] {percent:>3}% ({eta} left)")
+        {
+            bar.set_style(s.progress_chars("=> "));
+        }
+        bar.set_message(first.to_string());
+        bar.enable_steady_tick(Duration::from_millis(200));
+        let f = Follow {
+            bar,
+            tty,
+            t0: Instant::now(),
+            last: String::new(),
+            started: false,
+        };
+        f.line(first);
+        f
+    }
+
+    fn line(&self, what: &str) {
+        if !self.tty {
+            modalrt::say!("[{:5.0} s] {what}", self.t0.elapsed().as_secs_f64());
+        }
+    }
+
+    /// Starts a new step (a new request): the bar from zero.
+    pub fn step(&mut self, what: &str) {
+        self.bar.reset();
+        self.started = false;
+        self.bar.set_message(what.to_string());
+        self.last = what.to_string();
+    }
+
+    /// Updates from a progress reply.
+    pub fn on(&mut self, p: &Progress) {
+        self.bar.set_length(p.total.max(1));
+        if !self.started && p.done > 0 {
+            self.started = true;
+            self.bar.reset_eta(); // the rate from here on, not from the wait before
+        }
+        self.bar.set_position(p.done);
+        let phase = p.body["phase"].as_str().unwrap_or("working");
+        let msg = match p.body["detail"]["stage"].as_str() {
+            Some(stage) => format!("{phase}: {stage}"),
+            None => phase.to_string(),
+        };
+        if msg != self.last {
+            self.line(&msg);
+            self.bar.set_message(msg.clone());
+            self.last = msg;
+        }
+    }
+
+    /// Removes the bar.
+    pub fn finish(&self) {
+        self.bar.finish_and_clear();
     }
 }
 
 /// Sends one request with a progress bar; the designer's result.
 pub fn call(rig: &str, req: Value) -> Result<Value, Box<dyn std::error::Error>> {
     let mut c = DesignerClient::new(rig)?;
-    let b = bar();
-    let r = c.call(&req, |p| follow(&b, p));
-    b.finish_and_clear();
+    let what = format!("sending '{}'", req["op"].as_str().unwrap_or("?"));
+    let mut f = Follow::new(&what);
+    let r = c.call(&req, |p| f.on(p));
+    f.finish();
     Ok(r?)
 }
 
@@ -118,14 +184,21 @@ pub fn run(cmd: DesignerCmd) -> Result<(), Box<dyn std::error::Error>> {
             amplitude,
             signal,
             out,
+            plot,
         } => {
+            if let Some(p) = &plot {
+                modalrt::figure::check_path(p)?;
+            }
             let req = json!({"op": "identify", "seconds": seconds, "amplitude_v": amplitude,
                              "signal": signal});
             let r = call(&rig.rig, req)?;
             let src = PathBuf::from(r["frd"].as_str().ok_or("the designer sent no FRD path")?);
             let frd = modalrt::frf::read(&src)?;
             modalrt::frf::write(&frd, &out)?;
-            eprintln!(
+            if let Some(p) = &plot {
+                plot_identified(&frd, p)?;
+            }
+            modalrt::say!(
                 "wrote {} ({} bins, {} × {}; {:.0} % of entries with coherence > 0.9)",
                 out.display(),
                 frd.len(),
@@ -141,22 +214,29 @@ pub fn run(cmd: DesignerCmd) -> Result<(), Box<dyn std::error::Error>> {
             target,
             ppf,
             no_verify,
+            plot,
             min_coherence,
             ignore_coherence,
             json,
         } => {
+            if let Some(p) = &plot {
+                modalrt::figure::check_path(p)?;
+            }
             let frd = frd.map(std::path::absolute).transpose()?;
             let req = json!({"op": "apply", "frd": frd, "targets": target, "ppf": ppf,
                              "verify": !no_verify, "min_coherence": min_coherence,
                              "allow_low_coherence": ignore_coherence});
             match call(&rig.rig, req) {
-                Ok(r) if json => {
-                    println!("{}", serde_json::to_string_pretty(&r)?);
-                    Ok(())
-                }
                 Ok(r) => {
-                    print_apply(&r);
-                    Ok(())
+                    if json {
+                        println!("{}", serde_json::to_string_pretty(&r)?);
+                    } else {
+                        print_apply(&r);
+                    }
+                    match &plot {
+                        Some(p) => plot_applied(&rig.rig, frd.as_deref(), &r, p),
+                        None => Ok(()),
+                    }
                 }
                 Err(e) if json => {
                     println!("{}", json!({"error": e.to_string()}));
@@ -192,10 +272,81 @@ fn print_apply(r: &Value) {
     match serde_json::from_value::<Verdict>(r["verdict"].clone()) {
         Ok(v) => {
             print_modes(&v);
-            println!("kept: measured within the margin of the prediction");
+            let record = match r["record_miss_ratio"].as_f64() {
+                Some(m) => format!(
+                    "; the loop missed {:.3} % of its deadlines during the records",
+                    100.0 * m
+                ),
+                None => String::new(),
+            };
+            println!("kept: measured within the margin of the prediction{record}");
         }
         Err(_) => println!("not verified (--no-verify)"),
     }
+}
+
+/// `identify --plot`: each actuator → its own sensor, and stack → acc.
+fn plot_identified(frd: &modalrt::frf::Frd, path: &std::path::Path) -> Result<(), String> {
+    let find = |names: &[modalrt::frf::Channel], n: &str| names.iter().position(|c| c.name == n);
+    let mut pairs: Vec<(usize, usize)> = (1..=frd.nu())
+        .filter_map(|i| {
+            Some((
+                find(frd.outputs(), &format!("sensor{i}"))?,
+                find(frd.inputs(), &format!("act{i}"))?,
+            ))
+        })
+        .collect();
+    if let (Some(z), Some(w)) = (find(frd.outputs(), "acc"), find(frd.inputs(), "stack")) {
+        pairs.push((z, w));
+    }
+    if pairs.is_empty() {
+        pairs = (0..frd.ny().min(frd.nu())).map(|i| (i, i)).collect();
+    }
+    modalrt::frf::plot::frd_plot(path, frd, &pairs, &[])?;
+    modalrt::say!("wrote {}", path.display());
+    Ok(())
+}
+
+/// `apply --plot`: the FRD the designer used and the set it published, from its state.
+fn plot_applied(
+    rig: &str,
+    frd: Option<&std::path::Path>,
+    r: &Value,
+    path: &std::path::Path,
+) -> Result<(), Box<dyn std::error::Error>> {
+    let st = call(rig, json!({"op": "status"}))?;
+    let dir = PathBuf::from(
+        st["state_dir"]
+            .as_str()
+            .ok_or("the designer sent no state_dir")?,
+    );
+    let frd_path = match frd {
+        Some(p) => p.to_path_buf(),
+        None => dir.join(st["last_frd"].as_str().ok_or("the designer has no FRD")?),
+    };
+    let version = r["version"].as_u64().ok_or("no version in the reply")?;
+    let set = modalrt::control::params::ParamSet::load(&dir.join(format!("set-v{version}.toml")))?;
+    let modes: Vec<ModeResult> = serde_json::from_value::<Verdict>(r["verdict"].clone())
+        .map(|v| v.modes)
+        .unwrap_or_default();
+    let marks: Vec<modalrt::figure::Marker> = modes
+        .iter()
+        .map(|m| modalrt::figure::Marker {
+            x: m.freq_hz,
+            label: format!(
+                "{}: {:+.1} / {:+.1} dB",
+                m.mode, m.predicted_db, m.measured_db
+            ),
+        })
+        .collect();
+    let frd = modalrt::frf::read(&frd_path)?;
+    let fig = modalrt::design::plot::applied_figure(&frd, &set, &marks)?;
+    modalrt::figure::write(&fig, path)?;
+    modalrt::say!(
+        "wrote {} (markers: mode: predicted / measured change)",
+        path.display()
+    );
+    Ok(())
 }
 
 /// The designer's verdict: the per-mode table and the saturation.

@@ -6,7 +6,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use modalrt::frf::estimate::{self, Signal, WelchOptions, Window};
 use modalrt::frf::excite::LogSweep;
 use modalrt::frf::identify::{self, SweepPlan};
-use modalrt::frf::peaks::{self, Peak, PeakOptions};
+use modalrt::frf::peaks::{self, Peak, PeakOptions, RESOLVED_BINS};
 use modalrt::frf::{self as frf, Channel, Frd, frd::checked_grid, timedata};
 use modalrt::model::{ModalModel, Simulator};
 use std::path::PathBuf;
@@ -175,14 +175,21 @@ fn print_peaks(peaks: &[Peak], json: bool) -> Result<(), Box<dyn std::error::Err
         "{:>4} {:>10} {:>9} {:>10}",
         "peak", "f [Hz]", "zeta", "prom [dB]"
     );
+    let coarse = |p: &Peak| p.bandwidth_bins.is_some_and(|b| b < RESOLVED_BINS);
     for (i, p) in peaks.iter().enumerate() {
-        let z = p.zeta.map_or("-".to_string(), |z| format!("{z:.4}"));
+        let mark = if coarse(p) { "*" } else { "" };
+        let z = p.zeta.map_or("-".to_string(), |z| format!("{z:.4}{mark}"));
         println!(
             "{:>4} {:>10.3} {:>9} {:>10.1}",
             i + 1,
             p.freq_hz,
             z,
             p.prominence_db
+        );
+    }
+    if peaks.iter().any(coarse) {
+        println!(
+            "* the half-power band spans fewer than {RESOLVED_BINS} grid steps: the grid is too coarse for ζ, which is at most this (a finer grid: longer records, a larger --nperseg)"
         );
     }
     Ok(())
@@ -208,7 +215,7 @@ pub fn run(cmd: FrdCmd) -> Result<(), Box<dyn std::error::Error>> {
                 Frd::from_model(&model, freqs)?
             };
             frf::write(&frd, &out)?;
-            eprintln!(
+            modalrt::say!(
                 "wrote {} ({} frequencies, {} outputs × {} inputs)",
                 out.display(),
                 frd.len(),
@@ -285,14 +292,15 @@ pub fn run(cmd: FrdCmd) -> Result<(), Box<dyn std::error::Error>> {
                 identify::identify(&mut sim, &model, &cols, &plan, &mut |n| bar.set_position(n))?;
             bar.finish_and_clear();
             if id.clipped_samples > 0 {
-                eprintln!(
+                modalrt::say!(
                     "warning: {} output samples clipped at the ADC range (±{} V): lower --amplitude",
-                    id.clipped_samples, cfg.sim.adc_range
+                    id.clipped_samples,
+                    cfg.sim.adc_range
                 );
             }
             let frd = id.frd;
             frf::write(&frd, &out)?;
-            eprintln!(
+            modalrt::say!(
                 "wrote {} ({} frequencies, df = {:.4} Hz, {} outputs × {} inputs, {} sweeps each)",
                 out.display(),
                 frd.len(),
@@ -372,7 +380,7 @@ pub fn run(cmd: FrdCmd) -> Result<(), Box<dyn std::error::Error>> {
             let frd = estimate::h1(fs, &ins, &outs, &opts, (band.f_min, band.f_max))
                 .map_err(|e| format!("{}: {e}", data.display()))?;
             frf::write(&frd, &out)?;
-            eprintln!(
+            modalrt::say!(
                 "wrote {} ({} frequencies, {} outputs × {} inputs, with coherence)",
                 out.display(),
                 frd.len(),
@@ -397,7 +405,7 @@ pub fn run(cmd: FrdCmd) -> Result<(), Box<dyn std::error::Error>> {
                 .collect();
             frf::plot::frd_plot(&out, &frd, &pairs, &[])
                 .map_err(|e| format!("{}: {e}", out.display()))?;
-            eprintln!(
+            modalrt::say!(
                 "wrote {} ({} channel pairs{})",
                 out.display(),
                 pairs.len(),

@@ -1,4 +1,4 @@
-//! `modalrt log verify | export | frd`
+//! `modalrt log verify | export | frd | plot`
 
 use clap::Subcommand;
 use modalrt::frf::{
@@ -53,13 +53,36 @@ pub enum LogCmd {
         /// Overlap, a fraction in [0, 1).
         #[arg(long, default_value_t = 0.5, value_parser = args::fraction)]
         overlap: f64,
-        /// Lowest frequency kept [Hz].
-        #[arg(long, default_value_t = 0.0, value_parser = args::non_negative)]
-        f_min: f64,
-        /// Highest frequency kept [Hz] (default: Nyquist).
-        #[arg(long, default_value_t = f64::INFINITY, value_parser = args::band_edge)]
-        f_max: f64,
+        /// Lowest frequency kept [Hz] (default: where the inputs' PSD rises above 60 dB under
+        /// its peak: the band the run excited).
+        #[arg(long, value_parser = args::non_negative)]
+        f_min: Option<f64>,
+        /// Highest frequency kept [Hz] (default: where the inputs' PSD falls 60 dB under its
+        /// peak; beyond it S_uu is singular).
+        #[arg(long, value_parser = args::band_edge)]
+        f_max: Option<f64>,
         /// FRD file to write (.csv or .uff).
+        #[arg(long, short)]
+        out: PathBuf,
+    },
+    /// Draw channels over time (min/max envelope, gaps left open, parameter switches marked)
+    /// and their power spectral densities, as .svg or .png.
+    Plot {
+        /// Log directory (or one .mrtlog file).
+        path: PathBuf,
+        /// Columns, e.g. stack,acc or sensor1,modal_u1 (`log export --csv` names them).
+        #[arg(long, value_delimiter = ',', default_value = "stack,acc")]
+        channels: Vec<String>,
+        /// Start of the window [s from the first sample].
+        #[arg(long, value_parser = args::non_negative)]
+        from: Option<f64>,
+        /// End of the window [s from the first sample].
+        #[arg(long, value_parser = args::positive)]
+        to: Option<f64>,
+        /// Welch segment length for the PSD (16 … 2^22).
+        #[arg(long, default_value_t = 8192, value_parser = clap::value_parser!(u32).range(16..=1 << 22))]
+        nperseg: u32,
+        /// Figure to write (.svg or .png).
         #[arg(long, short)]
         out: PathBuf,
     },
@@ -90,16 +113,16 @@ pub fn run(cmd: LogCmd) -> Result<(), Box<dyn std::error::Error>> {
             }
             let log = LogFiles::open(&path)?;
             if let Some(c) = csv {
-                let n = export::csv(&log, &c)?;
-                eprintln!("wrote {} ({n} rows)", c.display());
+                let n = export::csv(&log, &c, &mut rows_progress(&c))?;
+                modalrt::say!("wrote {} ({n} rows)", c.display());
             }
             if let Some(d) = npy {
-                let n = export::npy(&log, &d)?;
-                eprintln!("wrote {} ({n} rows, one .npy per column)", d.display());
+                let n = export::npy(&log, &d, &mut rows_progress(&d))?;
+                modalrt::say!("wrote {} ({n} rows, one .npy per column)", d.display());
             }
             if let Some(h) = h5 {
-                let n = modalrt::log::h5::h5(&log, &h)?;
-                eprintln!("wrote {} ({n} rows, one dataset per column)", h.display());
+                let n = modalrt::log::h5::h5(&log, &h, &mut rows_progress(&h))?;
+                modalrt::say!("wrote {} ({n} rows, one dataset per column)", h.display());
             }
             Ok(())
         }
@@ -118,7 +141,7 @@ pub fn run(cmd: LogCmd) -> Result<(), Box<dyn std::error::Error>> {
             let fs = sample_rate(&path, fs, log.fs_hz())?;
             let v = log.verify();
             if !v.gaps.is_empty() || !v.unaccounted.is_empty() {
-                eprintln!("warning: the log has gaps; H1 runs over the samples as recorded");
+                modalrt::say!("warning: the log has gaps; H1 runs over the samples as recorded");
             }
             let opts = WelchOptions {
                 nperseg: nperseg as usize,
@@ -126,9 +149,23 @@ pub fn run(cmd: LogCmd) -> Result<(), Box<dyn std::error::Error>> {
                 window: Window::Hann,
                 detrend: true,
             };
-            let frd = identify::h1(&log, &inputs, &outputs, fs, &opts, (f_min, f_max))?;
+            let band = match (f_min, f_max) {
+                (Some(lo), Some(hi)) => (lo, hi),
+                (lo, hi) => {
+                    let (a, b) = identify::excited_band(&log, &inputs, fs, opts.nperseg)?;
+                    let band = (lo.unwrap_or(a), hi.unwrap_or(b));
+                    modalrt::say!(
+                        "band {:.2} … {:.2} Hz: where the inputs are excited (--f-min/--f-max to choose)",
+                        band.0,
+                        band.1
+                    );
+                    band
+                }
+            };
+            let frd = identify::h1(&log, &inputs, &outputs, fs, &opts, band)
+                .map_err(|e| format!("{e} (--f-min/--f-max)"))?;
             frf::write(&frd, &out)?;
-            eprintln!(
+            modalrt::say!(
                 "wrote {} ({} frequencies, {} × {}, with coherence)",
                 out.display(),
                 frd.len(),
@@ -136,6 +173,59 @@ pub fn run(cmd: LogCmd) -> Result<(), Box<dyn std::error::Error>> {
                 frd.nu()
             );
             Ok(())
+        }
+        LogCmd::Plot {
+            path,
+            channels,
+            from,
+            to,
+            nperseg,
+            out,
+        } => {
+            modalrt::figure::check_path(&out)?;
+            let log = LogReader::open(&path)?;
+            let opts = modalrt::log::plot::PlotOptions {
+                channels,
+                window: (from, to),
+                nperseg: nperseg as usize,
+            };
+            let s = modalrt::log::plot::plot(&log, &opts, &out)
+                .map_err(|e| format!("{}: {e}", path.display()))?;
+            modalrt::say!(
+                "wrote {} ({} samples in {} pieces; PSD over {} segments)",
+                out.display(),
+                s.samples,
+                s.pieces,
+                s.psd_segments
+            );
+            Ok(())
+        }
+    }
+}
+
+/// An export's progress: a bar on a terminal, a line per quarter when stderr is not one.
+fn rows_progress(out: &std::path::Path) -> impl FnMut(u64, u64) + use<> {
+    use std::io::IsTerminal;
+    let tty = std::io::stderr().is_terminal();
+    let what = format!("writing {}", out.display());
+    let bar = indicatif::ProgressBar::new(1);
+    if let Ok(s) = indicatif::ProgressStyle::with_template(
+        "{msg} [{bar:30}] {percent:>3}% {pos}/{len} rows ({eta} left)",
+    ) {
+        bar.set_style(s.progress_chars("=> "));
+    }
+    bar.set_message(what.clone());
+    let mut quarter = 0;
+    move |done, total| {
+        bar.set_length(total.max(1));
+        bar.set_position(done);
+        if done >= total {
+            bar.finish_and_clear();
+        }
+        let q = 4 * done / total.max(1);
+        if !tty && q > quarter {
+            quarter = q;
+            modalrt::say!("{what}: {done} of {total} rows");
         }
     }
 }

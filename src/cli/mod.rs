@@ -32,7 +32,9 @@ enum Command {
     Design(design::DesignArgs),
     /// PPF coefficients of C(s) = −g ω_f²/(s² + 2ζ_f ω_f s + ω_f²) by Tustin.
     Ppf(design::PpfArgs),
-    /// Start io and loop as separate processes on a rig; Ctrl-C stops them cleanly.
+    /// Start a rig's processes under the supervisor (io, loop, and the logger and designer
+    /// when configured); a status line each second on a terminal, the run's verdict at the
+    /// end; Ctrl-C stops them cleanly.
     Up(runtime::UpArgs),
     /// Live status of a running rig, per process what it counts: io's samples, deadline
     /// misses and watchdog trips, the loop's commands and versions, the logger's rows and gaps,
@@ -60,7 +62,7 @@ enum Command {
     /// Talk to a rig's running designer: identify through the loop, apply, status, rollback.
     #[command(subcommand)]
     Designer(designer::DesignerCmd),
-    /// Logs: verify, export (CSV, .npy), FRD from a logged run.
+    /// Logs: verify, export (CSV, .npy, HDF5), FRD from a logged run, plot channels and PSDs.
     #[command(subcommand)]
     Log(logcmd::LogCmd),
     /// The cRIO link: a conformance test of an I/O box against the protocol document.

@@ -110,7 +110,7 @@ pub enum LatencyCmd {
     Report {
         /// Directory with *_summary.json and *.hgrm files.
         dir: PathBuf,
-        /// Percentile plot (SVG).
+        /// Percentile plot (.svg or .png).
         #[arg(long)]
         plot: Option<PathBuf>,
         /// JSON instead of a table.
@@ -140,7 +140,20 @@ pub fn run_up(a: UpArgs) -> Result<(), Box<dyn std::error::Error>> {
         crio_address: a.crio_address,
         floor_seconds: a.floor_seconds.min(60.0),
     };
-    let r = run.run(signals::termination_flag())?;
+    if a.lockstep && a.seconds.is_none() {
+        modalrt::say!(
+            "warning: lockstep without --seconds runs as fast as this machine can until Ctrl-C (with --log-dir, some 10 MB of log a second)"
+        );
+    }
+    let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let end = a.seconds.map(|s| (s, (s * run.cfg.rate_hz) as u64));
+    let line = status_line(&run.cfg.rig, end, std::sync::Arc::clone(&done));
+    let r = run.run(signals::termination_flag());
+    done.store(true, std::sync::atomic::Ordering::Relaxed);
+    if let Some(t) = line {
+        let _ = t.join();
+    }
+    let r = r?;
     r.end?;
     if a.strict && r.verdict.grade != modalrt::runtime::verdict::Grade::Clean {
         return Err(format!(
@@ -150,6 +163,50 @@ pub fn run_up(a: UpArgs) -> Result<(), Box<dyn std::error::Error>> {
         .into());
     }
     Ok(())
+}
+
+/// On a terminal, the rig's state in one line, rewritten each second until `done`, Ctrl-C or
+/// the run's `end` (seconds, samples: the processes then print their own summaries).
+fn status_line(
+    rig: &str,
+    end: Option<(f64, u64)>,
+    done: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> Option<std::thread::JoinHandle<()>> {
+    use std::io::{IsTerminal, Write};
+    if !std::io::stderr().is_terminal() {
+        return None;
+    }
+    let rig = rig.to_string();
+    let t = std::thread::spawn(move || {
+        let Ok(mut reader) = StatusReader::new(&rig, "modalrt-up-line") else {
+            return;
+        };
+        let t0 = std::time::Instant::now();
+        let mut next = t0 + Duration::from_secs(1);
+        let stop = signals::termination_flag();
+        let over = |r: &StatusReader| {
+            end.is_some_and(|(s, n)| {
+                t0.elapsed().as_secs_f64() >= s
+                    || r.board.get(Status::IO).is_some_and(|io| io.cycles >= n)
+            })
+        };
+        while !done.load(std::sync::atomic::Ordering::Relaxed)
+            && !stop.load(std::sync::atomic::Ordering::Relaxed)
+            && !over(&reader)
+        {
+            let _ = reader.poll(|_| {});
+            if std::time::Instant::now() >= next {
+                next += Duration::from_secs(1);
+                let line = modalrt::runtime::status::one_line(&reader.board);
+                let mut e = std::io::stderr().lock();
+                let _ = write!(e, "\r\x1b[2K{:.0} s: {line}", t0.elapsed().as_secs_f64());
+                let _ = e.flush();
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let _ = write!(std::io::stderr(), "\r\x1b[2K");
+    });
+    Some(t)
 }
 
 pub fn run_status(rig: &str, json: bool, watch: bool) -> Result<(), Box<dyn std::error::Error>> {
@@ -268,7 +325,7 @@ pub fn run_latency(cmd: LatencyCmd) -> Result<(), Box<dyn std::error::Error>> {
     }
     if let Some(p) = plot {
         plot_percentiles(&dir, &p)?;
-        eprintln!("wrote {}", p.display());
+        modalrt::say!("wrote {}", p.display());
     }
     Ok(())
 }

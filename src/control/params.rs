@@ -92,7 +92,9 @@ impl ParamLimits {
         if !(ok(self.max_abs_dc_gain) && ok(self.max_actuator_limit_v) && ok(self.unit_norm_tol)) {
             return Err(format!(
                 "limits must be finite and > 0: max_abs_dc_gain {}, max_actuator_limit_v {}, unit_norm_tol {}",
-                self.max_abs_dc_gain, self.max_actuator_limit_v, self.unit_norm_tol
+                crate::num::Num(self.max_abs_dc_gain),
+                crate::num::Num(self.max_actuator_limit_v),
+                crate::num::Num(self.unit_norm_tol)
             ));
         }
         if self.unit_norm_tol >= 0.5 || self.max_actuator_limit_v > 1000.0 {
@@ -328,7 +330,8 @@ impl ParamSet {
         if !(self.actuator_limit_v > 0.0 && self.actuator_limit_v <= limits.max_actuator_limit_v) {
             return Err(ParamError::Limit(format!(
                 "actuator_limit_v {} must be in (0, {}]",
-                self.actuator_limit_v, limits.max_actuator_limit_v
+                crate::num::Num(self.actuator_limit_v),
+                limits.max_actuator_limit_v
             )));
         }
         if self.channels.len() > limits.max_channels {

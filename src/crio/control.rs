@@ -208,7 +208,7 @@ pub enum Control {
 #[derive(Debug, thiserror::Error)]
 pub enum ControlError {
     /// The connection failed or closed.
-    #[error("control connection: {0}")]
+    #[error("control connection: {}", crate::rt::resources::explain(.0))]
     Io(#[from] std::io::Error),
     /// Not `MRTC`.
     #[error("bad magic")]

@@ -170,3 +170,53 @@ fn nyquist_panel(d: &DesignOutput) -> Panel {
         markers: Vec::new(),
     }
 }
+
+/// The performance channel (stack → acc) of `frd` open and as `set` closes it (predicted on
+/// `frd`): (frequencies, open, closed); none when the FRD has no stack and acc.
+pub fn predicted_perf(
+    frd: &crate::frf::Frd,
+    set: &crate::control::params::ParamSet,
+) -> Option<(Vec<f64>, Vec<Complex64>, Vec<Complex64>)> {
+    use super::predict::{LoopPlant, ModalLoop, closed_loop};
+    let ch = super::default_channels(frd, "stack", "acc");
+    let (w, z) = ch.perf?;
+    let plant = LoopPlant {
+        g_yu: frd.select(&ch.sensors, &ch.actuators).ok()?,
+        g_yw: frd.select(&ch.sensors, &[w]).ok()?,
+        g_zu: frd.select(&[z], &ch.actuators).ok()?,
+        g_zw: frd.select(&[z], &[w]).ok()?,
+    };
+    let p = closed_loop(&plant, &ModalLoop::from_params(set, 1));
+    Some((p.freqs_hz, p.open, p.closed))
+}
+
+/// What `designer apply` switched on: stack → acc of the identified FRD open and predicted
+/// closed by `set`, each mode marked with `labels` (e.g. "3: −25.4 / −25.8 dB").
+pub fn applied_figure(
+    frd: &crate::frf::Frd,
+    set: &crate::control::params::ParamSet,
+    marks: &[Marker],
+) -> Result<Figure, String> {
+    let (f, open, closed) =
+        predicted_perf(frd, set).ok_or("the FRD has no stack → acc channel to plot")?;
+    let curves = [
+        Curve {
+            label: "open loop (identified)".into(),
+            freqs: &f,
+            values: &open,
+            color: GREY,
+            dashed: false,
+        },
+        Curve {
+            label: format!("closed by version {}, predicted", set.version),
+            freqs: &f,
+            values: &closed,
+            color: CLOSED,
+            dashed: true,
+        },
+    ];
+    Ok(Figure {
+        width: 1000,
+        panels: bode_panels("stack → acc: what the set does", &curves, marks),
+    })
+}

@@ -10,6 +10,7 @@ pub mod frd;
 pub mod identify;
 pub mod peaks;
 pub mod plot;
+pub mod psd;
 pub mod timedata;
 pub mod uff58;
 

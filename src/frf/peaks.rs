@@ -18,6 +18,9 @@ pub struct Peak {
     pub freq_hz: f64,
     /// Half-power damping estimate, if both −3 dB crossings were found.
     pub zeta: Option<f64>,
+    /// Grid steps across the half-power band (f₂ − f₁)/df: below [`RESOLVED_BINS`] the grid
+    /// is too coarse for ζ, which is then an upper bound rather than an estimate.
+    pub bandwidth_bins: Option<f64>,
     /// Indicator value at the peak (normalised units).
     pub magnitude: f64,
     /// Prominence [dB].
@@ -25,6 +28,9 @@ pub struct Peak {
     /// Grid index of the peak.
     pub index: usize,
 }
+
+/// Grid steps across the half-power band below which ζ is not resolved.
+pub const RESOLVED_BINS: f64 = 3.0;
 
 /// Detection settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -139,9 +145,11 @@ pub fn find_peaks(frd: &Frd, opts: &PeakOptions) -> Result<Vec<Peak>, NotConverg
             (Some(a), Some(b)) => Some((b - a) / (2.0 * fk)),
             _ => None,
         };
+        let df = (f[k + 1] - f[k - 1]) / 2.0;
         peaks.push(Peak {
             freq_hz: fk,
             zeta,
+            bandwidth_bins: f1.zip(f2).map(|(a, b)| (b - a) / df),
             magnitude: s[k],
             prominence_db: prom,
             index: k,

@@ -178,7 +178,16 @@ fn ice<E: std::fmt::Debug>(what: &'static str, name: &str) -> impl FnOnce(E) -> 
     move |e| IpcError::Iceoryx {
         what,
         name,
-        message: format!("{e:?}"),
+        message: {
+            let m = format!("{e:?}");
+            match crate::rt::resources::descriptors() {
+                // iceoryx2 says "internal failure" when it runs out of descriptors
+                Some((_, limit)) if m.contains("InternalFailure") && limit < 1024 => format!(
+                    "{m} — ulimit -n is {limit}: iceoryx2 needs a file descriptor per port and shared-memory segment; raise the limit"
+                ),
+                _ => m,
+            }
+        },
     }
 }
 

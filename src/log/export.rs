@@ -66,10 +66,14 @@ pub(super) fn integer_tail(r: &Row) -> [u64; 5] {
     ]
 }
 
-/// Streams at most `n` rows of the log to `f`.
+/// Called with (rows written, rows in all) after each chunk of an export.
+pub type OnRows<'a> = &'a mut dyn FnMut(u64, u64);
+
+/// Streams at most `n` rows of the log to `f`, telling `progress` after each chunk.
 pub(super) fn each_row(
     log: &LogFiles,
     n: u64,
+    progress: OnRows,
     mut f: impl FnMut(&Row) -> Result<(), ExportError>,
 ) -> Result<(), ExportError> {
     let mut s = log.stream();
@@ -82,6 +86,7 @@ pub(super) fn each_row(
                 f(r)?;
                 left -= 1;
             }
+            progress(n - left, n);
         }
     }
     Ok(())
@@ -90,7 +95,7 @@ pub(super) fn each_row(
 /// Writes every row as CSV with the header of [`Layout::columns`] of the widest layout (rows
 /// with fewer modal channels, e.g. before a parameter set was active, get `NaN` there).
 /// Integers (seq, timestamps, version, flags) are written as integers. Returns the rows.
-pub fn csv(log: &LogFiles, out: &Path) -> Result<u64, ExportError> {
+pub fn csv(log: &LogFiles, out: &Path, progress: OnRows) -> Result<u64, ExportError> {
     let v = log.verify()?;
     let e = write_err(out);
     let mut f = BufWriter::new(std::fs::File::create(out).map_err(&e)?);
@@ -99,15 +104,18 @@ pub fn csv(log: &LogFiles, out: &Path) -> Result<u64, ExportError> {
         return Ok(0);
     };
     writeln!(f, "{}", layout.columns().join(",")).map_err(&e)?;
-    each_row(log, v.samples, |r| {
-        let mut line = format!("{},{}", r.seq, r.t_sample_ns);
-        for x in signal_values(r, layout) {
-            line.push_str(&format!(",{x}"));
-        }
-        for x in integer_tail(r) {
-            line.push_str(&format!(",{x}"));
-        }
-        writeln!(f, "{line}").map_err(&e)
+    each_row(log, v.samples, progress, |r| {
+        let mut put = || -> std::io::Result<()> {
+            write!(f, "{},{}", r.seq, r.t_sample_ns)?;
+            for x in signal_values(r, layout) {
+                write!(f, ",{x}")?;
+            }
+            for x in integer_tail(r) {
+                write!(f, ",{x}")?;
+            }
+            writeln!(f)
+        };
+        put().map_err(&e)
     })?;
     f.flush().map_err(&e)?;
     Ok(v.samples)
@@ -129,7 +137,7 @@ fn npy_header(descr: &str, n: u64) -> Vec<u8> {
 
 /// Writes one `.npy` per column into `dir` (`<column>.npy`): `<u8` for seq, timestamps,
 /// version, flags and has_command, `<f8` for the signals. Returns the rows.
-pub fn npy(log: &LogFiles, dir: &Path) -> Result<u64, ExportError> {
+pub fn npy(log: &LogFiles, dir: &Path, progress: OnRows) -> Result<u64, ExportError> {
     let v = log.verify()?;
     std::fs::create_dir_all(dir).map_err(write_err(dir))?;
     let Some(layout) = v.channels else {
@@ -147,7 +155,7 @@ pub fn npy(log: &LogFiles, dir: &Path) -> Result<u64, ExportError> {
         outs.push((path, f));
     }
     let mut put = |c: usize, b: [u8; 8]| outs[c].1.write_all(&b).map_err(write_err(&outs[c].0));
-    each_row(log, v.samples, |r| {
+    each_row(log, v.samples, progress, |r| {
         put(0, r.seq.to_le_bytes())?;
         put(1, r.t_sample_ns.to_le_bytes())?;
         for (i, x) in signal_values(r, layout).into_iter().enumerate() {

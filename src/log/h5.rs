@@ -8,7 +8,7 @@
 //! first, then the rows in blocks of one chunk per column, so memory stays constant with the
 //! log's length.
 
-use super::export::{ExportError, each_row, integer_tail, signal_values};
+use super::export::{ExportError, OnRows, each_row, integer_tail, signal_values};
 use super::format::{Layout, Row};
 use super::reader::{Item, LogFiles};
 use hdf5_pure::{AttrValue, File, FileBuilder, GroupBuilder, MaxExtent};
@@ -97,8 +97,8 @@ fn column_datasets(b: &mut FileBuilder, cols: &[String]) -> Result<(), hdf5_pure
             .with_shuffle()
             .with_deflate(4)
             .with_fletcher32()
-            .set_attr("name", AttrValue::String(name.clone()))
-            .set_attr("unit", AttrValue::String(unit(name).into()));
+            .set_attr("name", AttrValue::VarLenString(name.clone()))
+            .set_attr("unit", AttrValue::VarLenString(unit(name).into()));
     }
     Ok(())
 }
@@ -141,7 +141,7 @@ fn metadata_groups(b: &mut FileBuilder, m: &Meta) -> Result<(), hdf5_pure::Error
 }
 
 /// Writes the log as HDF5 to `out`; returns the rows.
-pub fn h5(log: &LogFiles, out: &Path) -> Result<u64, ExportError> {
+pub fn h5(log: &LogFiles, out: &Path, progress: OnRows) -> Result<u64, ExportError> {
     let m = meta(log)?;
     let e = h5_err(out);
     let layout = m.layout.unwrap_or(Layout::NONE);
@@ -149,16 +149,16 @@ pub fn h5(log: &LogFiles, out: &Path) -> Result<u64, ExportError> {
     let mut b = FileBuilder::new();
     if let Some(h) = log.header() {
         b.set_attr("rate_hz", AttrValue::F64(h.fs_hz));
-        b.set_attr("rig", AttrValue::String(h.rig.clone()));
-        b.set_attr("run_id", AttrValue::String(h.run_id.to_string()));
+        b.set_attr("rig", AttrValue::VarLenString(h.rig.clone()));
+        b.set_attr("run_id", AttrValue::VarLenString(h.run_id.to_string()));
         b.set_attr("created_unix_ns", AttrValue::U64(h.created_ns));
     }
     b.set_attr("samples", AttrValue::U64(m.rows));
-    b.set_attr("columns", AttrValue::String(cols.join(",")));
+    b.set_attr("columns", AttrValue::VarLenString(cols.join(",")));
     column_datasets(&mut b, &cols).map_err(&e)?;
     metadata_groups(&mut b, &m).map_err(&e)?;
     b.write(out).map_err(&e)?;
-    write_rows(log, out, &cols, layout, m.rows)?;
+    write_rows(log, out, (&cols, layout), m.rows, progress)?;
     Ok(m.rows)
 }
 
@@ -166,9 +166,9 @@ pub fn h5(log: &LogFiles, out: &Path) -> Result<u64, ExportError> {
 fn write_rows(
     log: &LogFiles,
     out: &Path,
-    cols: &[String],
-    layout: Layout,
+    (cols, layout): (&[String], Layout),
     n: u64,
+    progress: OnRows,
 ) -> Result<(), ExportError> {
     let e = h5_err(out);
     let file = File::open_rw(out).map_err(&e)?;
@@ -189,7 +189,7 @@ fn write_rows(
         floats.iter_mut().for_each(Vec::clear);
         Ok::<(), ExportError>(())
     };
-    each_row(log, n, |r| {
+    each_row(log, n, progress, |r| {
         ints[0].push(r.seq);
         ints[1].push(r.t_sample_ns);
         for (i, x) in signal_values(r, layout).into_iter().enumerate() {

@@ -74,3 +74,32 @@ pub fn h1(
     let (ins, outs) = (signals(&ind, &inc), signals(&outd, &outc));
     Ok(estimate::h1(fs, &ins, &outs, opts, band)?)
 }
+
+/// The band the named input columns excite: from the first to the last frequency where the
+/// weakest input's PSD is within 60 dB of its own peak (beyond it S_uu is singular in practice).
+pub fn excited_band(
+    log: &LogReader,
+    inputs: &[String],
+    fs: f64,
+    nperseg: usize,
+) -> Result<(f64, f64), LogFrdError> {
+    let data = columns(log, inputs)?;
+    let mut band: (f64, f64) = (0.0, f64::INFINITY);
+    for (x, name) in data.iter().zip(inputs) {
+        let p = crate::frf::psd::welch_psd(&[x], fs, nperseg).ok_or_else(|| {
+            EstimateError::Length(format!(
+                "{name}: {} samples is shorter than one segment of {nperseg}",
+                x.len()
+            ))
+        })?;
+        let peak = p.density.iter().skip(1).copied().fold(0.0, f64::max);
+        let above: Vec<usize> = (1..p.density.len())
+            .filter(|&k| p.density[k] > peak * 1e-6)
+            .collect();
+        let (Some(&lo), Some(&hi)) = (above.first(), above.last()) else {
+            return Err(EstimateError::Options(format!("{name} is not excited (all zero)")).into());
+        };
+        band = (band.0.max(p.freqs[lo]), band.1.min(p.freqs[hi]));
+    }
+    Ok(band)
+}

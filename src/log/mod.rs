@@ -10,6 +10,7 @@ pub mod format;
 pub mod h5;
 pub mod identify;
 pub mod param_events;
+pub mod plot;
 pub mod reader;
 pub mod scan;
 pub mod verify;

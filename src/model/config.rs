@@ -274,7 +274,10 @@ impl BeamConfig {
             ("piezo.width", self.piezo.width),
         ] {
             if !(v.is_finite() && v > 0.0) {
-                return bad(format!("{name} must be a positive finite number, got {v}"));
+                return bad(format!(
+                    "{name} must be a positive finite number, got {}",
+                    crate::num::Num(v)
+                ));
             }
         }
         for (name, v) in [
@@ -285,7 +288,7 @@ impl BeamConfig {
             ("accelerometer.sensitivity", self.accelerometer.sensitivity),
         ] {
             if !v.is_finite() {
-                return bad(format!("{name} must be finite, got {v}"));
+                return bad(format!("{name} must be finite, got {}", crate::num::Num(v)));
             }
         }
         if !(2..=MAX_ELEMENTS).contains(&self.mesh.elements) {
@@ -306,8 +309,9 @@ impl BeamConfig {
         {
             if !(z.is_finite() && *z >= 0.0 && *z < 1.0) {
                 return bad(format!(
-                    "damping ratio #{} = {z} must be in [0, 1) (underdamped modes)",
-                    i + 1
+                    "damping ratio #{} = {} must be in [0, 1) (underdamped modes)",
+                    i + 1,
+                    crate::num::Num(*z)
                 ));
             }
         }

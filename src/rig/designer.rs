@@ -97,7 +97,10 @@ fn within(what: &str, v: f64, lo: f64, hi: f64) -> Result<(), String> {
     if v.is_finite() && (lo..=hi).contains(&v) {
         Ok(())
     } else {
-        Err(format!("designer.{what} = {v} must be in [{lo}, {hi}]"))
+        Err(format!(
+            "designer.{what} = {} must be in [{lo}, {hi}]",
+            crate::num::Num(v)
+        ))
     }
 }
 

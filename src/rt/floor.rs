@@ -1,7 +1,7 @@
 //! The machine's own timing floor: a bare thread sleeping to absolute 10 kHz deadlines
 //! (timer slack 1 ns), with no IPC — as SCHED_OTHER or SCHED_FIFO, optionally with a
 //! SCHED_IDLE keeper on its core. What a rig's misses are compared against, in the same run
-//! (`modalrt doctor`, `bench --bin deadline`): on a shared VM every absolute figure swings
+//! (`modalrt doctor`, `bench --bin bench-deadline`): on a shared VM every absolute figure swings
 //! 10–100× with the host's load, the ratio to the floor does not.
 
 use super::clock::{now_ns, sleep_until};

@@ -6,6 +6,7 @@ pub mod clock;
 pub mod floor;
 pub mod interval_log;
 pub mod latency;
+pub mod resources;
 pub mod setup;
 pub mod signals;
 

@@ -56,7 +56,7 @@ pub fn parse<T: clap::Parser>() -> T {
             e.exit()
         }
         Err(e) => {
-            eprintln!("{} (see --help)", one_line(&e.to_string()));
+            crate::say!("{} (see --help)", one_line(&e.to_string()));
             std::process::exit(1)
         }
     }

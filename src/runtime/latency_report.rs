@@ -20,7 +20,7 @@ pub enum ReportError {
     #[error("no *_summary.json in {0}")]
     Empty(String),
     /// Plotting failed.
-    #[error("plot {path}: {message}")]
+    #[error("{message}")]
     Plot {
         /// The SVG file.
         path: String,
@@ -101,51 +101,35 @@ fn curves(dir: &Path) -> Result<Vec<Curve>, ReportError> {
 
 /// Percentile curves of every `.hgrm` file in `dir`, as SVG.
 pub fn plot_percentiles(dir: &Path, out: &Path) -> Result<(), ReportError> {
-    use plotters::prelude::*;
-    let curves = curves(dir)?;
-    let xmax = curves
-        .iter()
-        .flat_map(|c| c.1.iter().map(|p| p.0))
-        .fold(10.0, f64::max);
-    let ymax = curves
-        .iter()
-        .flat_map(|c| c.1.iter().map(|p| p.1))
-        .fold(1.0, f64::max);
-    let err = |e: String| ReportError::Plot {
-        path: out.display().to_string(),
-        message: e,
+    use crate::figure::{Axis, Figure, PALETTE, Panel, Series};
+    let series = curves(dir)?
+        .into_iter()
+        .enumerate()
+        .map(|(i, (name, pts))| Series::line(&name, PALETTE[i % PALETTE.len()], 2, pts))
+        .collect();
+    let panel = Panel {
+        title: "Latency percentiles".into(),
+        height: 600,
+        x: Axis {
+            label: "1/(1 − percentile)  (10 = p90, 100 = p99, 1000 = p99.9; last point: max)"
+                .into(),
+            log: true,
+            range: None,
+        },
+        y: Axis {
+            label: "latency [µs]".into(),
+            log: true,
+            range: None,
+        },
+        series,
+        markers: Vec::new(),
     };
-    let root = SVGBackend::new(out, (1000, 600)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption("Latency percentiles", ("sans-serif", 20))
-        .margin(10)
-        .x_label_area_size(40)
-        .y_label_area_size(60)
-        .build_cartesian_2d(
-            (1.0..xmax * 1.2).log_scale(),
-            (0.01..ymax * 1.5).log_scale(),
-        )
-        .map_err(|e| err(e.to_string()))?;
-    chart
-        .configure_mesh()
-        .x_desc("1/(1 − percentile)  (10 = p90, 100 = p99, 1000 = p99.9; last point: max)")
-        .y_desc("latency [µs]")
-        .draw()
-        .map_err(|e| err(e.to_string()))?;
-    for (i, (name, pts)) in curves.iter().enumerate() {
-        let c = Palette99::pick(i).to_rgba();
-        chart
-            .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
-            .map_err(|e| err(e.to_string()))?
-            .label(name.clone())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
-    }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()
-        .map_err(|e| err(e.to_string()))?;
-    root.present().map_err(|e| err(e.to_string()))
+    let fig = Figure {
+        width: 1000,
+        panels: vec![panel],
+    };
+    crate::figure::write(&fig, out).map_err(|message| ReportError::Plot {
+        path: out.display().to_string(),
+        message,
+    })
 }

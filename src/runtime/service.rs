@@ -96,10 +96,26 @@ pub fn init_tracing_as(process: &'static str) {
             .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
         let _ = tracing_subscriber::fmt()
             .with_env_filter(filter)
-            .with_writer(std::io::stderr)
+            .with_writer(|| QuietStderr)
             .event_format(Prefixed(process))
             .try_init();
     });
+}
+
+/// stderr that drops what it cannot write (a full disk, a closed pipe): tracing would report
+/// the failure with `eprintln!`, which panics there.
+struct QuietStderr;
+
+impl std::io::Write for QuietStderr {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let _ = std::io::stderr().write_all(buf);
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        let _ = std::io::stderr().flush();
+        Ok(())
+    }
 }
 
 /// One line per event, prefixed with the process name.

@@ -208,6 +208,37 @@ fn headline(s: &Status) -> String {
     }
 }
 
+/// The whole rig in one line (what `modalrt up` shows once a second on a terminal).
+pub fn one_line(board: &StatusBoard) -> String {
+    let mut parts = Vec::new();
+    if let Some(s) = board.get(Status::IO) {
+        parts.push(format!(
+            "io {} samples, {} misses ({:.2} %), {} trips",
+            s.cycles,
+            s.misses,
+            100.0 * s.misses as f64 / s.cycles.max(1) as f64,
+            s.restarts
+        ));
+    }
+    if let Some(s) = board.get(Status::LOOP) {
+        parts.push(format!("loop version {}", s.active_version));
+    }
+    if let Some(s) = board.get(Status::LOGGER) {
+        parts.push(format!("logger {} rows, {} in gaps", s.cycles, s.gaps));
+    }
+    if let Some(s) = board.get(Status::DESIGNER) {
+        parts.push(format!("designer: {}", s.message()));
+    }
+    if let Some(s) = board.get(Status::SUPERVISOR) {
+        parts.push(format!("{} restarts", s.restarts));
+    }
+    if parts.is_empty() {
+        "starting".into()
+    } else {
+        parts.join(" · ")
+    }
+}
+
 /// A status as text: the headline, the latency stages, the link's counters, the message.
 pub fn render(s: &Status) -> String {
     let mut out = headline(s);

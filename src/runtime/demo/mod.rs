@@ -122,12 +122,19 @@ pub fn run(
         Ok::<_, String>(r.verdict)
     });
     let cycle = designer_cycle(&rig, opts, &stop, progress);
+    let note = |what: &str| Progress {
+        done: 0,
+        total: 0,
+        body: json!({ "phase": what }),
+    };
+    progress("stop", &note("stopping the rig"));
     rig_stop.store(true, Ordering::Relaxed);
     let ended = up
         .join()
         .map_err(|_| DemoError::Rig("the supervisor panicked".into()))?;
     let (frd, version, verdict) = cycle?;
     let run_verdict = ended.map_err(DemoError::Rig)?;
+    progress("measure", &note("measuring before and after from the log"));
     let log = LogReader::open(&opts.dir.join("log")).map_err(|e| DemoError::Log(e.to_string()))?;
     let modes: Vec<f64> = verdict.modes.iter().map(|m| m.freq_hz).collect();
     let d = cfg.designer.clone().unwrap_or_default();
@@ -189,19 +196,9 @@ fn designer_cycle(
 
 /// The closed loop the design predicted on the identified FRD: (frequencies, stack → acc).
 fn predicted(frd: &Path, set: &Path) -> Option<(Vec<f64>, Vec<Complex64>)> {
-    use crate::design::predict::{LoopPlant, ModalLoop, closed_loop};
     let frd = crate::frf::read(frd).ok()?;
     let set = crate::control::params::ParamSet::load(set).ok()?;
-    let ch = crate::design::default_channels(&frd, "stack", "acc");
-    let (w, z) = ch.perf?;
-    let plant = LoopPlant {
-        g_yu: frd.select(&ch.sensors, &ch.actuators).ok()?,
-        g_yw: frd.select(&ch.sensors, &[w]).ok()?,
-        g_zu: frd.select(&[z], &ch.actuators).ok()?,
-        g_zw: frd.select(&[z], &[w]).ok()?,
-    };
-    let p = closed_loop(&plant, &ModalLoop::from_params(&set, 1));
-    Some((p.freqs_hz, p.closed))
+    crate::design::plot::predicted_perf(&frd, &set).map(|(f, _, closed)| (f, closed))
 }
 
 /// Before and after from the log, the design's prediction dashed, the modes marked.

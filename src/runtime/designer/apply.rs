@@ -367,7 +367,8 @@ impl Designer {
         self.save();
         let missed = self.record_misses(v);
         match (&verdict.rollback, missed) {
-            (None, _) => Ok(json!({"version": version, "verdict": verdict})),
+            (None, _) => Ok(json!({"version": version, "verdict": verdict,
+                                   "record_miss_ratio": missed})),
             (Some(why), Some(m)) if m > self.miss_degraded => {
                 // the record says more of the host than of the design: safe, but not bad
                 let restored = self.restore(false);

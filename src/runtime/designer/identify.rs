@@ -145,9 +145,19 @@ impl IdentifyJob {
 
     /// Whether the stack record is still to be completed (it comes first).
     fn recording_stack(&self) -> bool {
-        self.stack
-            .as_ref()
-            .is_some_and(|(r, ..)| r.progress().0 < r.progress().1)
+        self.stack.as_ref().is_some_and(|(r, ..)| !r.complete())
+    }
+
+    /// What the job does now, for a person.
+    pub fn stage(&self) -> String {
+        match &self.stack {
+            Some((r, ..)) if !r.complete() => format!("stack alone: {}", r.stage()),
+            _ => format!(
+                "excitation, segment {} of {}",
+                (self.done.len() + 1).min(self.segments()),
+                self.segments()
+            ),
+        }
     }
 
     /// Starts the next segment under excitation id `id` (never used before).
@@ -499,7 +509,11 @@ mod tests {
             seed: 1,
         };
         let mut job = IdentifyJob::new(spec, &cfg, &dist, rig.clone());
-        assert_eq!(job.progress(), (0, 8), "5 stack samples, then 3 excited");
+        assert_eq!(
+            job.progress(),
+            (0, 10),
+            "2 quiet, 5 stack samples, then 3 excited"
+        );
         assert_eq!(
             job.action(),
             Action::Wait,
@@ -510,11 +524,17 @@ mod tests {
         for seq in 1..3 {
             job.on(pair(seq, 0.0, 0.1));
         }
-        assert_eq!(job.progress(), (0, 8), "2 quiet samples not yet recorded");
+        assert_eq!(
+            job.progress(),
+            (2, 10),
+            "2 quiet samples waited, none recorded"
+        );
+        assert_eq!(job.stage(), "stack alone: recording");
         for seq in 3..8 {
             job.on(pair(seq, 0.0, 0.2));
         }
-        assert_eq!(job.progress(), (5, 8));
+        assert_eq!(job.progress(), (7, 10));
+        assert_eq!(job.stage(), "excitation, segment 1 of 1");
         assert_eq!(job.action(), Action::NeedId, "then the excitation");
         let (rec, ..) = job.stack.as_ref().unwrap();
         assert_eq!(rec.columns().stack, vec![0.2; 5]);

@@ -358,9 +358,13 @@ impl Designer {
         let (p, extra) = match &self.work {
             Some((_, Work::Identify(j))) => (
                 j.progress(),
-                json!({"segment": j.segments_done() + 1, "segments": j.segments()}),
+                json!({"segment": j.segments_done() + 1, "segments": j.segments(),
+                       "stage": j.stage()}),
             ),
-            Some((_, Work::Verify(v))) => (v.job.progress(), json!({"version": v.version})),
+            Some((_, Work::Verify(v))) => (
+                v.job.progress(),
+                json!({"version": v.version, "stage": v.job.stage()}),
+            ),
             None => ((0, 0), json!({})),
         };
         let body = json!({"phase": self.phase, "detail": extra});

@@ -274,9 +274,33 @@ impl Recording {
         2 * (self.quiet_needed + self.settle + self.want) + (10.0 * self.fs) as usize
     }
 
-    /// (recorded, wanted) samples.
+    /// (done, needed) samples: the quiet time and the settling count as done when waited
+    /// (they are most of a short record's wall time), then the recorded ones.
     pub fn progress(&self) -> (u64, u64) {
-        (self.cols.len() as u64, self.want as u64)
+        let settled = if self.seen {
+            self.settle - self.skip
+        } else {
+            0
+        };
+        let done = self.quiet.min(self.quiet_needed) + settled + self.cols.len();
+        let total = self.quiet_needed + self.settle + self.want;
+        (done as u64, total as u64)
+    }
+
+    /// Whether every wanted sample is recorded.
+    pub fn complete(&self) -> bool {
+        self.cols.len() >= self.want
+    }
+
+    /// What the record waits for now, for a person.
+    pub fn stage(&self) -> &'static str {
+        if self.quiet < self.quiet_needed {
+            "waiting for the last excitation to decay"
+        } else if !self.seen || self.skip > 0 {
+            "settling"
+        } else {
+            "recording"
+        }
     }
 
     /// Whether the record is complete; an error when verifying cannot go on.

@@ -6,7 +6,7 @@
 //! the same length. Reports misses, watchdog trips, e2e, CPU per process, the machine floor
 //! after each run, and the ratio with / without.
 //!
-//! `cargo run --release -p modalrt-bench --bin designer -- [--seconds 40] [--rounds 2] [--json]`
+//! `cargo run --release -p modalrt-bench --bin bench-designer -- [--seconds 40] [--rounds 2] [--json]`
 
 use modalrt::rig::service_binary;
 use modalrt::runtime::designer::client::DesignerClient;

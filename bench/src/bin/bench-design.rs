@@ -1,6 +1,6 @@
 //! Designer benchmarks: all four targets from a 5 × 5, 20 000-point FRD.
 //!
-//! `cargo run --release -p modalrt-bench --bin design [-- --json]`
+//! `cargo run --release -p modalrt-bench --bin bench-design [-- --json]`
 
 use modalrt::design::shapes::ShapeMethod;
 use modalrt::design::{DesignOptions, design};

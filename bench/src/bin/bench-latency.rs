@@ -3,7 +3,7 @@
 //! UDP loopback and over a Unix datagram socket (an io-like clock process and an echo process,
 //! both busy-polling, like the iceoryx2 pair).
 //!
-//! `cargo build --release --workspace && cargo run --release -p modalrt-bench --bin latency -- --seconds 10 --json`
+//! `cargo build --release --workspace && cargo run --release -p modalrt-bench --bin bench-latency -- --seconds 10 --json`
 
 use modalrt::model::{BeamConfig, Simulator};
 use modalrt::rig::service_binary;

@@ -6,7 +6,7 @@
 //! /proc/<pid>/stat over the middle of each run; io's includes its SCHED_IDLE keeper), the
 //! machine's floor (a bare SCHED_FIFO 10 kHz timer) after each run, and the ratios link / sim.
 //!
-//! `cargo run --release -p modalrt-bench --bin link -- [--seconds 10] [--rounds 2] [--json]`
+//! `cargo run --release -p modalrt-bench --bin bench-link -- [--seconds 10] [--rounds 2] [--json]`
 
 use modalrt::rig::service_binary;
 use modalrt_bench::machine;

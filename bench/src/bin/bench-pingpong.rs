@@ -1,7 +1,7 @@
 //! The bare iceoryx2 round trip with modalrt's payloads and service settings, between two
 //! processes that busy-poll: the transport floor under the end-to-end figures of `latency`.
 //!
-//! `cargo run --release -p modalrt-bench --bin pingpong [-- --n 200000 --json]`
+//! `cargo run --release -p modalrt-bench --bin bench-pingpong [-- --n 200000 --json]`
 
 use modalrt::ipc::{Command, Endpoints, Sample};
 use modalrt::rt::latency::Stage;

@@ -1,6 +1,6 @@
 //! Numerics benchmarks: simulator step, H1 estimation, FEM + eigen-solve.
 //!
-//! `cargo run --release -p modalrt-bench --bin numerics [-- --json]`
+//! `cargo run --release -p modalrt-bench --bin bench-numerics [-- --json]`
 
 use modalrt::frf::estimate::{self, Signal, WelchOptions};
 use modalrt::frf::excite::band_limited_random;

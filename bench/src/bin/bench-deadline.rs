@@ -4,7 +4,7 @@
 //! same load? Loads: idle, two CPU hogs, observers (status + a Rust subscriber), designer numerics,
 //! a Python `modalrt.live` subscriber. Reports misses, watchdog trips, e2e and tick jitter, and misses / floor.
 //!
-//! `cargo run --release -p modalrt-bench --bin deadline -- [--seconds 10] [--json]
+//! `cargo run --release -p modalrt-bench --bin bench-deadline -- [--seconds 10] [--json]
 //!  [--only default,spin] [--loads idle,hogs]`
 
 use modalrt::frf::Channel;
@@ -321,7 +321,7 @@ fn main() {
     }
 }
 
-/// The bare iceoryx2 round trip (`bench --bin pingpong`), as its JSON.
+/// The bare iceoryx2 round trip (`bench --bin bench-pingpong`), as its JSON.
 fn pingpong() -> Value {
     service_binary("pingpong")
         .ok()

@@ -4,7 +4,7 @@
 //! Python reader when `python3` with numpy is there, reporting each one's peak RSS (from
 //! `wait4`) and wall time.
 //!
-//! `cargo build --release --workspace && cargo run --release -p modalrt-bench --bin logmem -- [--seconds 3600] [--dir DIR] [--json]`
+//! `cargo build --release --workspace && cargo run --release -p modalrt-bench --bin bench-logmem -- [--seconds 3600] [--dir DIR] [--json]`
 
 use modalrt::log::format::Row;
 use modalrt::log::writer::RunInfo;

@@ -1,7 +1,7 @@
 //! Logger benchmarks: CPU at sustained 10 kHz with 16 channels, a 100 kHz stress run (still
 //! lossless?), and raw write throughput.
 //!
-//! `cargo build --release --workspace && cargo run --release -p modalrt-bench --bin logger -- [--seconds 20] [--json]`
+//! `cargo build --release --workspace && cargo run --release -p modalrt-bench --bin bench-logger -- [--seconds 20] [--json]`
 
 use modalrt::log::writer::RunInfo;
 use modalrt::log::{LogReader, LogWriter, Rotation, Row};

@@ -529,7 +529,11 @@ mod tests {
             (2, 10),
             "2 quiet samples waited, none recorded"
         );
-        assert_eq!(job.stage(), "stack alone: recording");
+        assert_eq!(
+            job.stage(),
+            "stack alone: settling",
+            "quiet, the version not yet seen"
+        );
         for seq in 3..8 {
             job.on(pair(seq, 0.0, 0.2));
         }

@@ -133,6 +133,26 @@ fn a_60_s_lockstep_run_logs_every_sample_and_gives_the_frd() {
         total > 2000 && good as f64 >= 0.98 * total as f64,
         "{good} of {total} high-coherence bins within 5 %"
     );
+    // the README's line, no band given: the band the stack excites (1 … 1000 Hz), not Nyquist
+    let h2 = dir.path().join("h2.csv");
+    let o = Command::new(bin("modalrt"))
+        .args(["log", "frd"])
+        .arg(&logdir)
+        .args(["--inputs", "stack", "--outputs", "sensor1,acc", "--out"])
+        .arg(&h2)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        o.status.success() && err.contains("where the inputs are excited"),
+        "{err}"
+    );
+    let f = modalrt::frf::read(&h2).unwrap().freqs_hz().to_vec();
+    let (lo, hi) = (f[0], f[f.len() - 1]);
+    assert!(
+        lo <= 1.3 && (990.0..=1010.0).contains(&hi),
+        "band {lo} … {hi} Hz"
+    );
 }
 
 fn spawn(name: &str, cfg: &Path, extra: &[&str]) -> Child {

@@ -86,6 +86,18 @@ fn a_killed_logger_and_loop_come_back_with_one_gap_and_the_same_parameter_set() 
         err.contains("restarted modalrt-logger") && err.contains("restarted modalrt-loop"),
         "{err}"
     );
+    // the verdict: a lockstep loop that was gone missed samples — not the design's data
+    let verdict = err
+        .lines()
+        .find(|l| l.contains("modalrt: run: "))
+        .unwrap_or_default();
+    assert!(
+        verdict.contains("run: invalid:")
+            && verdict.contains("misses in lockstep")
+            && verdict.contains("2 process restarts")
+            && verdict.contains("in 1 log gap;"),
+        "{verdict}"
+    );
     assert!(rig_pids(&r.name).is_empty(), "nothing left behind");
 
     // accounting: what io published = logged + one gap
@@ -342,4 +354,43 @@ fn too_little_shared_memory_is_refused_with_the_figure_needed_not_a_sigbus() {
         )),
         "{err}"
     );
+}
+
+#[test]
+fn strict_passes_a_clean_run_and_fails_a_degraded_one() {
+    let r = rig("strict", "");
+    let mut clean = up(&r, &["--seconds", "0.5", "--strict"]);
+    let status = clean.0.wait().unwrap();
+    let mut err = String::new();
+    std::io::Read::read_to_string(clean.0.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(
+        status.success() && err.contains("run: clean — 5000 samples"),
+        "{err}"
+    );
+    // a logger killed and back: a gap and a restart, nothing lost — degraded, so --strict fails
+    let log = r.dir.path().join("log");
+    let child = up(
+        &r,
+        &[
+            "--seconds",
+            "100000",
+            "--strict",
+            "--log-dir",
+            log.to_str().unwrap(),
+        ],
+    );
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    kill_and_await_restart(&r.name, "modalrt-logger");
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    let (status, err) = common::stop_with_stderr(child);
+    let verdict = err
+        .lines()
+        .find(|l| l.contains("modalrt: run: "))
+        .unwrap_or_default();
+    assert!(
+        verdict.contains("run: degraded:") && verdict.contains("1 process restart"),
+        "{verdict}"
+    );
+    assert_eq!(status.code(), Some(1), "--strict on a degraded run: {err}");
+    assert!(err.contains("--strict: the run was not clean"), "{err}");
 }

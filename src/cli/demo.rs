@@ -79,6 +79,11 @@ fn print_report(r: &DemoReport) {
     println!(
         "(open: stack → acc peak before, from the log; measured: after − before, from the log)"
     );
-    println!("wrote {} ; {:.0} s in all", r.plot.display(), r.seconds);
+    println!(
+        "wrote {} and {} ; {:.0} s in all",
+        r.plot.display(),
+        r.plot.with_extension("png").display(),
+        r.seconds
+    );
     println!("{}", r.run.line);
 }

@@ -68,6 +68,11 @@ pub struct Verdict {
     pub line: String,
 }
 
+/// "1 trip", "2 trips".
+fn counted(n: u64, what: &str) -> String {
+    format!("{n} {what}{}", if n == 1 { "" } else { "s" })
+}
+
 fn ratio_text(misses: u64, n: u64, floor: &Option<(f64, String)>, lockstep: bool) -> String {
     let r = misses as f64 / n.max(1) as f64;
     if lockstep {
@@ -111,13 +116,20 @@ pub fn judge(f: &RunFacts, t: &VerdictConfig) -> Verdict {
             100.0 * miss
         ));
     } else if miss > t.miss_degraded {
+        // misses within the machine's own floor say more of the host than of the rig
+        let host = match &f.floor {
+            Some((floor, _)) if miss <= *floor => {
+                " (no more than this machine's own floor: its load)"
+            }
+            _ => "",
+        };
         meh.push(format!(
-            "the loop missed {:.2} % of its deadlines",
+            "the loop missed {:.2} % of its deadlines{host}",
             100.0 * miss
         ));
     }
     if f.watchdog_trips > 0 {
-        meh.push(format!("{} watchdog trips", f.watchdog_trips));
+        meh.push(counted(f.watchdog_trips, "watchdog trip"));
     }
     if let Some(l) = &f.log {
         if l.missing_at_end + l.unaccounted > 0 {
@@ -130,13 +142,14 @@ pub fn judge(f: &RunFacts, t: &VerdictConfig) -> Verdict {
         }
         if l.gap_records > 0 {
             meh.push(format!(
-                "{} samples in {} log gaps",
-                l.gap_samples, l.gap_records
+                "{} samples in {}",
+                l.gap_samples,
+                counted(l.gap_records, "log gap")
             ));
         }
     }
     if f.restarts > 0 {
-        meh.push(format!("{} process restarts", f.restarts));
+        meh.push(counted(f.restarts, "process restart"));
     }
     meh.extend(f.given_up.iter().map(|g| format!("gave up on {g}")));
     let grade = match (bad.is_empty(), meh.is_empty()) {
@@ -145,14 +158,14 @@ pub fn judge(f: &RunFacts, t: &VerdictConfig) -> Verdict {
         (true, true) => Grade::Clean,
     };
     let counts = format!(
-        "{n} samples, {}, {} watchdog trips, {}, {} restarts",
+        "{n} samples, {}, {}, {}, {}",
         ratio_text(f.misses, n, &f.floor, f.lockstep),
-        f.watchdog_trips,
+        counted(f.watchdog_trips, "watchdog trip"),
         f.log.map_or("no log".into(), |l| format!(
             "{} samples in log gaps",
             l.gap_samples
         )),
-        f.restarts
+        counted(f.restarts, "restart")
     );
     let reasons: Vec<String> = bad.into_iter().chain(meh).collect();
     let line = match grade {
@@ -203,7 +216,7 @@ mod tests {
         f.floor = Some((1.1e-2, "doctor, 3 min ago".into()));
         let v = judge(&f, &t);
         assert_eq!(v.grade, Grade::Invalid);
-        assert!(v.line.starts_with("run: invalid: the loop missed 42.2 % of its deadlines; 502 watchdog trips; 13286 samples in 1 log gaps"), "{}", v.line);
+        assert!(v.line.starts_with("run: invalid: the loop missed 42.2 % of its deadlines; 502 watchdog trips; 13286 samples in 1 log gap"), "{}", v.line);
         assert!(
             v.line
                 .contains("38.4× the machine's floor 1.1e-2 (doctor, 3 min ago)"),

@@ -336,7 +336,7 @@ impl RigRun {
         &self,
         sup: &Supervisor,
         log: Option<&Path>,
-        error: Option<String>,
+        (error, signalled): (Option<String>, bool),
     ) -> crate::runtime::verdict::RunFacts {
         use crate::runtime::verdict::{LogFacts, RunFacts};
         let json = |p: PathBuf| -> Option<serde_json::Value> {
@@ -376,7 +376,11 @@ impl RigRun {
         };
         RunFacts {
             lockstep: self.lockstep,
-            expected: self.seconds.map(|s| (s * self.cfg.rate_hz).round() as u64),
+            // a run stopped by a signal ends early by request, not short
+            expected: self
+                .seconds
+                .filter(|_| !signalled)
+                .map(|s| (s * self.cfg.rate_hz).round() as u64),
             published: end.as_ref().and_then(|e| e["io_published"].as_u64()),
             misses: io["misses"].as_u64().unwrap_or(0),
             watchdog_trips: io["watchdog_trips"].as_u64().unwrap_or(0),
@@ -428,8 +432,19 @@ impl RigRun {
             wait_for_logger(&sup, &self.cfg.rig);
         }
         if sup.stopping() {
+            // a signal before io started: a clean stop of a run that took no sample
             sup.shutdown();
-            return Err(SupervisorError::Setup("stopped during start-up".into()));
+            let why = "stopped by a signal during start-up, before the first sample";
+            tracing::info!("run: invalid: {why}");
+            let verdict = crate::runtime::verdict::Verdict {
+                grade: crate::runtime::verdict::Grade::Invalid,
+                reasons: vec![why.into()],
+                line: format!("run: invalid: {why}"),
+            };
+            return Ok(RunReport {
+                end: Ok(RunEnd::Signalled),
+                verdict,
+            });
         }
         sup.start(lp, self.tracker(sup_cfg.control))?;
         sup.start(io, self.tracker(sup_cfg.io))?;
@@ -465,7 +480,12 @@ impl RigRun {
             ))),
         });
         let error = end.as_ref().err().map(|e| e.to_string());
-        let facts = self.facts(&sup, log.as_ref().map(|l| l.0.as_path()), error);
+        let signalled = matches!(end, Ok(RunEnd::Signalled));
+        let facts = self.facts(
+            &sup,
+            log.as_ref().map(|l| l.0.as_path()),
+            (error, signalled),
+        );
         let verdict = crate::runtime::verdict::judge(&facts, &self.cfg.verdict);
         tracing::info!("{}", verdict.line);
         Ok(RunReport { end, verdict })

@@ -12,14 +12,6 @@ use modalrt::model::{BeamConfig, ModalModel, Simulator};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 /// A rig over an emulated box on a free port: `backend` adds to the backend table, `io` to
 /// `[io]`. Returns (rig name, config file, temp dir).
 fn rig_over_the_link(tag: &str, backend: &str, io: &str) -> (String, PathBuf, tempfile::TempDir) {
@@ -49,7 +41,7 @@ fn rig_file(
         format!(
             "rig = \"{rig}\"\nbeam = \"beam.toml\"\nrate_hz = 10000.0\n[io]\n\
              backend = {{ {}{extra} }}\nlockstep_timeout_ms = 2000\n{io}\n[loop]\nenable_ramp_ms = 0.0\n",
-            kind.replace("PORT", &free_port().to_string())
+            kind.replace("PORT", &common::free_port().to_string())
         ),
     )
     .unwrap();
@@ -662,7 +654,7 @@ fn a_box_that_never_answers_or_drips_its_accept_is_given_up_on_and_sigterm_is_he
 
 /// `modalrt crio conformance` against an emulator started with `emu` (lockstep): its output.
 fn conformance(emu: &[&str], lockstep: bool) -> (bool, String) {
-    let port = free_port();
+    let port = common::free_port();
     let mut box_ = common::Reap(
         Command::new(bin("modalrt-crio-emu"))
             .args([

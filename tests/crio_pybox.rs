@@ -12,14 +12,6 @@ use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Command, Stdio};
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 fn python() -> Option<()> {
     let ok = Command::new("python3")
         .arg("--version")
@@ -58,7 +50,7 @@ fn a_box_written_from_the_document_alone_passes_conformance_and_logs_bit_for_bit
         return;
     }
     let dir = tempfile::tempdir().unwrap();
-    let port = free_port();
+    let port = common::free_port();
     let trace = dir.path().join("trace.csv");
     let pybox = start_box(port, &trace);
     let out = Command::new(common::bin("modalrt"))

@@ -153,6 +153,32 @@ fn a_60_s_lockstep_run_logs_every_sample_and_gives_the_frd() {
         lo <= 1.3 && (990.0..=1010.0).contains(&hi),
         "band {lo} … {hi} Hz"
     );
+    // log plot: every sample drawn (one piece, no gap), a PNG; another extension refused first
+    let png = dir.path().join("p.png");
+    let o = Command::new(bin("modalrt"))
+        .args(["log", "plot"])
+        .arg(&logdir)
+        .args(["--channels", "stack,acc", "--out"])
+        .arg(&png)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        o.status.success() && err.contains("600000 samples in 1 piece;"),
+        "{err}"
+    );
+    assert_eq!(&std::fs::read(&png).unwrap()[..4], b"\x89PNG");
+    let o = Command::new(bin("modalrt"))
+        .args(["log", "plot"])
+        .arg(&logdir)
+        .args(["--out", "p.pdf"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        o.status.code() == Some(1) && err.contains(".svg or .png"),
+        "{err}"
+    );
 }
 
 fn spawn(name: &str, cfg: &Path, extra: &[&str]) -> Child {

@@ -381,7 +381,13 @@ fn strict_passes_a_clean_run_and_fails_a_degraded_one() {
     );
     std::thread::sleep(std::time::Duration::from_millis(500));
     kill_and_await_restart(&r.name, "modalrt-logger");
-    std::thread::sleep(std::time::Duration::from_millis(500));
+    // until the new logger has logged past the outage (its gap record): before that, what the
+    // killed one never wrote would be missing at the end — honestly invalid, but not this case
+    wait_for(30.0, || {
+        let v = LogReader::open(&log).ok()?.verify();
+        (v.gap_records >= 1 && v.samples > 0).then_some(())
+    })
+    .expect("the restarted logger records the gap");
     let (status, err) = common::stop_with_stderr(child);
     let verdict = err
         .lines()

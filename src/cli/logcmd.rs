@@ -192,10 +192,11 @@ pub fn run(cmd: LogCmd) -> Result<(), Box<dyn std::error::Error>> {
             let s = modalrt::log::plot::plot(&log, &opts, &out)
                 .map_err(|e| format!("{}: {e}", path.display()))?;
             modalrt::say!(
-                "wrote {} ({} samples in {} pieces; PSD over {} segments)",
+                "wrote {} ({} samples in {} piece{}; PSD over {} segments)",
                 out.display(),
                 s.samples,
                 s.pieces,
+                if s.pieces == 1 { "" } else { "s" },
                 s.psd_segments
             );
             Ok(())

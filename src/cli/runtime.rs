@@ -280,6 +280,9 @@ pub fn run_params(cmd: ParamsCmd) -> Result<(), Box<dyn std::error::Error>> {
 
 pub fn run_latency(cmd: LatencyCmd) -> Result<(), Box<dyn std::error::Error>> {
     let LatencyCmd::Report { dir, plot, json } = cmd;
+    if let Some(p) = &plot {
+        modalrt::figure::check_path(p)?;
+    }
     let summaries = summaries(&dir)?;
     if json {
         println!("{}", serde_json::to_string_pretty(&summaries)?);

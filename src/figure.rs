@@ -115,15 +115,20 @@ impl Series {
     }
 }
 
-/// Whether `path` names a figure this module writes (`.svg`, `.png`): check before long work.
+/// The figure format `path` names (`.svg`, `.png`): check before long work.
 pub fn check_path(path: &Path) -> Result<(), String> {
-    match path
+    format(path).map(|_| ())
+}
+
+/// Whether `path` is an SVG (else a PNG); any other extension is refused.
+fn format(path: &Path) -> Result<bool, String> {
+    let ext = path
         .extension()
         .and_then(|e| e.to_str())
-        .map(str::to_ascii_lowercase)
-        .as_deref()
-    {
-        Some("svg" | "png") => Ok(()),
+        .map(str::to_ascii_lowercase);
+    match ext.as_deref() {
+        Some("svg") => Ok(true),
+        Some("png") => Ok(false),
         _ => Err(format!(
             "{}: a figure is written as .svg or .png (PDF: convert the SVG, e.g. rsvg-convert -f pdf)",
             path.display()
@@ -133,26 +138,16 @@ pub fn check_path(path: &Path) -> Result<(), String> {
 
 /// Writes `fig` to `path`: SVG for `.svg`, PNG for `.png`; any other extension is refused.
 pub fn write(fig: &Figure, path: &Path) -> Result<(), String> {
+    let svg = format(path)?;
     font();
     let h: u32 = fig.panels.iter().map(|p| p.height).sum::<u32>().max(1);
     let w = fig.width.max(200);
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(str::to_ascii_lowercase);
-    let named = |e: String| format!("{}: {e}", path.display());
-    match ext.as_deref() {
-        Some("svg") => {
-            render(fig, SVGBackend::new(path, (w, h)).into_drawing_area()).map_err(named)
-        }
-        Some("png") => {
-            render(fig, BitMapBackend::new(path, (w, h)).into_drawing_area()).map_err(named)
-        }
-        _ => Err(format!(
-            "{}: a figure is written as .svg or .png (PDF: convert the SVG, e.g. rsvg-convert -f pdf)",
-            path.display()
-        )),
-    }
+    let drawn = if svg {
+        render(fig, SVGBackend::new(path, (w, h)).into_drawing_area())
+    } else {
+        render(fig, BitMapBackend::new(path, (w, h)).into_drawing_area())
+    };
+    drawn.map_err(|e| format!("{}: {e}", path.display()))
 }
 
 fn render<DB: DrawingBackend>(fig: &Figure, root: DrawingArea<DB, Shift>) -> Result<(), String>

@@ -9,7 +9,7 @@ fn main() -> ExitCode {
     // `cat` and `grep`: restore the default SIGPIPE action that Rust's runtime ignores
     // SAFETY: signal(2) with a valid signal and the default disposition, before any thread.
     unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
-    let args: cli::Cli = modalrt::runtime::args::parse();
+    let args: cli::Cli = modalrt::runtime::shared::args::parse();
     match cli::run(args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -86,7 +86,7 @@ pub fn us(v: &Value) -> f64 {
 
 /// Pids of the rig's `modalrt-*` processes by program name.
 pub fn rig_processes(rig: &str) -> Vec<(String, u32)> {
-    let mut p = modalrt::runtime::procs::rig_processes(rig);
+    let mut p = modalrt::runtime::shared::procs::rig_processes(rig);
     p.retain(|(name, _)| name.starts_with("modalrt-"));
     p
 }

@@ -4,8 +4,8 @@
 use super::designer::{Follow, print_mode_table};
 use clap::Args;
 use modalrt::rt::signals;
-use modalrt::runtime::demo::{self, DemoOptions, DemoReport};
-use modalrt::runtime::designer::verify::ModeResult;
+use modalrt::runtime::process::designer::verify::ModeResult;
+use modalrt::runtime::tools::demo::{self, DemoOptions, DemoReport};
 use std::path::PathBuf;
 
 /// Run the whole cycle on the simulated rig: identify through the running loop, design,

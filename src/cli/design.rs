@@ -90,7 +90,7 @@ pub struct DesignArgs {
     json: bool,
     /// Warn when the coherence (lowest over the actuator → sensor entries) at a listed mode is
     /// below this.
-    #[arg(long, default_value_t = 0.9, value_parser = modalrt::runtime::args::non_negative)]
+    #[arg(long, default_value_t = 0.9, value_parser = modalrt::runtime::shared::args::non_negative)]
     min_coherence: f64,
 }
 

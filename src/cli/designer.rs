@@ -4,8 +4,8 @@
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use modalrt::rig::IdentSignal;
-use modalrt::runtime::designer::client::{DesignerClient, Progress};
-use modalrt::runtime::designer::verify::{ModeResult, Verdict};
+use modalrt::runtime::process::designer::client::{DesignerClient, Progress};
+use modalrt::runtime::process::designer::verify::{ModeResult, Verdict};
 use serde_json::{Value, json};
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -28,10 +28,10 @@ pub enum DesignerCmd {
         rig: RigArg,
         /// Total excitation time [s] (default: the rig file's designer.identify_seconds; the
         /// designer refuses one too short for the estimate and names the minimum).
-        #[arg(long, value_parser = modalrt::runtime::args::positive)]
+        #[arg(long, value_parser = modalrt::runtime::shared::args::positive)]
         seconds: Option<f64>,
         /// Excitation per actuator [V]: RMS (random, multisine) or peak (sweep).
-        #[arg(long, value_parser = modalrt::runtime::args::positive)]
+        #[arg(long, value_parser = modalrt::runtime::shared::args::positive)]
         amplitude: Option<f64>,
         /// random: every actuator at once, uncorrelated; sweep, multisine: one at a time.
         #[arg(long)]
@@ -68,7 +68,7 @@ pub enum DesignerCmd {
         /// Refuse an FRD whose coherence at a listed mode (its actuator → sensor entries
         /// weighted by |G|²) is below this (a good identification through this rig's loop has
         /// 0.5 at mode 1, where 0.61 Hz bins leak, and 0.7–0.9 at modes 2–3).
-        #[arg(long, default_value_t = 0.3, value_parser = modalrt::runtime::args::non_negative)]
+        #[arg(long, default_value_t = 0.3, value_parser = modalrt::runtime::shared::args::non_negative)]
         min_coherence: f64,
         /// Design even when the coherence is below --min-coherence.
         #[arg(long)]
@@ -176,7 +176,7 @@ pub fn call(rig: &str, req: Value) -> Result<Value, Box<dyn std::error::Error>> 
 }
 
 pub fn run(cmd: DesignerCmd) -> Result<(), Box<dyn std::error::Error>> {
-    modalrt::runtime::service::init_tracing();
+    modalrt::runtime::shared::service::init_tracing();
     match cmd {
         DesignerCmd::Identify {
             rig,

@@ -6,7 +6,7 @@ use modalrt::frf::{
     estimate::{WelchOptions, Window},
 };
 use modalrt::log::{LogFiles, LogReader, export, identify};
-use modalrt::runtime::args;
+use modalrt::runtime::shared::args;
 use std::path::PathBuf;
 
 #[derive(Debug, Subcommand)]

@@ -8,9 +8,9 @@ use modalrt::log::writer::UsedDir;
 use modalrt::rig::RigConfig;
 use modalrt::rt::signals;
 use modalrt::runtime::ParamsClient;
-use modalrt::runtime::latency_report::{plot_percentiles, summaries};
-use modalrt::runtime::status::{StatusReader, render, status_json};
+use modalrt::runtime::shared::status::{StatusReader, render, status_json};
 use modalrt::runtime::supervisor::rig::RigRun;
+use modalrt::runtime::tools::latency_report::{plot_percentiles, summaries};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -23,7 +23,7 @@ pub struct UpArgs {
     #[arg(long)]
     rig: Option<String>,
     /// Run this long (lockstep: simulated seconds = N × rate samples); default: until Ctrl-C.
-    #[arg(long, value_parser = modalrt::runtime::args::positive)]
+    #[arg(long, value_parser = modalrt::runtime::shared::args::positive)]
     seconds: Option<f64>,
     /// Lockstep: no wall clock, bit-reproducible.
     #[arg(long)]
@@ -60,7 +60,7 @@ pub struct UpArgs {
     strict: bool,
     /// Measure the machine's floor this long after a real-time run, for the verdict (default:
     /// the one `modalrt doctor` measured within the hour, if any).
-    #[arg(long, default_value_t = 0.0, value_parser = modalrt::runtime::args::non_negative)]
+    #[arg(long, default_value_t = 0.0, value_parser = modalrt::runtime::shared::args::non_negative)]
     floor_seconds: f64,
 }
 
@@ -78,7 +78,7 @@ pub enum ParamsCmd {
         #[arg(long, default_value_t = 0)]
         activate_at: u64,
         /// How long to wait for the loop's verdict [s].
-        #[arg(long, default_value_t = 5.0, value_parser = modalrt::runtime::args::positive)]
+        #[arg(long, default_value_t = 5.0, value_parser = modalrt::runtime::shared::args::positive)]
         timeout: f64,
         /// Accept an `--activate-at` sample the loop has already passed (the set is then used
         /// at once).
@@ -94,7 +94,7 @@ pub enum ParamsCmd {
 /// `N` or `next` for rig `rig`.
 pub fn version_arg(v: &str, rig: &str) -> Result<u64, String> {
     match v {
-        "next" => modalrt::runtime::params_client::next_version(rig),
+        "next" => modalrt::runtime::shared::params_client::next_version(rig),
         n => n
             .parse::<u64>()
             .ok()
@@ -120,7 +120,7 @@ pub enum LatencyCmd {
 }
 
 pub fn run_up(a: UpArgs) -> Result<(), Box<dyn std::error::Error>> {
-    modalrt::runtime::service::init_tracing();
+    modalrt::runtime::shared::service::init_tracing();
     let cfg = RigConfig::load_as(&a.config, a.rig.as_deref())?;
     let run_dir = a
         .latency_dir
@@ -155,7 +155,7 @@ pub fn run_up(a: UpArgs) -> Result<(), Box<dyn std::error::Error>> {
     }
     let r = r?;
     r.end?;
-    if a.strict && r.verdict.grade != modalrt::runtime::verdict::Grade::Clean {
+    if a.strict && r.verdict.grade != modalrt::runtime::supervisor::verdict::Grade::Clean {
         return Err(format!(
             "--strict: the run was not clean ({})",
             r.verdict.reasons.join("; ")
@@ -197,7 +197,7 @@ fn status_line(
             let _ = reader.poll(|_| {});
             if std::time::Instant::now() >= next {
                 next += Duration::from_secs(1);
-                let line = modalrt::runtime::status::one_line(&reader.board);
+                let line = modalrt::runtime::shared::status::one_line(&reader.board);
                 let mut e = std::io::stderr().lock();
                 let _ = write!(e, "\r\x1b[2K{:.0} s: {line}", t0.elapsed().as_secs_f64());
                 let _ = e.flush();
@@ -337,12 +337,12 @@ pub fn run_doctor(seconds: f64, json: bool) -> Result<(), Box<dyn std::error::Er
     if !(seconds.is_finite() && (0.3..=600.0).contains(&seconds)) {
         return Err(format!("--seconds {seconds} must be in [0.3, 600]").into());
     }
-    let r = modalrt::runtime::doctor::run(seconds);
-    modalrt::runtime::doctor::save_floor(&r);
+    let r = modalrt::runtime::tools::doctor::run(seconds);
+    modalrt::runtime::tools::doctor::save_floor(&r);
     if json {
         println!("{}", serde_json::to_string_pretty(&r)?);
     } else {
-        print!("{}", modalrt::runtime::doctor::render(&r));
+        print!("{}", modalrt::runtime::tools::doctor::render(&r));
     }
     Ok(())
 }

@@ -1,5 +1,5 @@
 //! The thresholds of a run's verdict (`[verdict]` in the rig file; the verdict itself is
-//! [`crate::runtime::verdict`]).
+//! [`crate::runtime::supervisor::verdict`]).
 
 use serde::{Deserialize, Serialize};
 

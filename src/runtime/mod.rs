@@ -1,39 +1,30 @@
 //! The runtime layer: what the processes of a rig are made of, as library types — in the
-//! manner of ros2_control (hardware interface, controller and manager kept apart) and iceoryx2
-//! (a service is a library type, its binary a thin main).
+//! manner of ros2_control (hardware interface, controller and manager kept apart), iceoryx2
+//! (a service is a library type, its binary a thin main) and copper-rs (a runner owns a task's
+//! start, steps and stop). The folders are the architecture:
 //!
-//! - [`service`]: the skeleton every process shares (config, signals, node, RT setup, logging,
-//!   latency dump, exit code).
-//! - [`backend`]: the hardware interface with its lifecycle; ticked by io or owning the tick.
-//! - [`io`], [`control_loop`], [`logger`]: the three processes.
-//! - [`watchdog`], [`joiner`], [`status`]: pure state machines and the status plumbing.
-//! - [`params_client`]: publish a parameter set and wait for the loop's verdict.
-//! - [`supervisor`]: spawn, watch, restart and stop the processes (`modalrt up`).
-//! - [`crio_backend`]: the cRIO link as a backend; [`designer`]: the designer process's parts.
+//! - [`process`]: the processes of a rig — [`process::io`] (the sample clock),
+//!   [`process::control_loop`] (blend + PPF), [`process::logger`], [`process::designer`] — and
+//!   the one runner that owns each one's life ([`process::run`]).
+//! - [`supervisor`]: spawn, watch, restart and stop the processes (`modalrt up`), and the run's
+//!   verdict.
+//! - [`shared`]: what the processes are built from — the [`shared::service`] skeleton, the
+//!   hardware interface [`shared::backend`] (and the cRIO link as one,
+//!   [`shared::crio_backend`]), the pure state machines [`shared::watchdog`] and
+//!   [`shared::joiner`], the [`shared::status`] plumbing, the [`shared::params_client`], the
+//!   processes' command lines [`shared::args`].
+//! - [`tools`]: what a user runs beside a rig — [`tools::doctor`], [`tools::demo`],
+//!   [`tools::latency_report`].
 //!
 //! Above `design`, `log`, `ipc`, `control` and `rt`; the RT cycles use only `control`, `rt`
 //! and `ipc`.
 
-pub mod args;
-pub mod backend;
-pub mod control_loop;
-pub mod crio_backend;
-pub mod demo;
-pub mod designer;
-pub mod doctor;
-pub mod io;
-pub mod joiner;
-pub mod latency_report;
-pub mod logger;
-pub mod params_client;
-pub mod procs;
-pub mod service;
-pub mod status;
+pub mod process;
+pub mod shared;
 pub mod supervisor;
-pub mod verdict;
-pub mod watchdog;
+pub mod tools;
 
-pub use backend::{Backend, BackendError, Clocking};
-pub use params_client::{ParamsClient, PublishError};
-pub use service::{Service, ServiceError, exit_code};
+pub use shared::backend::{Backend, BackendError, Clocking};
+pub use shared::params_client::{ParamsClient, PublishError};
+pub use shared::service::{Service, ServiceError, exit_code};
 pub use supervisor::{RunEnd, Supervisor, SupervisorError};

@@ -100,7 +100,7 @@ impl Drop for Reap {
 pub fn await_seq(rig: &str, seq: u64) {
     use modalrt::ipc::Status;
     let name = format!("await-{}-{rig}", std::process::id());
-    let mut r = modalrt::runtime::status::StatusReader::new(rig, &name).unwrap();
+    let mut r = modalrt::runtime::shared::status::StatusReader::new(rig, &name).unwrap();
     let reached = wait_for(60.0, || {
         r.poll(|_| {}).ok()?;
         r.board
@@ -140,7 +140,7 @@ pub fn up_lockstep(config: &std::path::Path, dir: &std::path::Path, extra: &[&st
 /// Pids of the live processes whose command line carries `rig` as an argument (the rig's
 /// children carry `--rig <name>`; zombies have no command line and do not count).
 pub fn rig_pids(rig: &str) -> Vec<u32> {
-    modalrt::runtime::procs::rig_processes(rig)
+    modalrt::runtime::shared::procs::rig_processes(rig)
         .into_iter()
         .map(|p| p.1)
         .collect()
@@ -148,7 +148,7 @@ pub fn rig_pids(rig: &str) -> Vec<u32> {
 
 /// The pid of the rig's process `name` (e.g. `modalrt-loop`), if it runs.
 pub fn rig_pid(rig: &str, name: &str) -> Option<u32> {
-    modalrt::runtime::procs::rig_processes(rig)
+    modalrt::runtime::shared::procs::rig_processes(rig)
         .into_iter()
         .find(|p| p.0 == name)
         .map(|p| p.1)

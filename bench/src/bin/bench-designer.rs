@@ -9,7 +9,7 @@
 //! `cargo run --release -p modalrt-bench --bin bench-designer -- [--seconds 40] [--rounds 2] [--json]`
 
 use modalrt::rig::service_binary;
-use modalrt::runtime::designer::client::DesignerClient;
+use modalrt::runtime::process::designer::client::DesignerClient;
 use modalrt_bench::machine;
 use modalrt_bench::rig_run::{
     cpu_over, cycles_and_misses, floor_for, io_summary, median, num_arg, stage, us,

@@ -1,10 +1,11 @@
 //! `modalrt-designer`: identifies a rig through its running loop, designs, switches on and
-//! verifies — a thin main over [`modalrt::runtime::designer`]. `modalrt up` starts it when the
+//! verifies — a thin main over [`modalrt::runtime::process::designer`]. `modalrt up` starts it when the
 //! rig file has a `[designer]` table; `modalrt designer …` talks to it.
 
 use clap::Parser;
-use modalrt::runtime::designer::{self, DesignerOptions};
-use modalrt::runtime::{Service, args, exit_code};
+use modalrt::runtime::process::designer::{self, DesignerOptions};
+use modalrt::runtime::shared::args;
+use modalrt::runtime::{Service, exit_code};
 use std::path::PathBuf;
 use std::process::ExitCode;
 

@@ -1,10 +1,11 @@
 //! `modalrt-io`: the hardware I/O adapter and the sample clock of a rig — a thin main over
-//! [`modalrt::runtime::io`].
+//! [`modalrt::runtime::process::io`].
 
 use clap::Parser;
 use modalrt::rig::disturbance_kind;
-use modalrt::runtime::io::{self, IoOptions};
-use modalrt::runtime::{Service, args, exit_code};
+use modalrt::runtime::process::io::{self, IoOptions};
+use modalrt::runtime::shared::args;
+use modalrt::runtime::{Service, exit_code};
 use std::path::PathBuf;
 use std::process::ExitCode;
 

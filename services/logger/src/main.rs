@@ -1,12 +1,13 @@
 //! `modalrt-logger`: the lossless recorder of a rig — a thin main over
-//! [`modalrt::runtime::logger`].
+//! [`modalrt::runtime::process::logger`].
 
 use clap::Parser;
 use modalrt::control::params::ParamSet;
 use modalrt::log::writer::UsedDir;
 use modalrt::log::{Rotation, RunId};
-use modalrt::runtime::logger::{self, LoggerOptions};
-use modalrt::runtime::{Service, args, exit_code};
+use modalrt::runtime::process::logger::{self, LoggerOptions};
+use modalrt::runtime::shared::args;
+use modalrt::runtime::{Service, exit_code};
 use std::path::PathBuf;
 use std::process::ExitCode;
 

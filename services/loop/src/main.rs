@@ -1,9 +1,10 @@
 //! `modalrt-loop`: the 10 kHz blend + PPF loop of a rig — a thin main over
-//! [`modalrt::runtime::control_loop`].
+//! [`modalrt::runtime::process::control_loop`].
 
 use clap::Parser;
-use modalrt::runtime::control_loop::{self, LoopOptions};
-use modalrt::runtime::{Service, args, exit_code};
+use modalrt::runtime::process::control_loop::{self, LoopOptions};
+use modalrt::runtime::shared::args;
+use modalrt::runtime::{Service, exit_code};
 use std::path::PathBuf;
 use std::process::ExitCode;
 

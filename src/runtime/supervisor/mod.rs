@@ -9,9 +9,10 @@ pub mod child;
 pub mod lock;
 pub mod policy;
 pub mod rig;
+pub mod verdict;
 
 use crate::ipc::Status;
-use crate::runtime::status::StatusPublisher;
+use crate::runtime::shared::status::StatusPublisher;
 use child::{ChildSpec, describe, reap_by, terminate};
 use policy::{Decision, RestartTracker};
 use std::process::Child;

@@ -11,7 +11,7 @@ use crate::ipc::{Status, cleanup_dead_nodes};
 use crate::log::RunId;
 use crate::log::writer::{UsedDir, resolve_dir};
 use crate::rig::{BackendConfig, RestartPolicy, RigConfig, disturbance_kind, service_binary};
-use crate::runtime::status::StatusReader;
+use crate::runtime::shared::status::StatusReader;
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -57,7 +57,7 @@ pub struct RunReport {
     /// The end, or the error that ended it.
     pub end: Result<RunEnd, SupervisorError>,
     /// The verdict (its line was printed).
-    pub verdict: crate::runtime::verdict::Verdict,
+    pub verdict: crate::runtime::supervisor::verdict::Verdict,
 }
 
 /// Time a process gets between SIGTERM and SIGKILL.
@@ -337,8 +337,8 @@ impl RigRun {
         sup: &Supervisor,
         log: Option<&Path>,
         (error, signalled): (Option<String>, bool),
-    ) -> crate::runtime::verdict::RunFacts {
-        use crate::runtime::verdict::{LogFacts, RunFacts};
+    ) -> crate::runtime::supervisor::verdict::RunFacts {
+        use crate::runtime::supervisor::verdict::{LogFacts, RunFacts};
         let json = |p: PathBuf| -> Option<serde_json::Value> {
             serde_json::from_str(&std::fs::read_to_string(p).ok()?).ok()
         };
@@ -372,7 +372,7 @@ impl RigRun {
         } else if self.lockstep {
             None
         } else {
-            crate::runtime::doctor::saved_floor()
+            crate::runtime::tools::doctor::saved_floor()
         };
         RunFacts {
             lockstep: self.lockstep,
@@ -436,8 +436,8 @@ impl RigRun {
             sup.shutdown();
             let why = "stopped by a signal during start-up, before the first sample";
             tracing::info!("run: invalid: {why}");
-            let verdict = crate::runtime::verdict::Verdict {
-                grade: crate::runtime::verdict::Grade::Invalid,
+            let verdict = crate::runtime::supervisor::verdict::Verdict {
+                grade: crate::runtime::supervisor::verdict::Grade::Invalid,
                 reasons: vec![why.into()],
                 line: format!("run: invalid: {why}"),
             };
@@ -486,7 +486,7 @@ impl RigRun {
             log.as_ref().map(|l| l.0.as_path()),
             (error, signalled),
         );
-        let verdict = crate::runtime::verdict::judge(&facts, &self.cfg.verdict);
+        let verdict = crate::runtime::supervisor::verdict::judge(&facts, &self.cfg.verdict);
         tracing::info!("{}", verdict.line);
         Ok(RunReport { end, verdict })
     }

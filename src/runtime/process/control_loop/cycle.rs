@@ -9,7 +9,7 @@ use crate::ipc::{Command, MAX_CHANNELS, MAX_MODAL, Sample};
 use crate::rig::LoopWait;
 use crate::rt::latency::{CycleTimes, Probe};
 use crate::rt::now_ns;
-use crate::runtime::service::Service;
+use crate::runtime::shared::service::Service;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;

@@ -15,7 +15,7 @@ use crate::control::{Kernel, Prepared};
 use crate::frf::excite::SignalStream;
 use crate::ipc::{Endpoints, IpcError};
 use crate::rt::{latency, now_ns};
-use crate::runtime::service::Service;
+use crate::runtime::shared::service::Service;
 use manager::{Live, Manager, STAGES, write_atomically};
 use std::path::PathBuf;
 use std::sync::Arc;

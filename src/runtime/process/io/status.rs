@@ -5,8 +5,8 @@
 use crate::ipc::payload::StageStats;
 use crate::ipc::{LinkCounters, Status};
 use crate::rt::latency::Collector;
-use crate::runtime::service::write_latency;
-use crate::runtime::status::StatusPublisher;
+use crate::runtime::shared::service::write_latency;
+use crate::runtime::shared::status::StatusPublisher;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};

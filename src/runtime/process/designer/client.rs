@@ -56,7 +56,7 @@ pub enum ClientError {
 pub fn designer_given_up(rig: &str) -> Option<String> {
     use crate::ipc::Status;
     let node = format!("modalrt-designer-cli-board-{}", std::process::id());
-    let mut r = crate::runtime::status::StatusReader::new(rig, &node).ok()?;
+    let mut r = crate::runtime::shared::status::StatusReader::new(rig, &node).ok()?;
     let end = Instant::now() + Duration::from_millis(300);
     while Instant::now() < end {
         let _ = r.poll(|_| {});

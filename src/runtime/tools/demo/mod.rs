@@ -9,8 +9,8 @@ use crate::frf::Frd;
 use crate::frf::plot::{Curve, bode_panels};
 use crate::log::LogReader;
 use crate::rig::RigConfig;
-use crate::runtime::designer::client::{DesignerClient, Progress};
-use crate::runtime::designer::verify::{Verdict, estimator};
+use crate::runtime::process::designer::client::{DesignerClient, Progress};
+use crate::runtime::process::designer::verify::{Verdict, estimator};
 use crate::runtime::supervisor::rig::RigRun;
 use from_log::BeforeAfter;
 use num_complex::Complex64;
@@ -21,7 +21,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// The shipped simulated rig (written into the demo directory).
-pub const SIM_TOML: &str = include_str!("../../../configs/sim.toml");
+pub const SIM_TOML: &str = include_str!("../../../../configs/sim.toml");
 
 /// What to run.
 #[derive(Debug, Clone)]
@@ -52,7 +52,7 @@ pub struct DemoReport {
     /// Wall time [s].
     pub seconds: f64,
     /// The run's verdict (misses against the machine's floor, trips, gaps, restarts).
-    pub run: crate::runtime::verdict::Verdict,
+    pub run: crate::runtime::supervisor::verdict::Verdict,
 }
 
 /// Why the demo failed.

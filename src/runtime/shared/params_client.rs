@@ -136,9 +136,12 @@ pub fn verdict(s: &Status, version: u64, scheduled: bool) -> Option<Result<(), S
 /// (active, or published and rejected) — what `--version next` takes.
 pub fn next_version(rig: &str) -> Result<u64, String> {
     let node = format!("modalrt-next-version-{}", std::process::id());
-    let board =
-        crate::runtime::status::StatusReader::collect(rig, &node, Duration::from_millis(300))
-            .map_err(|e| e.to_string())?;
+    let board = crate::runtime::shared::status::StatusReader::collect(
+        rig,
+        &node,
+        Duration::from_millis(300),
+    )
+    .map_err(|e| e.to_string())?;
     let l = board
         .get(Status::LOOP)
         .ok_or_else(|| format!("no loop of rig '{rig}' on status: is it running?"))?;

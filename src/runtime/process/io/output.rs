@@ -4,7 +4,7 @@
 
 use crate::ipc::{Command, MAX_CHANNELS, Sample};
 use crate::rig::MissPolicy;
-use crate::runtime::watchdog::{Watchdog, WatchdogEvent};
+use crate::runtime::shared::watchdog::{Watchdog, WatchdogEvent};
 
 /// The actuator outputs and their safety logic.
 #[derive(Debug, Clone)]

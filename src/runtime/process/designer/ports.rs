@@ -5,7 +5,7 @@
 use super::record::Stream;
 use crate::ipc::{DesignerReply, DesignerRequest, Endpoints, Excite, IpcError, Status};
 use crate::runtime::ParamsClient;
-use crate::runtime::status::{StatusPublisher, StatusReader};
+use crate::runtime::shared::status::{StatusPublisher, StatusReader};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;

@@ -13,7 +13,7 @@ use crate::ipc::{Command, MAX_CHANNELS, Sample};
 use crate::rt::clock::{poll_until, sleep_until};
 use crate::rt::latency::CycleTimes;
 use crate::rt::now_ns;
-use crate::runtime::backend::Backend;
+use crate::runtime::shared::backend::Backend;
 use iceoryx2::port::update_connections::UpdateConnections;
 use std::time::Duration;
 
@@ -136,7 +136,7 @@ impl Cycle<'_> {
         &self,
         backend: &mut dyn Backend,
         wall_end: Option<u64>,
-    ) -> Result<Option<crate::runtime::backend::BoxTick>, IoError> {
+    ) -> Result<Option<crate::runtime::shared::backend::BoxTick>, IoError> {
         loop {
             if let Some(t) = backend.poll_tick(Duration::from_millis(100))? {
                 return Ok(Some(t));

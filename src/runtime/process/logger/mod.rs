@@ -14,9 +14,9 @@ use crate::ipc::{Endpoints, IpcError, Logged, Status};
 use crate::log::writer::{LogOpenError, RunInfo, UsedDir, resolve_dir};
 use crate::log::{LogWriter, Rotation, Row, RunId};
 use crate::rt::now_ns;
-use crate::runtime::joiner::{Arrival, Joiner};
-use crate::runtime::service::Service;
-use crate::runtime::status::StatusPublisher;
+use crate::runtime::shared::joiner::{Arrival, Joiner};
+use crate::runtime::shared::service::Service;
+use crate::runtime::shared::status::StatusPublisher;
 use events::{StatusEvents, params_event};
 use std::path::PathBuf;
 

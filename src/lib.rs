@@ -43,8 +43,11 @@ pub mod checks;
 pub mod control;
 pub mod crio;
 pub mod design;
+pub mod files;
+#[cfg(feature = "runtime")]
 pub mod figure;
 pub mod frf;
+#[cfg(feature = "runtime")]
 pub mod ipc;
 pub mod linalg;
 pub mod log;
@@ -52,4 +55,5 @@ pub mod model;
 pub mod num;
 pub mod rig;
 pub mod rt;
+#[cfg(feature = "runtime")]
 pub mod runtime;

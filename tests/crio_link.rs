@@ -273,7 +273,7 @@ fn the_closed_loop_through_the_link_damps_mode_3_as_the_simulator_does() {
     ] {
         let (rig, cfg, dir) = rig_file(tag, &beam, kind, "", pulse);
         let p = dir.path().join("p.toml");
-        std::fs::write(&p, params.to_toml()).unwrap();
+        std::fs::write(&p, params.to_toml().unwrap()).unwrap();
         let rec = dir.path().join("io.csv");
         let mut all: Vec<&str> = vec!["--lockstep", "--seconds", "4", "--params"];
         all.extend([p.to_str().unwrap(), "--record", rec.to_str().unwrap()]);

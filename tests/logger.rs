@@ -565,7 +565,7 @@ fn the_set_up_starts_the_loop_with_is_in_the_log_with_its_toml() {
     assert!(events[0].starts_with("parameter set version 1 loaded at start (activate at 0)\n"));
     let set = modalrt::control::params::ParamSet::from_toml_str(toml, "the event").unwrap();
     let want = modalrt::control::params::ParamSet::load(&params).unwrap();
-    assert_eq!(set.to_toml(), want.to_toml());
+    assert_eq!(set.to_toml().unwrap(), want.to_toml().unwrap());
     assert_eq!(set.channels[0].b, want.channels[0].b);
 }
 
@@ -588,7 +588,7 @@ fn a_published_set_is_in_the_log_as_published_names_and_report_included() {
         "{want:?}"
     );
     let p2 = dir.path().join("p2.toml");
-    std::fs::write(&p2, want.to_toml()).unwrap();
+    std::fs::write(&p2, want.to_toml().unwrap()).unwrap();
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_modalrt"))
         .args(["params", "publish"])
         .arg(&p2)
@@ -619,5 +619,5 @@ fn a_published_set_is_in_the_log_as_published_names_and_report_included() {
         .unwrap_or_else(|| panic!("no event with set 2: {events:?}"));
     let got = modalrt::control::params::ParamSet::from_toml_str(toml, "the event").unwrap();
     assert_eq!(got, want, "a lossless copy: names, channels, report");
-    assert_eq!(toml, want.to_toml());
+    assert_eq!(toml, want.to_toml().unwrap());
 }

@@ -39,7 +39,7 @@ fn check(p: &ParamSet) -> Result<(), ParamError> {
 fn round_trip_and_accept() {
     let p = good();
     check(&p).unwrap();
-    let back = ParamSet::from_toml_str(&p.to_toml(), "p.toml").unwrap();
+    let back = ParamSet::from_toml_str(&p.to_toml().unwrap(), "p.toml").unwrap();
     assert_eq!(back, p);
 }
 

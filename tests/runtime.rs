@@ -65,7 +65,7 @@ fn lockstep_closed_loop_damps_mode_3_and_leaves_the_others() {
     );
     let (params, ty) = designed(&[2], 1);
     let p = r.dir.path().join("p.toml");
-    std::fs::write(&p, params.to_toml()).unwrap();
+    std::fs::write(&p, params.to_toml().unwrap()).unwrap();
     let open = r.dir.path().join("open.csv");
     let closed = r.dir.path().join("closed.csv");
     up(&r, &["--seconds", "8", "--record", open.to_str().unwrap()]);
@@ -171,8 +171,8 @@ fn parameter_swap_takes_effect_at_the_documented_sample() {
     let (p1, _) = designed(&[2], 1);
     let (p2, _) = designed(&[1, 2], 2);
     let (f1, f2) = (r.dir.path().join("p1.toml"), r.dir.path().join("p2.toml"));
-    std::fs::write(&f1, p1.to_toml()).unwrap();
-    std::fs::write(&f2, p2.to_toml()).unwrap();
+    std::fs::write(&f1, p1.to_toml().unwrap()).unwrap();
+    std::fs::write(&f2, p2.to_toml().unwrap()).unwrap();
     const S: u64 = 100_000;
     // the publisher waits for the loop and keeps offering the set (history 1)
     let pubp = publish(
@@ -220,7 +220,7 @@ fn invalid_sets_are_rejected_with_their_reason_and_the_loop_keeps_the_old_one() 
     );
     let (good, _) = designed(&[2], 1);
     let f0 = r.dir.path().join("p0.toml");
-    std::fs::write(&f0, good.to_toml()).unwrap();
+    std::fs::write(&f0, good.to_toml().unwrap()).unwrap();
     let upc = common::Reap(
         Command::new(bin("modalrt"))
             .arg("up")
@@ -264,7 +264,7 @@ fn invalid_sets_are_rejected_with_their_reason_and_the_loop_keeps_the_old_one() 
     bad.push((p, "not newer"));
     for (i, (p, why)) in bad.iter().enumerate() {
         let f = r.dir.path().join(format!("bad{i}.toml"));
-        std::fs::write(&f, p.to_toml()).unwrap();
+        std::fs::write(&f, p.to_toml().unwrap()).unwrap();
         let out = publish(&r, &f, &["--timeout", "20"])
             .wait_with_output()
             .unwrap();
@@ -290,7 +290,7 @@ fn invalid_sets_are_rejected_with_their_reason_and_the_loop_keeps_the_old_one() 
     let mut p = good.clone();
     p.version = 7;
     let f = r.dir.path().join("good7.toml");
-    std::fs::write(&f, p.to_toml()).unwrap();
+    std::fs::write(&f, p.to_toml().unwrap()).unwrap();
     let out = publish(&r, &f, &["--timeout", "20"])
         .wait_with_output()
         .unwrap();
@@ -320,7 +320,7 @@ fn watchdog_zeroes_outputs_after_a_sigkill_and_a_restarted_loop_resumes() {
     );
     let (params, _) = designed(&[2], 1);
     let p = r.dir.path().join("p.toml");
-    std::fs::write(&p, params.to_toml()).unwrap();
+    std::fs::write(&p, params.to_toml().unwrap()).unwrap();
     let rec = r.dir.path().join("rec.csv");
     let mut lp = spawn("modalrt-loop", &r, &["--params", p.to_str().unwrap()]);
     let io = common::Reap(spawn(
@@ -429,7 +429,7 @@ fn lockstep_runs_are_bit_identical_under_load_with_the_loop_stopped_for_200_ms()
     );
     let (params, _) = designed(&[2], 1);
     let p = r.dir.path().join("p.toml");
-    std::fs::write(&p, params.to_toml()).unwrap();
+    std::fs::write(&p, params.to_toml().unwrap()).unwrap();
     let (stop, threads) = hogs(2);
     let mut logs = Vec::new();
     for run in 0..2 {

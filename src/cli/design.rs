@@ -194,8 +194,11 @@ pub fn run_design(a: DesignArgs) -> Result<(), Box<dyn std::error::Error>> {
         );
     }
     check_for_loop(&d.params, rig.as_ref(), a.fs)?;
-    std::fs::write(&a.out, d.params.to_toml())
+    let text = d
+        .params
+        .to_toml()
         .map_err(|e| format!("cannot write {}: {e}", a.out.display()))?;
+    std::fs::write(&a.out, text).map_err(|e| format!("cannot write {}: {e}", a.out.display()))?;
     if let Some(p) = &a.plot {
         plot(&d, p)?;
     }

@@ -124,7 +124,7 @@ pub fn run_up(a: UpArgs) -> Result<(), Box<dyn std::error::Error>> {
     let cfg = RigConfig::load_as(&a.config, a.rig.as_deref())?;
     let run_dir = a
         .latency_dir
-        .unwrap_or_else(|| PathBuf::from("modalrt-run").join(&cfg.rig));
+        .unwrap_or_else(|| modalrt::runtime::supervisor::rig::default_run_dir(&cfg.rig));
     let run = RigRun {
         config: a.config,
         cfg,

@@ -276,9 +276,10 @@ impl ParamSet {
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
-    /// Serialises to TOML.
-    pub fn to_toml(&self) -> String {
-        toml::to_string(self).unwrap_or_default()
+    /// Serialises to TOML (an error for a value TOML cannot hold, e.g. a non-finite number in
+    /// a set that was never validated: never an empty file).
+    pub fn to_toml(&self) -> Result<String, toml::ser::Error> {
+        toml::to_string(self)
     }
 
     /// Full check against the rig's channel counts, the loop rate and the limits. `active` is

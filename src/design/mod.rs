@@ -11,6 +11,7 @@ pub mod blend;
 pub mod margins;
 pub mod nullspace;
 pub mod optim;
+#[cfg(feature = "runtime")]
 pub mod plot;
 pub mod ppf;
 mod ppf_spec;

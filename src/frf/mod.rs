@@ -9,6 +9,7 @@ pub mod excite;
 pub mod frd;
 pub mod identify;
 pub mod peaks;
+#[cfg(feature = "runtime")]
 pub mod plot;
 pub mod psd;
 pub mod timedata;

@@ -202,6 +202,9 @@ pub enum ParamsMsgError {
     /// More channels or entries than the fixed capacity.
     #[error("parameter set exceeds the wire capacity: {0}")]
     Capacity(String),
+    /// The set has no TOML form (its published text).
+    #[error("parameter set cannot be written as TOML: {0}")]
+    Toml(#[from] toml::ser::Error),
 }
 
 fn name_bytes(s: &str) -> [u8; 32] {
@@ -283,7 +286,7 @@ impl ParamsMsg {
             reserved2: 0,
             text: [0; PARAMS_TEXT_BYTES],
         }
-        .with_text(&p.to_toml())
+        .with_text(&p.to_toml()?)
     }
 
     /// Carries `text` as the set's published text.

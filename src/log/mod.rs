@@ -5,11 +5,15 @@
 //! record of how a run ended ([`end_of_run`]).
 
 pub mod end_of_run;
+#[cfg(feature = "runtime")]
 pub mod export;
 pub mod format;
+#[cfg(feature = "runtime")]
 pub mod h5;
+#[cfg(feature = "runtime")]
 pub mod identify;
 pub mod param_events;
+#[cfg(feature = "runtime")]
 pub mod plot;
 pub mod reader;
 pub mod scan;

@@ -1,5 +1,93 @@
-//! Checked command-line values shared by the CLI and the service mains: every number from an
+//! The processes' command lines and the checked values in them. Every process's options are
+//! one `clap::Args` type (e.g. [`crate::runtime::process::io::IoArgs`]): its main parses it,
+//! and the supervisor writes it with [`ToArgs::to_args`] — each flag is declared once, by the
+//! type's field, and a renamed one fails the round-trip tests, not a rig. Every number from an
 //! option is finite and in its range before use (clap `value_parser`s).
+
+use std::ffi::OsString;
+use std::path::PathBuf;
+
+/// The rig file and `--rig`, which every process of a rig takes.
+#[derive(Debug, Clone, PartialEq, Default, clap::Args, serde::Serialize)]
+pub struct RigArgs {
+    /// Rig runtime configuration (e.g. configs/sim.toml).
+    pub config: PathBuf,
+    /// Override the rig name (service prefix modalrt/<rig>/…).
+    #[arg(long)]
+    pub rig: Option<String>,
+}
+
+/// Why a process's options cannot be written as a command line.
+#[derive(Debug, thiserror::Error)]
+pub enum ToArgsError {
+    /// A field has no form on a command line.
+    #[error("option {0}: no command-line form for {1}")]
+    Value(String, String),
+    /// A field could not be serialised (a path that is not UTF-8).
+    #[error("cannot write the options as a command line: {0}")]
+    Serialise(#[from] serde_json::Error),
+}
+
+/// A process's options as the command line that parses back to them (flags from the fields'
+/// clap declarations, values from their serialisation).
+pub trait ToArgs: clap::Args + serde::Serialize {
+    /// The arguments, positional ones first; a `false` flag and a `None` are left out.
+    fn to_args(&self) -> Result<Vec<OsString>, ToArgsError> {
+        let serde_json::Value::Object(fields) = serde_json::to_value(self)? else {
+            return Err(ToArgsError::Value("*".into(), "a non-struct".into()));
+        };
+        let cmd = Self::augment_args(clap::Command::new("to_args"));
+        let (mut positional, mut options) = (Vec::new(), Vec::new());
+        for arg in cmd.get_arguments() {
+            let id = arg.get_id().as_str();
+            let bad = |what: &str| ToArgsError::Value(id.into(), what.into());
+            let text = match fields.get(id) {
+                None => return Err(bad("a field that is not serialised")),
+                Some(serde_json::Value::Null) => continue,
+                Some(serde_json::Value::Bool(b)) => {
+                    if *b {
+                        options.push(format!("--{}", arg.get_long().ok_or_else(|| bad("a flag without --"))?).into());
+                    }
+                    continue;
+                }
+                Some(serde_json::Value::Number(n)) => n.to_string(),
+                Some(serde_json::Value::String(s)) => s.clone(),
+                Some(_) => return Err(bad("a list or a table")),
+            };
+            match arg.get_long() {
+                Some(long) => options.extend([format!("--{long}").into(), text.into()]),
+                None => positional.push(text.into()),
+            }
+        }
+        positional.extend(options);
+        Ok(positional)
+    }
+}
+
+impl<T: clap::Args + serde::Serialize> ToArgs for T {}
+
+/// Parses `args` (without a program name) as the options `T`: what a process's main does with
+/// its command line, for the round-trip tests.
+pub fn from_args<T: clap::Args + clap::FromArgMatches>(args: &[OsString]) -> Result<T, clap::Error> {
+    let cmd = T::augment_args(clap::Command::new("from_args").no_binary_name(true));
+    T::from_arg_matches(&cmd.try_get_matches_from(args)?)
+}
+
+/// Serialises a `clap::ValueEnum` as its command-line name (for [`ToArgs`]).
+pub fn value_enum<T: clap::ValueEnum, S: serde::Serializer>(v: &T, s: S) -> Result<S::Ok, S::Error> {
+    match v.to_possible_value() {
+        Some(p) => s.serialize_str(p.get_name()),
+        None => Err(serde::ser::Error::custom("a value with no command-line name")),
+    }
+}
+
+/// Serialises an optional value by its `Display` (for [`ToArgs`]).
+pub fn display_opt<T: std::fmt::Display, S: serde::Serializer>(v: &Option<T>, s: S) -> Result<S::Ok, S::Error> {
+    match v {
+        Some(v) => s.collect_str(v),
+        None => s.serialize_none(),
+    }
+}
 
 /// A finite number > 0.
 pub fn positive(s: &str) -> Result<f64, String> {

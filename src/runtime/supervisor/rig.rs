@@ -11,6 +11,12 @@ use crate::ipc::{Status, cleanup_dead_nodes};
 use crate::log::RunId;
 use crate::log::writer::{UsedDir, resolve_dir};
 use crate::rig::{BackendConfig, RestartPolicy, RigConfig, disturbance_kind, service_binary};
+use crate::runtime::process::control_loop::LoopArgs;
+use crate::runtime::process::crio_emu::EmulatorArgs;
+use crate::runtime::process::designer::{self, DesignerArgs};
+use crate::runtime::process::io::IoArgs;
+use crate::runtime::process::logger::LoggerArgs;
+use crate::runtime::shared::args::{RigArgs, ToArgs};
 use crate::runtime::shared::status::StatusReader;
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
@@ -64,6 +70,12 @@ pub struct RunReport {
 pub const GRACE: Duration = Duration::from_secs(2);
 /// The same for io with `--record`, which writes its CSV on exit.
 pub const RECORD_GRACE: Duration = Duration::from_secs(60);
+
+/// The run directory of `rig` when none is given (`modalrt up --run-dir`): latency files, the
+/// loop's active set, the designer's state.
+pub fn default_run_dir(rig: &str) -> PathBuf {
+    PathBuf::from("modalrt-run").join(rig)
+}
 
 /// The loop's active-set file in a run directory (a restarted loop resumes with it).
 pub fn active_file(run_dir: &Path) -> PathBuf {
@@ -192,15 +204,14 @@ impl RigRun {
         }
     }
 
-    fn spec(&self, name: &'static str, extra: Vec<OsString>) -> Result<ChildSpec, SupervisorError> {
+    /// The process `name` with options `args`, written as its command line.
+    fn spec<A: ToArgs>(&self, name: &'static str, args: &A) -> Result<ChildSpec, SupervisorError> {
         let program =
             service_binary(name).map_err(|message| SupervisorError::Spawn { name, message })?;
-        let mut args: Vec<OsString> = vec![
-            self.config.clone().into(),
-            "--rig".into(),
-            self.cfg.rig.clone().into(),
-        ];
-        args.extend(extra);
+        let args = args.to_args().map_err(|e| SupervisorError::Spawn {
+            name,
+            message: e.to_string(),
+        })?;
         Ok(ChildSpec {
             name,
             program,
@@ -209,12 +220,12 @@ impl RigRun {
         })
     }
 
-    fn common(&self) -> Vec<OsString> {
-        let mut a: Vec<OsString> = vec!["--latency-dir".into(), self.run_dir.clone().into()];
-        if self.lockstep {
-            a.push("--lockstep".into());
+    /// The rig file and name every process gets.
+    fn common(&self) -> RigArgs {
+        RigArgs {
+            config: self.config.clone(),
+            rig: Some(self.cfg.rig.clone()),
         }
-        a
     }
 
     fn tracker(&self, policy: RestartPolicy) -> RestartTracker {
@@ -240,91 +251,67 @@ impl RigRun {
         else {
             return Ok(None);
         };
-        let address = self.crio_address.as_ref().unwrap_or(address);
-        let mut a: Vec<OsString> = vec![
-            "--listen".into(),
-            address.into(),
-            "--rig".into(),
-            self.cfg.rig.clone().into(),
-        ];
-        a.extend(["--ai-bits".into(), ai_bits.to_string().into()]);
-        if let Some(b) = &self.cfg.beam {
-            a.extend(["--beam".into(), b.into()]);
-        }
+        let mut a = EmulatorArgs::new(self.crio_address.as_ref().unwrap_or(address).clone());
+        a.rig = Some(self.cfg.rig.clone());
+        a.ai_bits = *ai_bits;
+        a.beam = self.cfg.beam.clone();
         if !self.lockstep {
             // the box is hardware of its own: off io's CPU, above SCHED_OTHER, below io
-            if let Some(cpu) = emulator_cpu(self.cfg.io.rt.core) {
-                a.extend(["--cpu".into(), cpu.to_string().into()]);
-            }
-            a.extend(["--priority".into(), "60".into()]);
+            a.cpu = emulator_cpu(self.cfg.io.rt.core);
+            a.priority = 60;
         }
-        a.extend(emulator_args.iter().map(OsString::from));
-        let program =
-            service_binary("modalrt-crio-emu").map_err(|message| SupervisorError::Spawn {
-                name: "modalrt-crio-emu",
-                message,
-            })?;
-        Ok(Some(ChildSpec {
-            name: "modalrt-crio-emu",
-            program,
-            args: a,
-            grace: GRACE,
-        }))
+        let mut spec = self.spec("modalrt-crio-emu", &a)?;
+        // the rig file's own extra options for its box (fault modes), as written there
+        spec.args.extend(emulator_args.iter().map(OsString::from));
+        Ok(Some(spec))
     }
 
     /// The logger of run `run` into `dir` (resolved: free or this run's, so that a restarted
     /// logger appends to it).
     fn logger_spec(&self, dir: &Path, run: RunId) -> Result<ChildSpec, SupervisorError> {
-        let mut a: Vec<OsString> = vec![
-            "--log-dir".into(),
-            dir.into(),
-            "--run-id".into(),
-            run.to_string().into(),
-        ];
+        let mut a = LoggerArgs::new(self.common(), dir.to_path_buf());
+        a.run_id = Some(run);
         if let Some(mb) = self.log_rotate_mb {
-            a.extend(["--rotate-mb".into(), mb.to_string().into()]);
+            a.rotate_mb = mb;
         }
-        if let Some(p) = &self.params {
-            a.extend(["--start-params".into(), p.into()]);
-        }
-        self.spec("modalrt-logger", a)
+        a.start_params = self.params.clone();
+        self.spec("modalrt-logger", &a)
     }
 
     fn loop_spec(&self) -> Result<ChildSpec, SupervisorError> {
-        let mut a = self.common();
-        a.extend(["--active-file".into(), active_file(&self.run_dir).into()]);
-        if let Some(p) = &self.params {
-            a.extend(["--params".into(), p.into()]);
-        }
-        self.spec("modalrt-loop", a)
+        let a = LoopArgs {
+            common: self.common(),
+            params: self.params.clone(),
+            active_file: Some(active_file(&self.run_dir)),
+            lockstep: self.lockstep,
+            latency_dir: Some(self.run_dir.clone()),
+        };
+        self.spec("modalrt-loop", &a)
     }
 
-    /// The designer, when the rig file has `[designer]`: its state in the configured directory
-    /// or `<run dir>/designer`.
+    /// The designer, when the rig file has `[designer]`, with its state directory.
     fn designer_spec(&self) -> Result<Option<ChildSpec>, SupervisorError> {
-        let Some(d) = &self.cfg.designer else {
+        if self.cfg.designer.is_none() {
             return Ok(None);
+        }
+        let a = DesignerArgs {
+            common: self.common(),
+            state_dir: Some(designer::state_dir(&self.cfg, &self.run_dir)),
         };
-        let dir = d
-            .state_dir
-            .clone()
-            .unwrap_or_else(|| self.run_dir.join("designer"));
-        self.spec("modalrt-designer", vec!["--state-dir".into(), dir.into()])
-            .map(Some)
+        self.spec("modalrt-designer", &a).map(Some)
     }
 
     fn io_spec(&self) -> Result<ChildSpec, SupervisorError> {
-        let mut a = self.common();
-        let mut opt = |k: &str, v: Option<OsString>| {
-            if let Some(v) = v {
-                a.extend([k.into(), v]);
-            }
+        let a = IoArgs {
+            common: self.common(),
+            seconds: self.seconds,
+            lockstep: self.lockstep,
+            disturbance: self.disturbance.clone(),
+            record: self.record.clone(),
+            latency_dir: Some(self.run_dir.clone()),
+            crio_address: self.crio_address.clone(),
         };
-        opt("--seconds", self.seconds.map(|s| s.to_string().into()));
-        opt("--disturbance", self.disturbance.clone().map(Into::into));
-        opt("--record", self.record.clone().map(Into::into));
-        opt("--crio-address", self.crio_address.clone().map(Into::into));
-        let mut spec = self.spec("modalrt-io", a)?;
+        let mut spec = self.spec("modalrt-io", &a)?;
         if self.record.is_some() {
             spec.grace = RECORD_GRACE; // writing up to 10 minutes of samples as CSV
         }

@@ -5,11 +5,13 @@
 
 use super::manager::Live;
 use crate::control::{Kernel, Prepared};
-use crate::ipc::{Command, MAX_CHANNELS, MAX_MODAL, Sample};
+use crate::ipc::{Command, Endpoints, MAX_CHANNELS, MAX_MODAL, Sample};
 use crate::rig::LoopWait;
 use crate::rt::latency::{CycleTimes, Probe};
 use crate::rt::now_ns;
+use crate::runtime::process::{Flow, Task};
 use crate::runtime::shared::service::Service;
+use std::sync::Arc;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -27,97 +29,169 @@ pub(super) struct Cycle<'a> {
     pub from_manager: rtrb::Consumer<Prepared>,
     pub activated: rtrb::Producer<(u64, u64)>,
     pub probe: Probe,
-    pub live: &'a Live,
+    pub live: Arc<Live>,
     pub lockstep: bool,
     /// How to wait (real time).
     pub wait: LoopWait,
     /// io's sample event (real time, `event` and `spin_then_event`).
     pub listener: Option<Listener<ipc::Service>>,
+    pub samples: SampleSub,
+    pub publisher: Publisher<ipc::Service, Command, ()>,
     /// Sample period [ns].
     pub period_ns: u64,
     /// Arrival time of the last sample [ns].
     pub last_rx: u64,
+    /// Between cycles.
+    pub state: State,
+}
+
+/// What one cycle leaves for the next.
+#[derive(Default)]
+pub(super) struct State {
+    pending: Option<Prepared>,
+    last_seq: Option<u64>,
+    cycles: u64,
+    idle: u32,
+    /// The kernel's count as last shared with the manager.
+    nonfinite: u64,
+}
+
+impl<'a> Cycle<'a> {
+    /// The cycle of `svc` with the kernel on `start`: its ports opened, its rings and probe.
+    pub fn new(
+        svc: &'a Service,
+        opts: &super::LoopArgs,
+        start: Prepared,
+        (from_manager, activated): (rtrb::Consumer<Prepared>, rtrb::Producer<(u64, u64)>),
+        (probe, live): (Probe, Arc<Live>),
+        excitation: super::excite::Runner,
+    ) -> Result<Self, super::LoopError> {
+        let cfg = &svc.cfg;
+        let ep = &svc.endpoints;
+        let samples = ep.samples().and_then(|f| Endpoints::subscriber(&f, 64))?;
+        let publisher = ep.commands().and_then(|f| Endpoints::publisher(&f))?;
+        let listener = if opts.lockstep || cfg.control.wait.spins_always() {
+            None
+        } else {
+            Some(ep.sample_event().and_then(|f| Endpoints::listener(&f))?)
+        };
+        let ramp = (cfg.control.enable_ramp_ms * 1e-3 * cfg.rate_hz).round() as u32;
+        let mut kernel = Kernel::new(start, ramp);
+        kernel.set_enabled(true);
+        Ok(Cycle {
+            svc,
+            kernel,
+            excitation,
+            from_manager,
+            activated,
+            probe,
+            live,
+            lockstep: opts.lockstep,
+            wait: cfg.control.wait,
+            listener,
+            samples,
+            publisher,
+            period_ns: (1e9 / cfg.rate_hz) as u64,
+            last_rx: now_ns(),
+            state: State::default(),
+        })
+    }
+}
+
+impl Task for Cycle<'_> {
+    type Report = super::LoopReport;
+    type Error = super::LoopError;
+
+    #[inline]
+    fn step(&mut self, stopping: bool) -> Result<Flow, super::LoopError> {
+        if stopping {
+            return Ok(Flow::Done);
+        }
+        let Some((s, t_rx)) = self.next_sample()? else {
+            self.state.idle = self.state.idle.saturating_add(1);
+            self.back_off(self.state.idle);
+            return Ok(Flow::Continue);
+        };
+        self.state.idle = 0;
+        self.answer(&s, t_rx)?;
+        Ok(Flow::Continue)
+    }
+
+    fn finish(&mut self) -> Result<super::LoopReport, super::LoopError> {
+        Ok(super::LoopReport {
+            cycles: self.live.cycles.load(Ordering::Relaxed),
+            gaps: self.live.gaps.load(Ordering::Relaxed),
+            dropped: self.probe.dropped,
+        })
+    }
 }
 
 impl Cycle<'_> {
-    /// Runs until SIGINT/SIGTERM or a transport error.
-    pub fn run(
-        &mut self,
-        sub: &SampleSub,
-        publisher: &Publisher<ipc::Service, Command, ()>,
-    ) -> Result<(), super::LoopError> {
+    /// Sample `s` (arrived at `t_rx`) through the kernel, its command published.
+    #[inline]
+    fn answer(&mut self, s: &Sample, t_rx: u64) -> Result<(), super::LoopError> {
         let ch = self.svc.cfg.channels();
         let (na, ns) = (ch.actuators, ch.sensors);
-        let mut pending: Option<Prepared> = None;
         let (mut y, mut u) = ([0.0f64; MAX_CHANNELS], [0.0f64; MAX_CHANNELS]);
         let mut exc = [0.0f64; MAX_CHANNELS];
         let (mut my, mut mu) = ([0.0f64; MAX_MODAL], [0.0f64; MAX_MODAL]);
-        let mut last_seq: Option<u64> = None;
-        let mut cycles = 0u64;
-        let mut idle: u32 = 0;
-        let mut nonfinite = 0u64; // the kernel's count as last shared with the manager
-        while !self.svc.stopping() {
-            let Some((s, t_rx)) = self.next_sample(sub)? else {
-                idle = idle.saturating_add(1);
-                self.back_off(idle);
-                continue;
-            };
-            idle = 0;
-            self.last_rx = t_rx;
-            if let Some(prev) = last_seq
-                && s.seq > prev + 1
-            {
-                self.live
-                    .gaps
-                    .fetch_add(s.seq - prev - 1, Ordering::Relaxed);
-            }
-            last_seq = Some(s.seq);
-            self.boundary(&mut pending, s.seq);
-            y[..ns].copy_from_slice(&s.sensors[..ns]);
-            let exc_id = self.excitation.sample(s.seq, &mut exc);
-            self.kernel.step(&y, &exc, &mut u, &mut my, &mut mu);
-            if self.kernel.nonfinite() != nonfinite {
-                nonfinite = self.kernel.nonfinite();
-                let mask = u64::from(self.kernel.disabled_mask());
-                self.live.disabled.store(mask, Ordering::Relaxed);
-                self.live.nonfinite.store(nonfinite, Ordering::Relaxed);
-            }
-            let active = self.kernel.active();
-            let cmd = Command {
-                n_actuators: na as u32,
-                n_modal: active.n_channels as u32,
-                seq: s.seq,
-                t_rx_ns: t_rx,
-                t_tx_ns: now_ns(),
-                actuators: u,
-                modal_y: my,
-                modal_u: mu,
-                param_version: active.version,
-                excitation: exc,
-                excitation_id: exc_id,
-                ..Command::zeroed()
-            };
-            publisher.send_copy(cmd).map_err(|e| {
-                super::LoopError::Transport(format!("publishing command {}: {e:?}", s.seq))
-            })?;
-            self.probe.push(CycleTimes {
-                values: [
-                    t_rx.saturating_sub(s.t_pub_ns).max(1),
-                    (cmd.t_tx_ns - t_rx).max(1),
-                    0,
-                    0,
-                ],
-            });
-            cycles += 1;
-            self.live.cycles.store(cycles, Ordering::Relaxed);
-            self.live.last_seq.store(s.seq, Ordering::Relaxed);
+        self.last_rx = t_rx;
+        if let Some(prev) = self.state.last_seq
+            && s.seq > prev + 1
+        {
+            self.live
+                .gaps
+                .fetch_add(s.seq - prev - 1, Ordering::Relaxed);
         }
+        self.state.last_seq = Some(s.seq);
+        self.boundary(s.seq);
+        y[..ns].copy_from_slice(&s.sensors[..ns]);
+        let exc_id = self.excitation.sample(s.seq, &mut exc);
+        self.kernel.step(&y, &exc, &mut u, &mut my, &mut mu);
+        if self.kernel.nonfinite() != self.state.nonfinite {
+            self.state.nonfinite = self.kernel.nonfinite();
+            let mask = u64::from(self.kernel.disabled_mask());
+            self.live.disabled.store(mask, Ordering::Relaxed);
+            self.live
+                .nonfinite
+                .store(self.state.nonfinite, Ordering::Relaxed);
+        }
+        let active = self.kernel.active();
+        let cmd = Command {
+            n_actuators: na as u32,
+            n_modal: active.n_channels as u32,
+            seq: s.seq,
+            t_rx_ns: t_rx,
+            t_tx_ns: now_ns(),
+            actuators: u,
+            modal_y: my,
+            modal_u: mu,
+            param_version: active.version,
+            excitation: exc,
+            excitation_id: exc_id,
+            ..Command::zeroed()
+        };
+        self.publisher.send_copy(cmd).map_err(|e| {
+            super::LoopError::Transport(format!("publishing command {}: {e:?}", s.seq))
+        })?;
+        self.probe.push(CycleTimes {
+            values: [
+                t_rx.saturating_sub(s.t_pub_ns).max(1),
+                (cmd.t_tx_ns - t_rx).max(1),
+                0,
+                0,
+            ],
+        });
+        self.state.cycles += 1;
+        self.live.cycles.store(self.state.cycles, Ordering::Relaxed);
+        self.live.last_seq.store(s.seq, Ordering::Relaxed);
         Ok(())
     }
 
     /// Cycle boundary: take a prepared set, swap it in when due.
     #[inline]
-    fn boundary(&mut self, pending: &mut Option<Prepared>, seq: u64) {
+    fn boundary(&mut self, seq: u64) {
+        let pending = &mut self.state.pending;
         if let Ok(p) = self.from_manager.pop() {
             *pending = Some(p);
         }
@@ -133,7 +207,8 @@ impl Cycle<'_> {
 
     /// The next sample, waiting as configured; `None` to come round again (stop flag checks).
     #[inline]
-    fn next_sample(&mut self, sub: &SampleSub) -> Result<Option<(Sample, u64)>, super::LoopError> {
+    fn next_sample(&mut self) -> Result<Option<(Sample, u64)>, super::LoopError> {
+        let sub = &self.samples;
         if let Some(s) = newest(sub)? {
             return Ok(Some(s));
         }

@@ -12,7 +12,7 @@ use crate::rig::RigConfig;
 use crate::rt::latency::Collector;
 use crate::runtime::shared::service::write_latency;
 use crate::runtime::shared::status::StatusPublisher;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
@@ -34,8 +34,6 @@ pub struct Live {
     pub nonfinite: AtomicU64,
     /// Channels the kernel switched off for a non-finite output (bit i: channel i).
     pub disabled: AtomicU64,
-    /// Set by the cycle thread on exit.
-    pub done: AtomicBool,
 }
 
 /// Everything the manager owns.
@@ -73,8 +71,8 @@ struct Verdicts {
 }
 
 impl Manager {
-    /// Runs until the cycle thread is done.
-    pub fn run(mut self) {
+    /// Runs until the cycle thread is `done`.
+    pub fn run(mut self, done: &AtomicBool) {
         let ep = crate::ipc::Endpoints::new(&self.cfg.rig, "modalrt-loop-manager");
         let params_sub = ep.as_ref().map_err(|e| e.to_string()).and_then(|ep| {
             ep.params()
@@ -105,7 +103,7 @@ impl Manager {
         let mut waiting: Vec<ParamSet> = Vec::new();
         let mut pending: Option<Prepared> = None;
         loop {
-            let done = self.live.done.load(Ordering::Relaxed);
+            let done = done.load(Ordering::Relaxed);
             if let Ok(sub) = &params_sub {
                 while let Ok(Some(msg)) = sub.receive() {
                     if let Some((set, prep)) = self.consider(&msg, &mut v) {
@@ -206,10 +204,14 @@ impl Manager {
         };
         let set = waiting.remove(i);
         waiting.retain(|p| p.version > version);
-        if let Some(f) = &self.active_file
-            && let Err(e) = write_atomically(f, &set.to_toml())
-        {
-            tracing::warn!("cannot write the active set to {}: {e}", f.display());
+        if let Some(f) = &self.active_file {
+            let written = set
+                .to_toml()
+                .map_err(std::io::Error::other)
+                .and_then(|text| crate::files::write_atomic(f, text.as_bytes()));
+            if let Err(e) = written {
+                tracing::warn!("cannot write the active set to {}: {e}", f.display());
+            }
         }
     }
 
@@ -248,11 +250,4 @@ impl Manager {
         st.set_message(&v.message);
         st
     }
-}
-
-/// Writes `text` to `path` through a temporary file and a rename (never half a file).
-pub fn write_atomically(path: &Path, text: &str) -> std::io::Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, text)?;
-    std::fs::rename(&tmp, path)
 }

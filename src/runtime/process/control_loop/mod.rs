@@ -11,27 +11,45 @@ pub mod excite;
 pub mod manager;
 
 use crate::control::params::{ParamError, ParamSet};
-use crate::control::{Kernel, Prepared};
+use crate::control::Prepared;
 use crate::frf::excite::SignalStream;
-use crate::ipc::{Endpoints, IpcError};
-use crate::rt::{latency, now_ns};
+use crate::ipc::IpcError;
+use crate::rt::latency;
+use crate::runtime::process::{self, Plan, Side};
+use crate::runtime::shared::args::RigArgs;
 use crate::runtime::shared::service::Service;
-use manager::{Live, Manager, STAGES, write_atomically};
+use crate::files::write_atomic;
+use manager::{Live, Manager, STAGES};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 
-/// How the loop runs (its command line).
-#[derive(Debug, Clone, Default)]
-pub struct LoopOptions {
-    /// Parameter set to start with (default: the open loop).
+/// The loop's command line: the options its main parses and the supervisor writes.
+#[derive(Debug, Clone, PartialEq, Default, clap::Args, serde::Serialize)]
+pub struct LoopArgs {
+    /// The rig file and name.
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub common: RigArgs,
+    /// Parameter set to start with (default: the open loop, zero output).
+    #[arg(long)]
     pub params: Option<PathBuf>,
-    /// Where each activated set is written; if it exists at start, the loop resumes with it.
+    /// Write each activated set here; if the file exists at start, resume with it instead of
+    /// --params (how the supervisor restarts a loop without losing its controller).
+    #[arg(long)]
     pub active_file: Option<PathBuf>,
     /// Lockstep (polls with back-off instead of a pure spin).
+    #[arg(long)]
     pub lockstep: bool,
-    /// Latency histograms and summary here on exit.
+    /// Write latency histograms (.hgrm) and a JSON summary here on exit.
+    #[arg(long)]
     pub latency_dir: Option<PathBuf>,
+}
+
+/// The loop's main: the rig file, then [`run`].
+pub fn main(a: &LoopArgs) -> Result<LoopReport, Box<dyn std::error::Error>> {
+    let svc = Service::start("modalrt-loop", &a.common.config, a.common.rig.as_deref())?;
+    Ok(run(&svc, a)?)
 }
 
 /// Why the loop stopped with an error.
@@ -68,7 +86,7 @@ pub struct LoopReport {
 }
 
 /// The start set: a previous run's active set, else `--params`, else none.
-fn start_set(opts: &LoopOptions) -> Result<Option<ParamSet>, LoopError> {
+fn start_set(opts: &LoopArgs) -> Result<Option<ParamSet>, LoopError> {
     let resumed = opts.active_file.as_ref().filter(|f| f.is_file());
     if let Some(f) = resumed {
         tracing::info!(
@@ -87,12 +105,20 @@ fn start_set(opts: &LoopOptions) -> Result<Option<ParamSet>, LoopError> {
         .transpose()
 }
 
-/// Runs the loop until SIGINT/SIGTERM or an error.
-pub fn run(svc: &Service, opts: &LoopOptions) -> Result<LoopReport, LoopError> {
-    let cfg = &svc.cfg;
-    let ch = cfg.channels();
-    let initial = start_set(opts)?;
-    let start = match &initial {
+impl std::fmt::Display for LoopReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} cycles, {} gaps, {} latency records dropped",
+            self.cycles, self.gaps, self.dropped
+        )
+    }
+}
+
+/// The kernel's first set: the start set prepared, or the open loop.
+fn prepare_start(svc: &Service, initial: Option<&ParamSet>) -> Result<Prepared, LoopError> {
+    let (cfg, ch) = (&svc.cfg, svc.cfg.channels());
+    match initial {
         Some(p) => Prepared::from_params(
             p,
             ch.actuators,
@@ -105,26 +131,28 @@ pub fn run(svc: &Service, opts: &LoopOptions) -> Result<LoopReport, LoopError> {
         .map_err(|source| LoopError::Params {
             path: "start set".into(),
             source,
-        })?,
-        None => Prepared::open_loop(
+        }),
+        None => Ok(Prepared::open_loop(
             ch.actuators,
             ch.sensors,
             cfg.control.limits.max_actuator_limit_v,
-        ),
-    };
-    if let (Some(p), Some(f)) = (&initial, &opts.active_file)
-        && let Err(e) = write_atomically(f, &p.to_toml())
-    {
-        tracing::warn!("cannot write the active set to {}: {e}", f.display());
+        )),
     }
-    let sub = svc
-        .endpoints
-        .samples()
-        .and_then(|f| Endpoints::subscriber(&f, 64))?;
-    let publisher = svc
-        .endpoints
-        .commands()
-        .and_then(|f| Endpoints::publisher(&f))?;
+}
+
+/// Runs the loop until SIGINT/SIGTERM or an error.
+pub fn run(svc: &Service, opts: &LoopArgs) -> Result<LoopReport, LoopError> {
+    let initial = start_set(opts)?;
+    let start = prepare_start(svc, initial.as_ref())?;
+    if let (Some(p), Some(f)) = (&initial, &opts.active_file) {
+        let written = p
+            .to_toml()
+            .map_err(std::io::Error::other)
+            .and_then(|text| write_atomic(f, text.as_bytes()));
+        if let Err(e) = written {
+            tracing::warn!("cannot write the active set to {}: {e}", f.display());
+        }
+    }
     let live = Arc::new(Live::default());
     live.active_version.store(start.version, Ordering::Relaxed);
     let (to_cycle, from_manager) = rtrb::RingBuffer::<Prepared>::new(4);
@@ -133,18 +161,10 @@ pub fn run(svc: &Service, opts: &LoopOptions) -> Result<LoopReport, LoopError> {
     if let Some(d) = &opts.latency_dir {
         collector.log_intervals(d);
     }
-    let (keeper, mut runner) = excite::channel(
-        ch.actuators,
-        cfg.rate_hz,
-        cfg.control.limits.max_actuator_limit_v,
-    );
-    runner.fixed = cfg
-        .control
-        .excitation
-        .map(|e| (e.actuator - 1, SignalStream::new(e.signal, cfg.rate_hz)));
+    let (keeper, runner) = excitation(&svc.cfg);
     let manager = Manager {
         excite: keeper,
-        cfg: cfg.clone(),
+        cfg: svc.cfg.clone(),
         to_cycle,
         activated,
         collector,
@@ -154,56 +174,28 @@ pub fn run(svc: &Service, opts: &LoopOptions) -> Result<LoopReport, LoopError> {
         active_file: opts.active_file.clone(),
         lockstep: opts.lockstep,
     };
-    let manager = std::thread::Builder::new()
-        .name("loop-manager".into())
-        .spawn(move || manager.run())
-        .map_err(LoopError::Thread)?;
-    // lockstep keeps no clock: no SCHED_FIFO for a thread that polls
-    svc.apply_rt(&if opts.lockstep {
-        cfg.control.rt.without_priority()
-    } else {
-        cfg.control.rt.clone()
-    });
-    let listener = if opts.lockstep || cfg.control.wait.spins_always() {
-        None
-    } else {
-        Some(
-            svc.endpoints
-                .sample_event()
-                .and_then(|f| Endpoints::listener(&f))?,
-        )
-    };
-    let ramp = (cfg.control.enable_ramp_ms * 1e-3 * cfg.rate_hz).round() as u32;
-    let mut kernel = Kernel::new(start, ramp);
-    kernel.set_enabled(true);
-    let mut c = cycle::Cycle {
+    let side = Side::spawn("loop-manager", move |done| manager.run(&done)).map_err(LoopError::Thread)?;
+    let mut c = cycle::Cycle::new(svc, opts, start, (from_manager, activated_tx), (probe, live), runner)?;
+    let plan = Plan {
         svc,
-        kernel,
-        excitation: runner,
-        from_manager,
-        activated: activated_tx,
-        probe,
-        live: &live,
+        rt: Some(svc.cfg.control.rt.clone()),
         lockstep: opts.lockstep,
-        wait: cfg.control.wait,
-        listener,
-        period_ns: (1e9 / cfg.rate_hz) as u64,
-        last_rx: now_ns(),
+        side: Some(side),
     };
-    let result = c.run(&sub, &publisher);
-    let dropped = c.probe.dropped;
-    live.done.store(true, Ordering::Relaxed);
-    let _ = manager.join();
-    let report = LoopReport {
-        cycles: live.cycles.load(Ordering::Relaxed),
-        gaps: live.gaps.load(Ordering::Relaxed),
-        dropped,
-    };
-    tracing::info!(
-        "{} cycles, {} gaps, {} latency records dropped",
-        report.cycles,
-        report.gaps,
-        report.dropped
+    process::run(plan, &mut c)
+}
+
+/// The excitation's two ends: the manager's (requests, lease) and the cycle's, with the rig
+/// file's fixed excitation.
+fn excitation(cfg: &crate::rig::RigConfig) -> (excite::Keeper, excite::Runner) {
+    let (keeper, mut runner) = excite::channel(
+        cfg.channels().actuators,
+        cfg.rate_hz,
+        cfg.control.limits.max_actuator_limit_v,
     );
-    result.map(|()| report)
+    runner.fixed = cfg
+        .control
+        .excitation
+        .map(|e| (e.actuator - 1, SignalStream::new(e.signal, cfg.rate_hz)));
+    (keeper, runner)
 }

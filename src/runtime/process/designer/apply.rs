@@ -137,7 +137,8 @@ impl Designer {
         let version = self.state.next_version(floor);
         let d = self.design_set(&frd, a, version)?;
         let file = format!("set-v{version}.toml");
-        write_atomic(&self.dir, &file, &d.params.to_toml()).map_err(|e| e.to_string())?;
+        let text = d.params.to_toml().map_err(|e| e.to_string())?;
+        write_atomic(&self.dir, &file, &text).map_err(|e| e.to_string())?;
         self.state.record(Published {
             version,
             file,
@@ -425,7 +426,8 @@ impl Designer {
         let floor = self.loop_version();
         set.version = self.state.next_version(floor);
         let file = format!("set-v{}.toml", set.version);
-        write_atomic(&self.dir, &file, &set.to_toml()).map_err(|e| e.to_string())?;
+        let text = set.to_toml().map_err(|e| e.to_string())?;
+        write_atomic(&self.dir, &file, &text).map_err(|e| e.to_string())?;
         self.state.record(Published {
             version: set.version,
             file,

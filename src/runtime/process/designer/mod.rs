@@ -20,6 +20,8 @@ pub mod verify;
 use crate::ipc::{DesignerReply, Status};
 use crate::rig::DesignerConfig;
 use crate::runtime::Service;
+use crate::runtime::process::{self, Flow, Plan, Task};
+use crate::runtime::shared::args::RigArgs;
 use identify::{Action, IdentifyJob, RigView};
 use ports::Ports;
 use protocol::{ApplyArgs, Identify, Request};
@@ -42,11 +44,36 @@ pub enum DesignerError {
     State(#[from] state::SaveError),
 }
 
-/// How the process was started.
-#[derive(Debug, Clone)]
-pub struct DesignerOptions {
-    /// The state directory.
-    pub state_dir: PathBuf,
+/// The designer's command line: the options its main parses and the supervisor writes.
+#[derive(Debug, Clone, PartialEq, Default, clap::Args, serde::Serialize)]
+pub struct DesignerArgs {
+    /// The rig file (with a [designer] table) and name.
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub common: RigArgs,
+    /// State directory (default: the config's designer.state_dir, else
+    /// modalrt-run/<rig>/designer).
+    #[arg(long)]
+    pub state_dir: Option<PathBuf>,
+}
+
+/// The designer's state directory when none is given: the rig file's `designer.state_dir`,
+/// else `<run dir>/designer` (the one place this is decided: `modalrt up` passes it, and a
+/// designer started by hand uses the default run directory).
+pub fn state_dir(cfg: &crate::rig::RigConfig, run_dir: &std::path::Path) -> PathBuf {
+    cfg.designer
+        .as_ref()
+        .and_then(|d| d.state_dir.clone())
+        .unwrap_or_else(|| run_dir.join("designer"))
+}
+
+/// The designer's main: the rig file, then [`run`].
+pub fn main(a: &DesignerArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let svc = Service::start("modalrt-designer", &a.common.config, a.common.rig.as_deref())?;
+    let dir = a.state_dir.clone().unwrap_or_else(|| {
+        state_dir(&svc.cfg, &crate::runtime::supervisor::rig::default_run_dir(&svc.cfg.rig))
+    });
+    Ok(run(&svc, &dir)?)
 }
 
 /// Progress replies (and status) this often while a job runs.
@@ -77,13 +104,13 @@ pub struct Designer {
 
 impl Designer {
     /// Opens its ports and reads its state (a corrupt state is set aside with one warning).
-    pub fn new(svc: &Service, opts: &DesignerOptions) -> Result<Self, DesignerError> {
+    pub fn new(svc: &Service, state_dir: &std::path::Path) -> Result<Self, DesignerError> {
         let cfg = svc
             .cfg
             .designer
             .clone()
             .ok_or(DesignerError::NotConfigured)?;
-        let (state, warning) = DesignerState::load(&opts.state_dir);
+        let (state, warning) = DesignerState::load(state_dir);
         if let Some(w) = warning {
             tracing::warn!("{w}");
         }
@@ -102,7 +129,7 @@ impl Designer {
             },
             disturbance: svc.cfg.io.disturbance,
             cfg,
-            dir: opts.state_dir.clone(),
+            dir: state_dir.to_path_buf(),
             acc_unit,
             state,
             ports: Ports::new(&svc.endpoints, svc.cfg.status_hz)?,
@@ -113,24 +140,6 @@ impl Designer {
         };
         d.state.save(&d.dir)?;
         Ok(d)
-    }
-
-    /// Serves requests until SIGINT/SIGTERM.
-    pub fn run(&mut self, svc: &Service) -> Result<(), DesignerError> {
-        self.resume();
-        while !svc.stopping() {
-            while let Some((id, body)) = self.ports.request() {
-                self.take(id, body);
-            }
-            self.step();
-            self.publish_status();
-            let idle = self.work.is_none();
-            std::thread::sleep(Duration::from_millis(if idle { 20 } else { 2 }));
-        }
-        if matches!(self.work, Some((_, Work::Identify(_)))) {
-            self.stop_excitation();
-        }
-        Ok(())
     }
 
     fn save(&mut self) {
@@ -268,7 +277,7 @@ impl Designer {
     }
 
     /// Advances the job in hand by what arrived.
-    fn step(&mut self) {
+    fn advance(&mut self) {
         let Some((request, mut work)) = self.work.take() else {
             return;
         };
@@ -432,13 +441,58 @@ fn coherent_fraction(frd: &crate::frf::Frd) -> f64 {
     good as f64 / n.max(1) as f64
 }
 
-/// Starts the designer of a service's rig and serves until SIGINT/SIGTERM.
-pub fn run(svc: &Service, opts: &DesignerOptions) -> Result<(), DesignerError> {
-    let mut d = Designer::new(svc, opts)?;
+impl Task for Designer {
+    type Report = &'static str;
+    type Error = DesignerError;
+
+    fn start(&mut self) -> Result<(), DesignerError> {
+        self.resume();
+        Ok(())
+    }
+
+    /// Requests taken, the job in hand advanced, status published.
+    fn step(&mut self, stopping: bool) -> Result<Flow, DesignerError> {
+        if stopping {
+            return Ok(Flow::Done);
+        }
+        while let Some((id, body)) = self.ports.request() {
+            self.take(id, body);
+        }
+        self.advance();
+        self.publish_status();
+        let idle = self.work.is_none();
+        std::thread::sleep(Duration::from_millis(if idle { 20 } else { 2 }));
+        Ok(Flow::Continue)
+    }
+
+    /// An identification in hand gives its excitation back (a restarted designer starts it
+    /// again).
+    fn stop(&mut self) -> Result<(), DesignerError> {
+        if matches!(self.work, Some((_, Work::Identify(_)))) {
+            self.stop_excitation();
+        }
+        Ok(())
+    }
+
+    fn finish(&mut self) -> Result<&'static str, DesignerError> {
+        Ok("designer stopped")
+    }
+}
+
+/// Starts the designer of a service's rig with its state in `state_dir` and serves until
+/// SIGINT/SIGTERM.
+pub fn run(svc: &Service, state_dir: &std::path::Path) -> Result<(), DesignerError> {
+    let mut d = Designer::new(svc, state_dir)?;
     tracing::info!(
         "designer of rig '{}': state in {}",
         svc.cfg.rig,
-        opts.state_dir.display()
+        state_dir.display()
     );
-    d.run(svc)
+    let plan = Plan {
+        svc,
+        rt: None,
+        lockstep: false,
+        side: None,
+    };
+    process::run(plan, &mut d).map(|_| ())
 }

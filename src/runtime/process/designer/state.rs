@@ -10,7 +10,6 @@
 //! floor then comes from the loop (its active version), so versions still never go backwards.
 
 use serde::{Deserialize, Serialize};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// The format written in `state.toml`.
@@ -216,24 +215,15 @@ impl DesignerState {
     }
 }
 
-/// Writes `dir/name` atomically: a temporary file, fsync, rename, fsync of the directory (a
-/// kill at any moment leaves the old file or the new one).
+/// Writes `dir/name` atomically ([`crate::files::write_atomic`]), creating `dir`.
 pub fn write_atomic(dir: &Path, name: &str, text: &str) -> Result<(), SaveError> {
     let path = dir.join(name);
-    let err = |source| SaveError {
-        path: path.display().to_string(),
-        source,
-    };
-    std::fs::create_dir_all(dir).map_err(err)?;
-    let tmp = dir.join(format!(".{name}.tmp"));
-    let mut f = std::fs::File::create(&tmp).map_err(err)?;
-    f.write_all(text.as_bytes()).map_err(err)?;
-    f.sync_all().map_err(err)?;
-    std::fs::rename(&tmp, &path).map_err(err)?;
-    std::fs::File::open(dir)
-        .and_then(|d| d.sync_all())
-        .map_err(err)?;
-    Ok(())
+    std::fs::create_dir_all(dir)
+        .and_then(|()| crate::files::write_atomic(&path, text.as_bytes()))
+        .map_err(|source| SaveError {
+            path: path.display().to_string(),
+            source,
+        })
 }
 
 /// The state file, if there is one; why it cannot be used otherwise.

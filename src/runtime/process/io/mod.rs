@@ -17,6 +17,8 @@ use crate::ipc::{Command, IpcError, MAX_CHANNELS, Sample};
 use crate::rt::latency::{self, CycleTimes, Probe};
 use crate::rt::now_ns;
 use crate::runtime::shared::backend::{self, Backend, BackendError, Clocking};
+use crate::runtime::process::{self, Flow, Plan, Side, Task};
+use crate::runtime::shared::args::{self, RigArgs};
 use crate::runtime::shared::service::Service;
 use crate::runtime::shared::watchdog::{Watchdog, WatchdogEvent};
 use clock::TickSource;
@@ -33,17 +35,44 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 
-/// How io runs (its command line).
-#[derive(Debug, Clone, Default)]
-pub struct IoOptions {
-    /// Stop after this many seconds (lockstep: simulated seconds).
+/// io's command line: the options its main parses and the supervisor writes.
+#[derive(Debug, Clone, PartialEq, Default, clap::Args, serde::Serialize)]
+pub struct IoArgs {
+    /// The rig file and name.
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub common: RigArgs,
+    /// Stop after this many seconds (lockstep: simulated seconds, i.e. N × rate samples).
+    #[arg(long, value_parser = args::positive)]
     pub seconds: Option<f64>,
-    /// Lockstep clock.
+    /// Lockstep: sample k + 1 only after the command for k.
+    #[arg(long)]
     pub lockstep: bool,
-    /// Write every sample to this CSV on exit.
+    /// Override the disturbance kind (none, random, multisine, sweep, impulse) with default
+    /// parameters.
+    #[arg(long)]
+    pub disturbance: Option<String>,
+    /// Write every sample (and the command applied) to this CSV on exit.
+    #[arg(long)]
     pub record: Option<PathBuf>,
-    /// Latency histograms and summary here on exit.
+    /// Write latency histograms (.hgrm) and a JSON summary here on exit.
+    #[arg(long)]
     pub latency_dir: Option<PathBuf>,
+    /// The cRIO box's control address (ip:port), instead of the rig file's io.backend.address.
+    #[arg(long)]
+    pub crio_address: Option<String>,
+}
+
+/// io's main: the rig file with this command line's overrides, then [`run`].
+pub fn main(a: &IoArgs) -> Result<IoReport, Box<dyn std::error::Error>> {
+    let mut svc = Service::start("modalrt-io", &a.common.config, a.common.rig.as_deref())?;
+    if let Some(d) = &a.disturbance {
+        svc.cfg.io.disturbance = crate::rig::disturbance_kind(d)?;
+    }
+    if let Some(addr) = &a.crio_address {
+        svc.cfg.set_crio_address(addr)?;
+    }
+    Ok(run(&svc, a)?)
 }
 
 /// Why io stopped with an error.
@@ -97,109 +126,36 @@ type Pub = Publisher<ipc::Service, Sample, ()>;
 type Sub = Subscriber<ipc::Service, Command, ()>;
 
 /// io's ports.
-struct Ports<'a> {
-    publisher: &'a Pub,
-    commands: &'a Sub,
-    notifier: Option<&'a Notifier<ipc::Service>>,
+struct Ports {
+    publisher: Pub,
+    commands: Sub,
+    notifier: Option<Notifier<ipc::Service>>,
 }
 
 /// Runs io until SIGINT/SIGTERM, the sample budget, or an error.
-pub fn run(svc: &Service, opts: &IoOptions) -> Result<IoReport, IoError> {
+pub fn run(svc: &Service, opts: &IoArgs) -> Result<IoReport, IoError> {
     let cfg = &svc.cfg;
-    let mut backend = backend::open(cfg, opts.lockstep, Arc::clone(&svc.stop))?;
-    let (publisher, commands, notifier) = open_ports(svc, opts.lockstep)?;
-    let budget = opts.seconds.map(|s| (s * cfg.rate_hz).round() as u64);
-    let mut recorder = opts
-        .record
-        .as_ref()
-        .map(|_| Recorder::new(record_capacity(budget, cfg.rate_hz)));
+    let backend = backend::open(cfg, opts.lockstep, Arc::clone(&svc.stop))?;
+    let ports = open_ports(svc, opts.lockstep)?;
     let live = Arc::new(Live::default());
     let stages = match backend.clocking() {
         Clocking::Ticked => STAGES,
         Clocking::OwnsTick => LINK_STAGES,
     };
-    let (probe, status) = spawn_status(svc, opts, &live, stages)?;
-    // lockstep keeps no clock: no SCHED_FIFO for a thread that polls
-    svc.apply_rt(&if opts.lockstep {
-        cfg.io.rt.without_priority()
-    } else {
-        cfg.io.rt.clone()
-    });
-    let mut cycle = Cycle {
+    let (probe, side) = spawn_status(svc, opts, &live, stages)?;
+    let mut cycle = Cycle::new(svc, opts, backend, ports, (live, probe))?;
+    let plan = Plan {
         svc,
+        rt: Some(cfg.io.rt.clone()),
         lockstep: opts.lockstep,
-        clock: TickSource::new(
-            opts.lockstep,
-            cfg.rate_hz,
-            cfg.io.wait,
-            cfg.io.lockstep_timeout_ms,
-        ),
-        outputs: Outputs::new(
-            cfg.channels().actuators,
-            cfg.io.miss_policy,
-            Watchdog::new(cfg.io.watchdog_misses, cfg.io.watchdog_ramp_samples),
-        ),
-        dist: SignalStream::new(cfg.io.disturbance, cfg.rate_hz),
-        live: &live,
-        probe,
-        recorder: recorder.as_mut(),
-        pacer: match (opts.lockstep, backend.clocking()) {
-            (true, Clocking::Ticked) => Some(Pacer::new(&svc.endpoints)?),
-            _ => None,
-        },
+        side: Some(side),
     };
-    let ports = Ports {
-        publisher: &publisher,
-        commands: &commands,
-        notifier: notifier.as_ref(),
-    };
-    let result = backend
-        .start()
-        .map_err(IoError::from)
-        .and_then(|()| match backend.clocking() {
-            Clocking::Ticked => cycle.run(backend.as_mut(), &ports, budget),
-            Clocking::OwnsTick => cycle.run_boxed(backend.as_mut(), &ports, budget),
-        });
-    if let Some(c) = backend.link() {
-        live.link.store(&c);
-    }
-    let stopped = backend.stop();
-    let dropped = cycle.probe.dropped;
-    live.done.store(true, Ordering::Relaxed);
-    let _ = status.join();
-    let report = IoReport {
-        samples: live.cycles.load(Ordering::Relaxed),
-        misses: live.misses.load(Ordering::Relaxed),
-        late: live.late.load(Ordering::Relaxed),
-        watchdog_trips: live.trips.load(Ordering::Relaxed),
-        logger_holds: live.logger_holds.load(Ordering::Relaxed),
-        dropped,
-    };
-    write_end(opts.latency_dir.as_deref(), &report, &live);
-    if let (Some(r), Some(path)) = (&recorder, &opts.record) {
-        write_record(r, path, cfg.channels())?;
-    }
-    tracing::info!(
-        "{} samples, {} misses, {} late commands, {} watchdog trips, {} held for the logger, \
-         {} latency records dropped",
-        report.samples,
-        report.misses,
-        report.late,
-        report.watchdog_trips,
-        report.logger_holds,
-        report.dropped
-    );
-    result?;
-    stopped?;
-    Ok(report)
+    process::run(plan, &mut cycle)
 }
 
 /// The sample publisher, the command subscriber and (real time) the loop's wake-up event,
 /// already notified once: the first notify connects to the listener, not on tick 0.
-fn open_ports(
-    svc: &Service,
-    lockstep: bool,
-) -> Result<(Pub, Sub, Option<Notifier<ipc::Service>>), IoError> {
+fn open_ports(svc: &Service, lockstep: bool) -> Result<Ports, IoError> {
     use crate::ipc::Endpoints;
     let ep = &svc.endpoints;
     let publisher = ep.samples().and_then(|f| Endpoints::publisher(&f))?;
@@ -212,7 +168,11 @@ fn open_ports(
     if let Some(n) = &notifier {
         let _ = n.notify();
     }
-    Ok((publisher, commands, notifier))
+    Ok(Ports {
+        publisher,
+        commands,
+        notifier,
+    })
 }
 
 /// What io published, for the end-of-run record `modalrt up` appends to the log
@@ -241,10 +201,10 @@ fn record_capacity(budget: Option<u64>, rate_hz: f64) -> usize {
 /// The latency probe of the RT thread and the status thread that drains it.
 fn spawn_status(
     svc: &Service,
-    opts: &IoOptions,
+    opts: &IoArgs,
     live: &Arc<Live>,
     stages: [&'static str; 4],
-) -> Result<(Probe, std::thread::JoinHandle<()>), IoError> {
+) -> Result<(Probe, Side), IoError> {
     let cfg = &svc.cfg;
     let (probe, mut collector) = latency::channel("io", &stages, 1 << 16);
     if let Some(d) = &opts.latency_dir {
@@ -264,11 +224,8 @@ fn spawn_status(
         collector,
         latency_dir: opts.latency_dir.clone(),
     };
-    let t = std::thread::Builder::new()
-        .name("io-status".into())
-        .spawn(move || task.run())
-        .map_err(IoError::Thread)?;
-    Ok((probe, t))
+    let side = Side::spawn("io-status", move |done| task.run(&done)).map_err(IoError::Thread)?;
+    Ok((probe, side))
 }
 
 fn write_record(
@@ -293,92 +250,210 @@ fn write_record(
 /// The RT cycle's state.
 struct Cycle<'a> {
     svc: &'a Service,
-    lockstep: bool,
+    opts: &'a IoArgs,
     clock: TickSource,
     outputs: Outputs,
     dist: SignalStream,
-    live: &'a Live,
+    live: Arc<Live>,
     probe: Probe,
-    recorder: Option<&'a mut Recorder>,
+    recorder: Option<Recorder>,
     /// Lockstep with io's own clock: the logger's backpressure.
     pacer: Option<Pacer>,
+    ports: Ports,
+    backend: Box<dyn Backend>,
+    clocking: Clocking,
+    /// Samples to publish (none: until a signal).
+    budget: Option<u64>,
+    /// Samples published so far.
+    k: u64,
+    y: [f64; MAX_CHANNELS],
+    /// Tick time of the previous sample [ns] (io's own clock).
+    prev_t_sample: u64,
+    /// The cycle's state when the box owns the tick ([`boxed`]).
+    boxed: boxed::BoxState,
 }
 
-impl Cycle<'_> {
-    fn run(
-        &mut self,
-        backend: &mut dyn Backend,
-        ports: &Ports<'_>,
-        budget: Option<u64>,
-    ) -> Result<(), IoError> {
-        let (publisher, commands) = (ports.publisher, ports.commands);
-        let _ = publisher.update_connections(); // subscribers' segments mapped before tick 0
-        self.clock.anchor();
-        let ch = self.svc.cfg.channels();
-        let (na, ns) = (ch.actuators, ch.sensors);
-        let mut y = [0.0f64; MAX_CHANNELS];
-        let mut prev_t_sample = 0u64;
-        let mut k: u64 = 0;
-        while !self.svc.stopping() && budget.is_none_or(|b| k < b) {
-            // the command answering the previous sample, with its io arrival time
-            let mut answer: Option<(Command, u64)> = None;
-            let live = self.live;
+impl<'a> Cycle<'a> {
+    fn new(
+        svc: &'a Service,
+        opts: &'a IoArgs,
+        backend: Box<dyn Backend>,
+        ports: Ports,
+        (live, probe): (Arc<Live>, Probe),
+    ) -> Result<Self, IoError> {
+        let cfg = &svc.cfg;
+        let budget = opts.seconds.map(|s| (s * cfg.rate_hz).round() as u64);
+        let clocking = backend.clocking();
+    Ok(Cycle {
+        svc,
+        opts,
+        clock: TickSource::new(
+            opts.lockstep,
+            cfg.rate_hz,
+            cfg.io.wait,
+            cfg.io.lockstep_timeout_ms,
+        ),
+        outputs: Outputs::new(
+            cfg.channels().actuators,
+            cfg.io.miss_policy,
+            Watchdog::new(cfg.io.watchdog_misses, cfg.io.watchdog_ramp_samples),
+        ),
+        dist: SignalStream::new(cfg.io.disturbance, cfg.rate_hz),
+        live,
+        probe,
+        recorder: opts
+            .record
+            .as_ref()
+            .map(|_| Recorder::new(record_capacity(budget, cfg.rate_hz))),
+        pacer: match (opts.lockstep, clocking) {
+            (true, Clocking::Ticked) => Some(Pacer::new(&svc.endpoints)?),
+            _ => None,
+        },
+        ports,
+        backend,
+        clocking,
+        budget,
+        k: 0,
+        y: [0.0; MAX_CHANNELS],
+        prev_t_sample: 0,
+        boxed: boxed::BoxState::default(),
+    })
+    }
+}
 
-            // every queued command is taken; the one answering sample k − 1 is applied, any
-            // other (an older sample's, arriving late) is counted
-            let mut poll = || take_answer(commands, k.checked_sub(1), live, &mut answer);
-            let mut idle = || {
-                // a late subscriber gets the history sample
-                let _ = publisher.update_connections();
-            };
-            let stopping = || self.svc.stopping();
-            let Some(tick) = self.clock.wait(k, &mut poll, &mut idle, &stopping) else {
-                break;
-            };
-            poll(); // a sleeping clock does not poll while it waits
-            self.hold_for_logger(k, publisher);
-            let (mut flags, event) = self.outputs.tick(answer.as_ref().map(|a| &a.0));
-            self.note(event, flags);
-            if self.lockstep {
-                flags |= Sample::LOCKSTEP;
-            }
-            // e2e from the loop's own send stamp (same CLOCK_MONOTONIC): a sleeping io only
-            // sees the command at its next tick
-            let (e2e, transport) = answer.map_or((0, 0), |(c, t_rx)| {
-                let e2e = c.t_tx_ns.saturating_sub(prev_t_sample).max(1);
-                (e2e, t_rx.saturating_sub(c.t_tx_ns).max(1))
-            });
-            let stack = self.dist.sample();
-            let t_c0 = now_ns();
-            backend.write(&self.outputs.values()[..na], stack)?;
-            let acc = backend.read(&mut y[..ns])?;
-            let t_pub = now_ns();
-            let sample = self.sample(k, tick.at_ns, flags, &y, acc, stack);
-            self.emit(ports, &sample)?;
-            backend.settle();
-            let jitter = match self.clock {
-                TickSource::Realtime { .. } => tick.at_ns.saturating_sub(tick.deadline_ns).max(1),
-                _ => 0, // no deadline of io's own
-            };
-            self.probe.push(CycleTimes {
-                values: [jitter, e2e, transport, (t_pub - t_c0).max(1)],
-            });
-            prev_t_sample = tick.at_ns;
-            k += 1;
+impl Task for Cycle<'_> {
+    type Report = IoReport;
+    type Error = IoError;
+
+    fn start(&mut self) -> Result<(), IoError> {
+        self.backend.start()?;
+        // subscribers' segments mapped before tick 0
+        let _ = self.ports.publisher.update_connections();
+        match self.clocking {
+            Clocking::Ticked => self.clock.anchor(),
+            Clocking::OwnsTick => self.boxed = boxed::BoxState::new(self.svc, self.opts, self.budget),
         }
         Ok(())
     }
 
+    #[inline]
+    fn step(&mut self, stopping: bool) -> Result<Flow, IoError> {
+        if stopping || self.budget.is_some_and(|b| self.k >= b) {
+            return Ok(Flow::Done);
+        }
+        match self.clocking {
+            Clocking::Ticked => self.tick(),
+            Clocking::OwnsTick => self.box_step(),
+        }
+    }
+
+    fn stop(&mut self) -> Result<(), IoError> {
+        if let Some(c) = self.backend.link() {
+            self.live.link.store(&c);
+        }
+        Ok(self.backend.stop()?)
+    }
+
+    fn finish(&mut self) -> Result<IoReport, IoError> {
+        let live = &self.live;
+        let report = IoReport {
+            samples: live.cycles.load(Ordering::Relaxed),
+            misses: live.misses.load(Ordering::Relaxed),
+            late: live.late.load(Ordering::Relaxed),
+            watchdog_trips: live.trips.load(Ordering::Relaxed),
+            logger_holds: live.logger_holds.load(Ordering::Relaxed),
+            dropped: self.probe.dropped,
+        };
+        write_end(self.opts.latency_dir.as_deref(), &report, live);
+        if let (Some(r), Some(path)) = (&self.recorder, &self.opts.record) {
+            write_record(r, path, self.svc.cfg.channels())?;
+        }
+        Ok(report)
+    }
+}
+
+impl std::fmt::Display for IoReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} samples, {} misses, {} late commands, {} watchdog trips, {} held for the logger, \
+             {} latency records dropped",
+            self.samples,
+            self.misses,
+            self.late,
+            self.watchdog_trips,
+            self.logger_holds,
+            self.dropped
+        )
+    }
+}
+
+impl Cycle<'_> {
+    /// One tick of io's own clock: wait for it, apply the answer to sample k − 1, step the
+    /// backend, publish sample k.
+    #[inline]
+    fn tick(&mut self) -> Result<Flow, IoError> {
+        let k = self.k;
+        let ch = self.svc.cfg.channels();
+        let (na, ns) = (ch.actuators, ch.sensors);
+        // the command answering the previous sample, with its io arrival time
+        let mut answer: Option<(Command, u64)> = None;
+        let (publisher, commands, live) = (&self.ports.publisher, &self.ports.commands, &*self.live);
+        // every queued command is taken; the one answering sample k − 1 is applied, any
+        // other (an older sample's, arriving late) is counted
+        let mut poll = || take_answer(commands, k.checked_sub(1), live, &mut answer);
+        let mut idle = || {
+            // a late subscriber gets the history sample
+            let _ = publisher.update_connections();
+        };
+        let svc = self.svc;
+        let stopping = || svc.stopping();
+        let Some(tick) = self.clock.wait(k, &mut poll, &mut idle, &stopping) else {
+            return Ok(Flow::Done);
+        };
+        poll(); // a sleeping clock does not poll while it waits
+        self.hold_for_logger(k);
+        let (mut flags, event) = self.outputs.tick(answer.as_ref().map(|a| &a.0));
+        self.note(event, flags);
+        if self.opts.lockstep {
+            flags |= Sample::LOCKSTEP;
+        }
+        // e2e from the loop's own send stamp (same CLOCK_MONOTONIC): a sleeping io only
+        // sees the command at its next tick
+        let (e2e, transport) = answer.map_or((0, 0), |(c, t_rx)| {
+            let e2e = c.t_tx_ns.saturating_sub(self.prev_t_sample).max(1);
+            (e2e, t_rx.saturating_sub(c.t_tx_ns).max(1))
+        });
+        let stack = self.dist.sample();
+        let t_c0 = now_ns();
+        self.backend.write(&self.outputs.values()[..na], stack)?;
+        let acc = self.backend.read(&mut self.y[..ns])?;
+        let t_pub = now_ns();
+        let sample = self.sample(k, tick.at_ns, flags, acc, stack);
+        self.emit(&sample)?;
+        self.backend.settle();
+        let jitter = match self.clock {
+            TickSource::Realtime { .. } => tick.at_ns.saturating_sub(tick.deadline_ns).max(1),
+            _ => 0, // no deadline of io's own
+        };
+        self.probe.push(CycleTimes {
+            values: [jitter, e2e, transport, (t_pub - t_c0).max(1)],
+        });
+        self.prev_t_sample = tick.at_ns;
+        self.k += 1;
+        Ok(Flow::Continue)
+    }
+
     /// Lockstep: holds sample `k` while the logger is too far behind ([`pace`]).
-    fn hold_for_logger(&mut self, k: u64, publisher: &Pub) {
+    fn hold_for_logger(&mut self, k: u64) {
         let Some(p) = self.pacer.as_mut() else {
             return;
         };
-        let svc = self.svc;
+        let (svc, publisher) = (self.svc, &self.ports.publisher);
         let mut idle = || {
             let _ = publisher.update_connections();
         };
-        let l = self.live;
+        let l = &self.live;
         match p.hold(k, &mut idle, &|| svc.stopping()) {
             Hold::Free | Hold::Stopping => {}
             Hold::Waited => {
@@ -394,7 +469,7 @@ impl Cycle<'_> {
     /// Counters for the status thread (which does the reporting).
     #[inline]
     fn note(&self, event: WatchdogEvent, flags: u32) {
-        let l = self.live;
+        let l = &self.live;
         if flags & Sample::MISS != 0 {
             l.misses.fetch_add(1, Ordering::Relaxed);
         }
@@ -417,7 +492,6 @@ impl Cycle<'_> {
         seq: u64,
         t_sample_ns: u64,
         flags: u32,
-        y: &[f64; MAX_CHANNELS],
         acc: f64,
         stack: f64,
     ) -> Sample {
@@ -429,7 +503,7 @@ impl Cycle<'_> {
             seq,
             t_sample_ns,
             t_pub_ns: now_ns(),
-            sensors: *y,
+            sensors: self.y,
             acc,
             stack,
             actuators: *self.outputs.values(),
@@ -440,15 +514,15 @@ impl Cycle<'_> {
 
     /// Publishes a sample, wakes the loop, keeps it for `--record`, counts it for status.
     #[inline]
-    fn emit(&mut self, ports: &Ports<'_>, sample: &Sample) -> Result<(), IoError> {
-        publish(ports.publisher, *sample)?;
-        if let Some(n) = ports.notifier {
+    fn emit(&mut self, sample: &Sample) -> Result<(), IoError> {
+        publish(&self.ports.publisher, *sample)?;
+        if let Some(n) = &self.ports.notifier {
             let _ = n.notify();
         }
         if let Some(r) = self.recorder.as_mut() {
             r.push(sample);
         }
-        let l = self.live;
+        let l = &self.live;
         l.cycles.fetch_add(1, Ordering::Relaxed);
         l.last_seq.store(sample.seq, Ordering::Relaxed);
         l.applied_version

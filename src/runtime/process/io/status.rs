@@ -59,8 +59,6 @@ pub struct Live {
     pub logger_holds: AtomicU64,
     /// Times a silent logger was given up on (lockstep).
     pub logger_lost: AtomicU64,
-    /// Set by the RT thread when it ends.
-    pub done: AtomicBool,
     /// The hardware link's counters (all zero without one).
     pub link: LiveLink,
 }
@@ -85,7 +83,7 @@ pub struct StatusTask {
 
 impl StatusTask {
     /// Runs until the RT thread is done, then writes the latency files.
-    pub fn run(mut self) {
+    pub fn run(mut self, done: &AtomicBool) {
         let mut publisher = match StatusPublisher::new(&self.rig, "modalrt-io-status", self.hz) {
             Ok(p) => Some(p),
             Err(e) => {
@@ -95,7 +93,7 @@ impl StatusTask {
         };
         let (mut watchdog, mut sessions, mut lost) = (false, 0, 0);
         loop {
-            let done = self.live.done.load(Ordering::Relaxed);
+            let done = done.load(Ordering::Relaxed);
             self.collector.drain();
             let now_on = self.live.watchdog.load(Ordering::Relaxed);
             if now_on != watchdog {

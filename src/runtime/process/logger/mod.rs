@@ -10,12 +10,18 @@
 pub mod events;
 
 use crate::ipc::services::STREAM_BUFFER;
-use crate::ipc::{Endpoints, IpcError, Logged, Status};
+use crate::control::params::ParamSet;
+use crate::ipc::{Command, Endpoints, IpcError, Logged, ParamsMsg, Sample, Status};
 use crate::log::writer::{LogOpenError, RunInfo, UsedDir, resolve_dir};
 use crate::log::{LogWriter, Rotation, Row, RunId};
 use crate::rt::now_ns;
 use crate::runtime::shared::joiner::{Arrival, Joiner};
+use crate::runtime::process::{self, Flow, Plan, Task};
+use crate::runtime::shared::args::{self, RigArgs};
 use crate::runtime::shared::service::Service;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::ipc;
 use crate::runtime::shared::status::StatusPublisher;
 use events::{StatusEvents, params_event};
 use std::path::PathBuf;
@@ -26,24 +32,81 @@ pub const JOIN_WINDOW: u64 = 2000;
 /// the sample seq is no outage of this run, and is one event instead.
 pub const MAX_GAP: u64 = u32::MAX as u64;
 
-/// How the logger runs (its command line).
-#[derive(Debug, Clone)]
-pub struct LoggerOptions {
-    /// Log directory.
+/// The logger's command line: the options its main parses and the supervisor writes.
+#[derive(Debug, Clone, PartialEq, clap::Args, serde::Serialize)]
+pub struct LoggerArgs {
+    /// The rig file and name.
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub common: RigArgs,
+    /// Log directory (files log-00000.mrtlog, …; a restart appends a new file).
+    #[arg(long)]
     pub log_dir: PathBuf,
-    /// Rotation by size and age.
-    pub rotation: Rotation,
-    /// Rows per chunk.
-    pub chunk_rows: usize,
-    /// Poll period [ms].
+    /// Rotate after this many MiB.
+    #[arg(long, default_value_t = 256, value_parser = clap::value_parser!(u64).range(1..=1 << 20))]
+    pub rotate_mb: u64,
+    /// Rotate after this many seconds.
+    #[arg(long, default_value_t = 3600.0, value_parser = args::positive)]
+    pub rotate_s: f64,
+    /// Rows per chunk (1 … 65536).
+    #[arg(long, default_value_t = 2048, value_parser = clap::value_parser!(u32).range(1..=65536))]
+    pub chunk_rows: u32,
+    /// Poll period [ms] (1 … 1000).
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(1..=1000))]
     pub poll_ms: u64,
-    /// The run (`modalrt up` keeps one across the logger's restarts).
-    pub run_id: RunId,
-    /// What to do when the log directory holds another run's log.
-    pub if_used: UsedDir,
-    /// The set the loop starts with (version, TOML): recorded as an event at the start of a
-    /// new log, so the log's parameter history has it (a restarted logger does not repeat it).
-    pub start_params: Option<(u64, String)>,
+    /// The run this logger belongs to (32 hex digits; `modalrt up` passes one, kept across
+    /// restarts; default: a new run).
+    #[arg(long, value_parser = RunId::parse)]
+    #[serde(serialize_with = "args::display_opt")]
+    pub run_id: Option<RunId>,
+    /// When the log directory holds another run's log: refuse, or log into <dir>.2, <dir>.3, …
+    #[arg(long, value_enum, default_value_t = UsedDir::Refuse)]
+    #[serde(serialize_with = "args::value_enum")]
+    pub on_used_log_dir: UsedDir,
+    /// The parameter set the loop starts with (`modalrt up --params`): recorded at the start
+    /// of a new log, as published sets are.
+    #[arg(long)]
+    pub start_params: Option<PathBuf>,
+}
+
+impl LoggerArgs {
+    /// The defaults into `log_dir` (what `modalrt up` changes it from).
+    pub fn new(common: RigArgs, log_dir: PathBuf) -> LoggerArgs {
+        LoggerArgs {
+            common,
+            log_dir,
+            rotate_mb: 256,
+            rotate_s: 3600.0,
+            chunk_rows: 2048,
+            poll_ms: 2,
+            run_id: None,
+            on_used_log_dir: UsedDir::Refuse,
+            start_params: None,
+        }
+    }
+
+    fn rotation(&self) -> Rotation {
+        Rotation {
+            max_bytes: self.rotate_mb << 20,
+            max_secs: self.rotate_s,
+        }
+    }
+}
+
+/// The logger's main: the rig file and the start set, then [`run`].
+pub fn main(a: &LoggerArgs) -> Result<LoggerReport, Box<dyn std::error::Error>> {
+    let svc = Service::start("modalrt-logger", &a.common.config, a.common.rig.as_deref())?;
+    let start = match &a.start_params {
+        Some(p) => {
+            let set = ParamSet::load(p)?;
+            let text = set
+                .to_toml()
+                .map_err(|e| format!("{}: {e}", p.display()))?;
+            Some((set.version, text))
+        }
+        None => None,
+    };
+    Ok(run(&svc, a, start)?)
 }
 
 /// Why the logger stopped with an error.
@@ -69,108 +132,215 @@ pub struct LoggerReport {
     pub gaps: u64,
     /// Samples the gaps cover.
     pub gap_samples: u64,
+    /// Bytes written.
+    pub bytes: u64,
 }
 
-/// Runs the logger until SIGINT/SIGTERM or an error.
-pub fn run(svc: &Service, opts: &LoggerOptions) -> Result<LoggerReport, LoggerError> {
-    let ep = &svc.endpoints;
-    let samples = Endpoints::subscriber(&ep.samples()?, STREAM_BUFFER)?;
-    let commands = Endpoints::subscriber(&ep.commands()?, STREAM_BUFFER)?;
-    let params = Endpoints::subscriber(&ep.params()?, 4)?;
-    let status_sub = Endpoints::subscriber(&ep.status()?, 64)?;
-    let progress = Endpoints::publisher(&ep.logged()?)?;
-    let mut taken = Logged::NONE;
-    let mut status =
-        StatusPublisher::new(&svc.cfg.rig, "modalrt-logger-status", svc.cfg.status_hz)?;
-    let dir = resolve_dir(&opts.log_dir, opts.run_id, opts.if_used)?;
+impl std::fmt::Display for LoggerReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} samples, {} gaps ({} samples missed), {} MB",
+            self.rows,
+            self.gaps,
+            self.gap_samples,
+            self.bytes >> 20
+        )
+    }
+}
+
+/// The logger's ports.
+struct Ports {
+    samples: Subscriber<ipc::Service, Sample, ()>,
+    commands: Subscriber<ipc::Service, Command, ()>,
+    params: Subscriber<ipc::Service, ParamsMsg, ()>,
+    status: Subscriber<ipc::Service, Status, ()>,
+    progress: Publisher<ipc::Service, Logged, ()>,
+}
+
+impl Ports {
+    fn open(ep: &Endpoints) -> Result<Ports, IpcError> {
+        Ok(Ports {
+            samples: Endpoints::subscriber(&ep.samples()?, STREAM_BUFFER)?,
+            commands: Endpoints::subscriber(&ep.commands()?, STREAM_BUFFER)?,
+            params: Endpoints::subscriber(&ep.params()?, 4)?,
+            status: Endpoints::subscriber(&ep.status()?, 64)?,
+            progress: Endpoints::publisher(&ep.logged()?)?,
+        })
+    }
+}
+
+/// Runs the logger until SIGINT/SIGTERM or an error; `start_params` (version, TOML) is the
+/// set the loop starts with, recorded as an event at the start of a new log so that the log's
+/// parameter history has it (a restarted logger does not repeat it).
+pub fn run(
+    svc: &Service,
+    opts: &LoggerArgs,
+    start_params: Option<(u64, String)>,
+) -> Result<LoggerReport, LoggerError> {
+    let ports = Ports::open(&svc.endpoints)?;
+    let status = StatusPublisher::new(&svc.cfg.rig, "modalrt-logger-status", svc.cfg.status_hz)?;
+    let (w, last_on_disk) = open_log(svc, opts, start_params)?;
+    let mut task = Recorder {
+        ports,
+        status,
+        w,
+        join: Joiner::new(last_on_disk.map(|s| s + 1), JOIN_WINDOW),
+        events: StatusEvents::default(),
+        out: Vec::with_capacity(opts.chunk_rows as usize),
+        report: LoggerReport::default(),
+        last_flush: now_ns(),
+        taken: Logged::NONE,
+        chunk_rows: opts.chunk_rows as usize,
+        poll: std::time::Duration::from_millis(opts.poll_ms),
+    };
+    let plan = Plan {
+        svc,
+        rt: None,
+        lockstep: false,
+        side: None,
+    };
+    process::run(plan, &mut task)
+}
+
+/// The log directory resolved and opened (appending after the last sample on disk, or a new
+/// log that starts with the start set's event).
+fn open_log(
+    svc: &Service,
+    opts: &LoggerArgs,
+    start_params: Option<(u64, String)>,
+) -> Result<(LogWriter, Option<u64>), LoggerError> {
+    let run_id = opts.run_id.unwrap_or_default();
+    let dir = resolve_dir(&opts.log_dir, run_id, opts.on_used_log_dir)?;
     let run = RunInfo {
-        run_id: opts.run_id,
+        run_id,
         rig: svc.cfg.rig.clone(),
         fs_hz: svc.cfg.rate_hz,
     };
-    let (mut w, last_on_disk) = LogWriter::open(&dir, run, opts.rotation)?;
-    tracing::info!("run {} logging into {}", opts.run_id, dir.display());
-    match (last_on_disk, &opts.start_params) {
+    let (mut w, last_on_disk) = LogWriter::open(&dir, run, opts.rotation())?;
+    tracing::info!("run {run_id} logging into {}", dir.display());
+    match (last_on_disk, start_params) {
         (Some(s), _) => tracing::info!("appending to {} after sample {s}", dir.display()),
         (None, Some((v, toml))) => {
-            w.write_event(0, &crate::log::param_events::loaded_at_start(*v, toml))?
+            w.write_event(0, &crate::log::param_events::loaded_at_start(v, &toml))?
         }
         (None, None) => {}
     }
-    let mut join = Joiner::new(last_on_disk.map(|s| s + 1), JOIN_WINDOW);
-    let mut events = StatusEvents::default();
-    let mut out: Vec<Row> = Vec::with_capacity(opts.chunk_rows);
-    let mut report = LoggerReport::default();
-    let mut last_flush = now_ns();
-    loop {
-        let stopping = svc.stopping();
-        // at most a buffer's worth of each per poll: no stream can keep the logger from the
-        // others, from writing or from its status
-        for s in std::iter::from_fn(|| samples.receive().ok().flatten()).take(STREAM_BUFFER) {
-            taken = s.seq;
-            if let Arrival::Gap { first, len } = join.push_sample(*s, &mut out) {
-                report.rows += out.len() as u64;
-                w.write_rows(&out)?;
-                out.clear();
-                if len > MAX_GAP {
-                    // not a gap any link or outage can make: one event, never 2³² records
-                    let text = format!(
-                        "logger: sample seq jumped from {} to {}: not a gap of this run ({len} samples); the log goes on from there",
-                        first.saturating_sub(1),
-                        s.seq
-                    );
-                    tracing::error!("{text}");
-                    w.write_event(s.seq, &text)?;
-                } else {
-                    w.write_gap(first, len)?;
-                    report.gaps += 1;
-                    report.gap_samples += len;
-                    tracing::warn!(
-                        "gap: samples {first}…{} ({len}) were not received",
-                        first + len - 1
-                    );
-                }
+    Ok((w, last_on_disk))
+}
+
+/// The logger's work between polls.
+struct Recorder {
+    ports: Ports,
+    status: StatusPublisher,
+    w: LogWriter,
+    join: Joiner,
+    events: StatusEvents,
+    out: Vec<Row>,
+    report: LoggerReport,
+    last_flush: u64,
+    /// The newest sample taken (told to io).
+    taken: u64,
+    chunk_rows: usize,
+    poll: std::time::Duration,
+}
+
+impl Task for Recorder {
+    type Report = LoggerReport;
+    type Error = LoggerError;
+
+    /// One poll: at most a buffer's worth of each stream (no stream can keep the logger from
+    /// the others, from writing or from its status), the joined rows written in batches.
+    fn step(&mut self, stopping: bool) -> Result<Flow, LoggerError> {
+        self.take_samples()?;
+        let p = &self.ports;
+        for c in std::iter::from_fn(|| p.commands.receive().ok().flatten()).take(STREAM_BUFFER) {
+            self.join.push_command(*c);
+        }
+        self.join.pop_ready(stopping, &mut self.out);
+        let _ = p.progress.send_copy(Logged { taken: self.taken });
+        while let Ok(Some(m)) = p.params.receive() {
+            self.w.write_event(self.join.newest(), &params_event(&m))?;
+        }
+        while let Ok(Some(st)) = p.status.receive() {
+            if let Some((seq, text)) = self.events.on_status(&st) {
+                self.w.write_event(seq, &text)?;
             }
         }
-        for c in std::iter::from_fn(|| commands.receive().ok().flatten()).take(STREAM_BUFFER) {
-            join.push_command(*c);
-        }
-        join.pop_ready(stopping, &mut out);
-        let _ = progress.send_copy(Logged { taken });
-        while let Ok(Some(m)) = params.receive() {
-            w.write_event(join.newest(), &params_event(&m))?;
-        }
-        while let Ok(Some(st)) = status_sub.receive() {
-            if let Some((seq, text)) = events.on_status(&st) {
-                w.write_event(seq, &text)?;
-            }
-        }
-        if out.len() >= opts.chunk_rows
-            || (now_ns() - last_flush > 100_000_000 && !out.is_empty())
+        if self.out.len() >= self.chunk_rows
+            || (now_ns() - self.last_flush > 100_000_000 && !self.out.is_empty())
             || stopping
         {
-            report.rows += out.len() as u64;
-            w.write_rows(&out)?;
-            out.clear();
-            last_flush = now_ns();
+            self.flush()?;
+            self.last_flush = now_ns();
         }
-        if status.due() || stopping {
-            status.publish(logger_status(&report, join.newest(), &w));
+        if self.status.due() || stopping {
+            self.report.bytes = self.w.total_bytes;
+            self.status
+                .publish(logger_status(&self.report, self.join.newest(), &self.w));
         }
         if stopping {
-            break;
+            return Ok(Flow::Done);
         }
-        std::thread::sleep(std::time::Duration::from_millis(opts.poll_ms));
+        std::thread::sleep(self.poll);
+        Ok(Flow::Continue)
     }
-    w.close()?;
-    tracing::info!(
-        "{} samples, {} gaps ({} samples missed), {} MB",
-        report.rows,
-        report.gaps,
-        report.gap_samples,
-        w.total_bytes >> 20
-    );
-    Ok(report)
+
+    fn stop(&mut self) -> Result<(), LoggerError> {
+        Ok(self.w.close()?)
+    }
+
+    fn finish(&mut self) -> Result<LoggerReport, LoggerError> {
+        self.report.bytes = self.w.total_bytes;
+        Ok(self.report)
+    }
+}
+
+impl Recorder {
+    /// The samples queued, joined; a gap in their seqs written as a gap record.
+    fn take_samples(&mut self) -> Result<(), LoggerError> {
+        for _ in 0..STREAM_BUFFER {
+            let Ok(Some(s)) = self.ports.samples.receive() else {
+                break;
+            };
+            let s = *s;
+            self.taken = s.seq;
+            if let Arrival::Gap { first, len } = self.join.push_sample(s, &mut self.out) {
+                self.flush()?;
+                self.gap(first, len, s.seq)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn flush(&mut self) -> Result<(), LoggerError> {
+        self.report.rows += self.out.len() as u64;
+        self.w.write_rows(&self.out)?;
+        self.out.clear();
+        Ok(())
+    }
+
+    /// Samples `first … first + len − 1` were not received (the next is `seq`).
+    fn gap(&mut self, first: u64, len: u64, seq: u64) -> Result<(), LoggerError> {
+        if len > MAX_GAP {
+            // not a gap any link or outage can make: one event, never 2³² records
+            let text = format!(
+                "logger: sample seq jumped from {} to {seq}: not a gap of this run ({len} samples); the log goes on from there",
+                first.saturating_sub(1),
+            );
+            tracing::error!("{text}");
+            self.w.write_event(seq, &text)?;
+        } else {
+            self.w.write_gap(first, len)?;
+            self.report.gaps += 1;
+            self.report.gap_samples += len;
+            tracing::warn!(
+                "gap: samples {first}…{} ({len}) were not received",
+                first + len - 1
+            );
+        }
+        Ok(())
+    }
 }
 
 fn logger_status(r: &LoggerReport, newest: u64, w: &LogWriter) -> Status {

@@ -37,7 +37,11 @@ mod tests {
         write_atomic(&p, b"old").unwrap();
         write_atomic(&p, b"new contents").unwrap();
         assert_eq!(std::fs::read(&p).unwrap(), b"new contents");
-        let names: Vec<_> = std::fs::read_dir(d.path()).unwrap().flatten().map(|e| e.file_name()).collect();
+        let names: Vec<_> = std::fs::read_dir(d.path())
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name())
+            .collect();
         assert_eq!(names, vec![std::ffi::OsString::from("set.toml")]);
         assert!(write_atomic(&d.path().join("no/such/dir/f"), b"x").is_err());
     }

@@ -43,9 +43,9 @@ pub mod checks;
 pub mod control;
 pub mod crio;
 pub mod design;
-pub mod files;
 #[cfg(feature = "runtime")]
 pub mod figure;
+pub mod files;
 pub mod frf;
 #[cfg(feature = "runtime")]
 pub mod ipc;

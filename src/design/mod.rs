@@ -164,6 +164,9 @@ pub enum DesignError {
     /// PPF problem.
     #[error(transparent)]
     Ppf(#[from] PpfError),
+    /// The report could not be written as TOML.
+    #[error("the design report has no TOML form: {0}")]
+    Report(String),
     /// The static loop gain test failed.
     #[error(
         "design refused: static loop gain λ_max(G(0)K(0)) = {0:.3} ≥ 1, the positive-feedback loop would be unstable; lower the gain"
@@ -372,153 +375,30 @@ pub fn default_channels(frd: &Frd, perf_input: &str, perf_output: &str) -> Defau
 
 /// Runs the whole design.
 pub fn design(frd: &Frd, opts: &DesignOptions) -> Result<DesignOutput, DesignError> {
-    check_channels(&opts.actuators, frd.nu(), "actuator")?;
-    check_channels(&opts.sensors, frd.ny(), "sensor")?;
-    if opts.targets.is_empty() {
-        return Err(DesignError::NoTarget);
-    }
-    let g_yu = frd.select(&opts.sensors, &opts.actuators)?;
+    let (g_yu, modes) = check_request(frd, opts)?;
     let (ny, nu) = (g_yu.ny(), g_yu.nu());
-    let modes = mode_list(&g_yu, &opts.modes_hz)?;
-    let list = modes
-        .iter()
-        .map(|m| format!("{m:.2}"))
-        .collect::<Vec<_>>()
-        .join(", ");
-    let bad_mode = |i: usize| DesignError::ModeIndex {
-        index: i + 1,
-        count: modes.len(),
-        list: list.clone(),
-    };
-    for &t in opts.targets.iter().chain(opts.isolate.iter().flatten()) {
-        if t >= modes.len() {
-            return Err(bad_mode(t));
-        }
-    }
-    let method_for = |k: usize| match opts.method {
-        ShapeMethod::Thesis { seed } => ShapeMethod::Thesis {
-            seed: seed.wrapping_add(k as u64),
-        },
-        m => m,
-    };
-    let g_at = |f: f64| g_yu.at(g_yu.nearest(f));
     let low = g_yu.at(0);
     let mut targets = Vec::new();
     let mut channels = Vec::new();
     let mut loop_channels = Vec::new();
     let mut k0 = DMatrix::<f64>::zeros(nu, ny);
     for &i in &opts.targets {
-        let isolate: Vec<usize> = match &opts.isolate {
-            Some(v) => v.iter().copied().filter(|&k| k != i).collect(),
-            None => (0..modes.len()).filter(|&k| k != i).collect(),
-        };
-        let (n_u, n_y) = if opts.decouple {
-            let b: Vec<DVector<f64>> = isolate
-                .iter()
-                .map(|&k| shapes::input_shape(&g_at(modes[k]), method_for(k)))
-                .collect::<Result<_, _>>()?;
-            let c: Vec<DVector<f64>> = isolate
-                .iter()
-                .map(|&k| shapes::output_shape(&g_at(modes[k]), method_for(k)))
-                .collect::<Result<_, _>>()?;
-            (
-                nullspace::null_space(&b, nu, opts.rank_tol)?,
-                nullspace::null_space(&c, ny, opts.rank_tol)?,
-            )
-        } else {
-            (DMatrix::identity(nu, nu), DMatrix::identity(ny, ny))
-        };
-        let gi = g_at(modes[i]);
-        let Blend {
-            mut tu,
-            ty,
-            theta,
-            sigma,
-        } = blend::blend(&gi, &n_u, &n_y)?;
-        // sign: positive blended static gain (lowest FRD frequency); if that is too small to
-        // tell, a positive modal residue (Im g_m(ω_i) < 0 for a mode with positive static part)
-        let g_low = blended(&low, &tu, &ty);
-        let g_res = blended(&gi, &tu, &ty);
-        let flip = if g_low.re.abs() > 1e-6 * g_res.norm() {
-            g_low.re < 0.0
-        } else {
-            g_res.im > 0.0
-        };
-        if flip {
-            tu = -tu;
-        }
-        let dc = blended(&low, &tu, &ty).re;
-        let efficiency = sigma / crate::linalg::sigma_max(gi.clone())?;
-        let others: Vec<usize> = (0..modes.len()).filter(|&k| k != i).collect();
-        let isolation: Vec<(usize, f64)> = others
-            .iter()
-            .map(|&k| (k + 1, isolation_db(&g_yu, &tu, &ty, &modes, i, k)))
-            .collect();
-        let ratio: Vec<(usize, f64)> = others
-            .iter()
-            .map(|&k| {
-                (
-                    k + 1,
-                    20.0 * (g_res.norm() / blended(&g_at(modes[k]), &tu, &ty).norm()).log10(),
-                )
-            })
-            .collect();
-        let wi = 2.0 * std::f64::consts::PI * modes[i];
-        let ppf = match opts.ppf {
-            PpfSpec::Auto { kappa } => Ppf::tune(kappa, wi, dc)?,
-            PpfSpec::Manual { gain, zeta, wf_hz } => {
-                let g = match gain {
-                    Gain::Absolute(g) => g,
-                    Gain::Kappa(k) => {
-                        if !(dc > 0.0) {
-                            return Err(PpfError::Invalid(format!(
-                                "blended static gain {dc} is not positive"
-                            ))
-                            .into());
-                        }
-                        k / dc
-                    }
-                };
-                Ppf {
-                    g,
-                    zeta,
-                    wf: wf_hz.map_or(wi, |f| 2.0 * std::f64::consts::PI * f),
-                }
-            }
-        };
-        let (c_b, c_a) = ppf.c_of_z(opts.fs, opts.prewarp)?;
-        let k = ppf.feedback(opts.fs, opts.prewarp)?;
-        let (labview_num, labview_den) = labview_order(&c_b, &c_a);
+        let (t, k) = design_target(&g_yu, &modes, i, opts)?;
+        let (tu, ty) = (
+            DVector::from_column_slice(&t.tu),
+            DVector::from_column_slice(&t.ty),
+        );
         k0 += &tu * ty.transpose() * k.dc_gain();
         channels.push(ModalChannel {
             name: format!("mode{}", i + 1),
             target_hz: modes[i],
-            tu: tu.iter().copied().collect(),
-            ty: ty.iter().copied().collect(),
+            tu: t.tu.clone(),
+            ty: t.ty.clone(),
             b: k.b,
             a: k.a,
         });
-        loop_channels.push((tu.clone(), ty.clone(), k));
-        targets.push(TargetDesign {
-            target: i + 1,
-            target_hz: modes[i],
-            isolated: isolate.iter().map(|k| k + 1).collect(),
-            tu: tu.iter().copied().collect(),
-            ty: ty.iter().copied().collect(),
-            null_dims: (n_u.ncols(), n_y.ncols()),
-            theta_rad: theta,
-            efficiency,
-            isolation_db: isolation,
-            peak_ratio_db: ratio,
-            blended_dc_gain: dc,
-            kappa: ppf.g * dc,
-            ppf,
-            c_b,
-            c_a,
-            k_b: k.b,
-            labview_num,
-            labview_den,
-        });
+        loop_channels.push((tu, ty, k));
+        targets.push(t);
     }
     let g0 = low.map(|c| c.re);
     let static_loop_gain = max_real_eig(&(&g0 * &k0))?;
@@ -537,85 +417,14 @@ pub fn design(frd: &Frd, opts: &DesignOptions) -> Result<DesignOutput, DesignErr
         .iter()
         .map(|l| margins::margins(g_yu.freqs_hz(), l))
         .collect();
-    let (plant, prediction, peak_changes) = match opts.perf {
-        Some((w, z)) => {
-            check_channels(&[w], frd.nu(), "disturbance input")?;
-            check_channels(&[z], frd.ny(), "performance output")?;
-            let plant = LoopPlant {
-                g_yu: g_yu.clone(),
-                g_yw: frd.select(&opts.sensors, &[w])?,
-                g_zu: frd.select(&[z], &opts.actuators)?,
-                g_zw: frd.select(&[z], &[w])?,
-            };
-            let pred = predict::closed_loop(&plant, &lp);
-            let changes = predict::peak_changes(&pred, &modes);
-            (Some(plant), Some(pred), changes)
-        }
-        None => (None, None, Vec::new()),
-    };
-    let mut report = toml::Table::new();
-    report.insert(
-        "static_loop_gain".into(),
-        toml::Value::Float(static_loop_gain),
+    let (plant, prediction, peak_changes) = predict_perf(frd, opts, &g_yu, &lp, &modes)?;
+    let report = Report::new(
+        static_loop_gain,
+        &modes,
+        &targets,
+        &loop_margins,
+        &peak_changes,
     );
-    report.insert(
-        "modes_hz".into(),
-        toml::Value::Array(modes.iter().map(|m| toml::Value::Float(*m)).collect()),
-    );
-    for t in &targets {
-        let mut r = toml::Table::new();
-        r.insert("efficiency".into(), toml::Value::Float(t.efficiency));
-        r.insert("theta_rad".into(), toml::Value::Float(t.theta_rad));
-        r.insert("ppf_g".into(), toml::Value::Float(t.ppf.g));
-        r.insert("ppf_zeta".into(), toml::Value::Float(t.ppf.zeta));
-        r.insert(
-            "ppf_wf_hz".into(),
-            toml::Value::Float(t.ppf.wf / (2.0 * std::f64::consts::PI)),
-        );
-        r.insert(
-            "labview_num".into(),
-            toml::Value::Array(
-                t.labview_num
-                    .iter()
-                    .map(|v| toml::Value::Float(*v))
-                    .collect(),
-            ),
-        );
-        r.insert(
-            "labview_den".into(),
-            toml::Value::Array(
-                t.labview_den
-                    .iter()
-                    .map(|v| toml::Value::Float(*v))
-                    .collect(),
-            ),
-        );
-        for (k, v) in &t.isolation_db {
-            r.insert(format!("isolation_db_mode{k}"), toml::Value::Float(*v));
-        }
-        if let Some(m) = targets
-            .iter()
-            .position(|x| x.target == t.target)
-            .and_then(|i| loop_margins.get(i))
-        {
-            let mut put = |k: &str, v: Option<f64>| {
-                if let Some(v) = v.filter(|v| v.is_finite()) {
-                    r.insert(k.into(), toml::Value::Float(v));
-                }
-            };
-            put("gain_margin_db", m.gain_margin_db);
-            put("phase_margin_deg", m.phase_margin_deg);
-            put("modulus_margin", Some(m.modulus_margin));
-            put("sensitivity_peak_db", Some(m.sensitivity_peak_db));
-        }
-        report.insert(format!("mode{}", t.target), toml::Value::Table(r));
-    }
-    for p in &peak_changes {
-        report.insert(
-            format!("predicted_change_db_mode{}", p.mode),
-            toml::Value::Float(p.change_db),
-        );
-    }
     let params = ParamSet {
         format: PARAMS_FORMAT,
         version: opts.version,
@@ -626,7 +435,9 @@ pub fn design(frd: &Frd, opts: &DesignOptions) -> Result<DesignOutput, DesignErr
         sensors: g_yu.outputs().iter().map(|c| c.name.clone()).collect(),
         actuator_limit_v: opts.actuator_limit_v,
         channels,
-        report: Some(report),
+        report: Some(
+            toml::Table::try_from(report).map_err(|e| DesignError::Report(e.to_string()))?,
+        ),
     };
     Ok(DesignOutput {
         modes_hz: modes,
@@ -640,4 +451,270 @@ pub fn design(frd: &Frd, opts: &DesignOptions) -> Result<DesignOutput, DesignErr
         peak_changes,
         params,
     })
+}
+
+/// The request checked against the FRD: the channels, the modes (given or found), the
+/// targets and the modes to isolate. The FRD between the chosen sensors and actuators.
+fn check_request(frd: &Frd, opts: &DesignOptions) -> Result<(Frd, Vec<f64>), DesignError> {
+    check_channels(&opts.actuators, frd.nu(), "actuator")?;
+    check_channels(&opts.sensors, frd.ny(), "sensor")?;
+    if opts.targets.is_empty() {
+        return Err(DesignError::NoTarget);
+    }
+    let g_yu = frd.select(&opts.sensors, &opts.actuators)?;
+    let modes = mode_list(&g_yu, &opts.modes_hz)?;
+    for &t in opts.targets.iter().chain(opts.isolate.iter().flatten()) {
+        if t >= modes.len() {
+            return Err(DesignError::ModeIndex {
+                index: t + 1,
+                count: modes.len(),
+                list: modes
+                    .iter()
+                    .map(|m| format!("{m:.2}"))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            });
+        }
+    }
+    Ok((g_yu, modes))
+}
+
+/// The null spaces of the input and output shapes of the modes to `isolate` (the whole
+/// spaces without decoupling).
+fn null_spaces(
+    g_yu: &Frd,
+    modes: &[f64],
+    isolate: &[usize],
+    opts: &DesignOptions,
+) -> Result<(DMatrix<f64>, DMatrix<f64>), DesignError> {
+    let (ny, nu) = (g_yu.ny(), g_yu.nu());
+    if !opts.decouple {
+        return Ok((DMatrix::identity(nu, nu), DMatrix::identity(ny, ny)));
+    }
+    let method_for = |k: usize| match opts.method {
+        ShapeMethod::Thesis { seed } => ShapeMethod::Thesis {
+            seed: seed.wrapping_add(k as u64),
+        },
+        m => m,
+    };
+    let g_at = |f: f64| g_yu.at(g_yu.nearest(f));
+    let b: Vec<DVector<f64>> = isolate
+        .iter()
+        .map(|&k| shapes::input_shape(&g_at(modes[k]), method_for(k)))
+        .collect::<Result<_, _>>()?;
+    let c: Vec<DVector<f64>> = isolate
+        .iter()
+        .map(|&k| shapes::output_shape(&g_at(modes[k]), method_for(k)))
+        .collect::<Result<_, _>>()?;
+    Ok((
+        nullspace::null_space(&b, nu, opts.rank_tol)?,
+        nullspace::null_space(&c, ny, opts.rank_tol)?,
+    ))
+}
+
+/// The channel of target mode `i`: its blend in the null spaces of the others (θ*, SVD), the
+/// sign, isolation and peak ratios, the PPF and its discrete forms; and its feedback K(z).
+fn design_target(
+    g_yu: &Frd,
+    modes: &[f64],
+    i: usize,
+    opts: &DesignOptions,
+) -> Result<(TargetDesign, crate::control::Biquad), DesignError> {
+    let isolate: Vec<usize> = match &opts.isolate {
+        Some(v) => v.iter().copied().filter(|&k| k != i).collect(),
+        None => (0..modes.len()).filter(|&k| k != i).collect(),
+    };
+    let (n_u, n_y) = null_spaces(g_yu, modes, &isolate, opts)?;
+    let g_at = |f: f64| g_yu.at(g_yu.nearest(f));
+    let (low, gi) = (g_yu.at(0), g_at(modes[i]));
+    let Blend {
+        mut tu,
+        ty,
+        theta,
+        sigma,
+    } = blend::blend(&gi, &n_u, &n_y)?;
+    // sign: positive blended static gain (lowest FRD frequency); if that is too small to
+    // tell, a positive modal residue (Im g_m(ω_i) < 0 for a mode with positive static part)
+    let g_low = blended(&low, &tu, &ty);
+    let g_res = blended(&gi, &tu, &ty);
+    let flip = if g_low.re.abs() > 1e-6 * g_res.norm() {
+        g_low.re < 0.0
+    } else {
+        g_res.im > 0.0
+    };
+    if flip {
+        tu = -tu;
+    }
+    let dc = blended(&low, &tu, &ty).re;
+    let efficiency = sigma / crate::linalg::sigma_max(gi.clone())?;
+    let others: Vec<usize> = (0..modes.len()).filter(|&k| k != i).collect();
+    let isolation: Vec<(usize, f64)> = others
+        .iter()
+        .map(|&k| (k + 1, isolation_db(g_yu, &tu, &ty, modes, i, k)))
+        .collect();
+    let ratio: Vec<(usize, f64)> = others
+        .iter()
+        .map(|&k| {
+            let other = blended(&g_at(modes[k]), &tu, &ty).norm();
+            (k + 1, 20.0 * (g_res.norm() / other).log10())
+        })
+        .collect();
+    let ppf = tune_ppf(opts.ppf, 2.0 * std::f64::consts::PI * modes[i], dc)?;
+    let (c_b, c_a) = ppf.c_of_z(opts.fs, opts.prewarp)?;
+    let k = ppf.feedback(opts.fs, opts.prewarp)?;
+    let (labview_num, labview_den) = labview_order(&c_b, &c_a);
+    let t = TargetDesign {
+        target: i + 1,
+        target_hz: modes[i],
+        isolated: isolate.iter().map(|k| k + 1).collect(),
+        tu: tu.iter().copied().collect(),
+        ty: ty.iter().copied().collect(),
+        null_dims: (n_u.ncols(), n_y.ncols()),
+        theta_rad: theta,
+        efficiency,
+        isolation_db: isolation,
+        peak_ratio_db: ratio,
+        blended_dc_gain: dc,
+        kappa: ppf.g * dc,
+        ppf,
+        c_b,
+        c_a,
+        k_b: k.b,
+        labview_num,
+        labview_den,
+    };
+    Ok((t, k))
+}
+
+/// The PPF of a mode at `wi` [rad/s] on a blended channel of static gain `dc`: by the κ rule,
+/// or as given (a gain in κ needs a positive `dc`).
+fn tune_ppf(spec: PpfSpec, wi: f64, dc: f64) -> Result<Ppf, DesignError> {
+    Ok(match spec {
+        PpfSpec::Auto { kappa } => Ppf::tune(kappa, wi, dc)?,
+        PpfSpec::Manual { gain, zeta, wf_hz } => {
+            let g = match gain {
+                Gain::Absolute(g) => g,
+                Gain::Kappa(k) => {
+                    if !(dc > 0.0) {
+                        return Err(PpfError::Invalid(format!(
+                            "blended static gain {dc} is not positive"
+                        ))
+                        .into());
+                    }
+                    k / dc
+                }
+            };
+            Ppf {
+                g,
+                zeta,
+                wf: wf_hz.map_or(wi, |f| 2.0 * std::f64::consts::PI * f),
+            }
+        }
+    })
+}
+
+/// With a disturbance input and a performance output: the closed loop predicted from the FRD
+/// and each mode's peak change.
+#[allow(clippy::type_complexity)]
+fn predict_perf(
+    frd: &Frd,
+    opts: &DesignOptions,
+    g_yu: &Frd,
+    lp: &ModalLoop,
+    modes: &[f64],
+) -> Result<(Option<LoopPlant>, Option<Prediction>, Vec<PeakChange>), DesignError> {
+    let Some((w, z)) = opts.perf else {
+        return Ok((None, None, Vec::new()));
+    };
+    check_channels(&[w], frd.nu(), "disturbance input")?;
+    check_channels(&[z], frd.ny(), "performance output")?;
+    let plant = LoopPlant {
+        g_yu: g_yu.clone(),
+        g_yw: frd.select(&opts.sensors, &[w])?,
+        g_zu: frd.select(&[z], &opts.actuators)?,
+        g_zw: frd.select(&[z], &[w])?,
+    };
+    let pred = predict::closed_loop(&plant, lp);
+    let changes = predict::peak_changes(&pred, modes);
+    Ok((Some(plant), Some(pred), changes))
+}
+
+/// The design's `[report]` in the set file: the loop's static gain, the modes, per target its
+/// blend, PPF, LabVIEW coefficients, isolation and margins, and the predicted peak changes.
+#[derive(Serialize)]
+struct Report {
+    static_loop_gain: f64,
+    modes_hz: Vec<f64>,
+    /// `mode<n>`: the target's table.
+    #[serde(flatten)]
+    targets: std::collections::BTreeMap<String, TargetReport>,
+    /// `predicted_change_db_mode<n>`.
+    #[serde(flatten)]
+    predicted: std::collections::BTreeMap<String, f64>,
+}
+
+/// One target's table in [`Report`] (a margin only where it is finite).
+#[derive(Serialize)]
+struct TargetReport {
+    efficiency: f64,
+    theta_rad: f64,
+    ppf_g: f64,
+    ppf_zeta: f64,
+    ppf_wf_hz: f64,
+    labview_num: Vec<f64>,
+    labview_den: Vec<f64>,
+    /// `isolation_db_mode<k>`.
+    #[serde(flatten)]
+    isolation: std::collections::BTreeMap<String, f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    gain_margin_db: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    phase_margin_deg: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    modulus_margin: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    sensitivity_peak_db: Option<f64>,
+}
+
+impl Report {
+    fn new(
+        static_loop_gain: f64,
+        modes: &[f64],
+        targets: &[TargetDesign],
+        margins: &[margins::Margins],
+        changes: &[PeakChange],
+    ) -> Report {
+        let finite = |v: Option<f64>| v.filter(|v| v.is_finite());
+        let target = |t: &TargetDesign, m: Option<&margins::Margins>| TargetReport {
+            efficiency: t.efficiency,
+            theta_rad: t.theta_rad,
+            ppf_g: t.ppf.g,
+            ppf_zeta: t.ppf.zeta,
+            ppf_wf_hz: t.ppf.wf / (2.0 * std::f64::consts::PI),
+            labview_num: t.labview_num.to_vec(),
+            labview_den: t.labview_den.to_vec(),
+            isolation: t
+                .isolation_db
+                .iter()
+                .map(|(k, v)| (format!("isolation_db_mode{k}"), *v))
+                .collect(),
+            gain_margin_db: m.and_then(|m| finite(m.gain_margin_db)),
+            phase_margin_deg: m.and_then(|m| finite(m.phase_margin_deg)),
+            modulus_margin: m.and_then(|m| finite(Some(m.modulus_margin))),
+            sensitivity_peak_db: m.and_then(|m| finite(Some(m.sensitivity_peak_db))),
+        };
+        Report {
+            static_loop_gain,
+            modes_hz: modes.to_vec(),
+            targets: targets
+                .iter()
+                .zip(0..)
+                .map(|(t, i)| (format!("mode{}", t.target), target(t, margins.get(i))))
+                .collect(),
+            predicted: changes
+                .iter()
+                .map(|p| (format!("predicted_change_db_mode{}", p.mode), p.change_db))
+                .collect(),
+        }
+    }
 }

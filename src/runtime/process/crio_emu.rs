@@ -221,4 +221,3 @@ pub fn main(a: &EmulatorArgs) -> Result<(), Box<dyn std::error::Error>> {
     );
     Ok(())
 }
-

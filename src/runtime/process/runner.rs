@@ -98,12 +98,14 @@ pub fn run<T: Task>(plan: Plan<'_>, task: &mut T) -> Result<T::Report, T::Error>
             rt.clone()
         });
     }
-    let ran = task.start().and_then(|()| loop {
-        let stopping = plan.svc.stopping();
-        match task.step(stopping) {
-            Ok(Flow::Continue) if !stopping => {}
-            Ok(_) => break Ok(()),
-            Err(e) => break Err(e),
+    let ran = task.start().and_then(|()| {
+        loop {
+            let stopping = plan.svc.stopping();
+            match task.step(stopping) {
+                Ok(Flow::Continue) if !stopping => {}
+                Ok(_) => break Ok(()),
+                Err(e) => break Err(e),
+            }
         }
     });
     let stopped = task.stop();

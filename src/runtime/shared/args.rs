@@ -46,7 +46,13 @@ pub trait ToArgs: clap::Args + serde::Serialize {
                 Some(serde_json::Value::Null) => continue,
                 Some(serde_json::Value::Bool(b)) => {
                     if *b {
-                        options.push(format!("--{}", arg.get_long().ok_or_else(|| bad("a flag without --"))?).into());
+                        options.push(
+                            format!(
+                                "--{}",
+                                arg.get_long().ok_or_else(|| bad("a flag without --"))?
+                            )
+                            .into(),
+                        );
                     }
                     continue;
                 }
@@ -68,21 +74,31 @@ impl<T: clap::Args + serde::Serialize> ToArgs for T {}
 
 /// Parses `args` (without a program name) as the options `T`: what a process's main does with
 /// its command line, for the round-trip tests.
-pub fn from_args<T: clap::Args + clap::FromArgMatches>(args: &[OsString]) -> Result<T, clap::Error> {
+pub fn from_args<T: clap::Args + clap::FromArgMatches>(
+    args: &[OsString],
+) -> Result<T, clap::Error> {
     let cmd = T::augment_args(clap::Command::new("from_args").no_binary_name(true));
     T::from_arg_matches(&cmd.try_get_matches_from(args)?)
 }
 
 /// Serialises a `clap::ValueEnum` as its command-line name (for [`ToArgs`]).
-pub fn value_enum<T: clap::ValueEnum, S: serde::Serializer>(v: &T, s: S) -> Result<S::Ok, S::Error> {
+pub fn value_enum<T: clap::ValueEnum, S: serde::Serializer>(
+    v: &T,
+    s: S,
+) -> Result<S::Ok, S::Error> {
     match v.to_possible_value() {
         Some(p) => s.serialize_str(p.get_name()),
-        None => Err(serde::ser::Error::custom("a value with no command-line name")),
+        None => Err(serde::ser::Error::custom(
+            "a value with no command-line name",
+        )),
     }
 }
 
 /// Serialises an optional value by its `Display` (for [`ToArgs`]).
-pub fn display_opt<T: std::fmt::Display, S: serde::Serializer>(v: &Option<T>, s: S) -> Result<S::Ok, S::Error> {
+pub fn display_opt<T: std::fmt::Display, S: serde::Serializer>(
+    v: &Option<T>,
+    s: S,
+) -> Result<S::Ok, S::Error> {
     match v {
         Some(v) => s.collect_str(v),
         None => s.serialize_none(),

@@ -11,11 +11,11 @@ use crate::rt::latency::{CycleTimes, Probe};
 use crate::rt::now_ns;
 use crate::runtime::process::{Flow, Task};
 use crate::runtime::shared::service::Service;
-use std::sync::Arc;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
+use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 

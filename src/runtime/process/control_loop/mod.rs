@@ -10,15 +10,15 @@ mod cycle;
 pub mod excite;
 pub mod manager;
 
-use crate::control::params::{ParamError, ParamSet};
 use crate::control::Prepared;
+use crate::control::params::{ParamError, ParamSet};
+use crate::files::write_atomic;
 use crate::frf::excite::SignalStream;
 use crate::ipc::IpcError;
 use crate::rt::latency;
 use crate::runtime::process::{self, Plan, Side};
 use crate::runtime::shared::args::RigArgs;
 use crate::runtime::shared::service::Service;
-use crate::files::write_atomic;
 use manager::{Live, Manager, STAGES};
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -174,8 +174,16 @@ pub fn run(svc: &Service, opts: &LoopArgs) -> Result<LoopReport, LoopError> {
         active_file: opts.active_file.clone(),
         lockstep: opts.lockstep,
     };
-    let side = Side::spawn("loop-manager", move |done| manager.run(&done)).map_err(LoopError::Thread)?;
-    let mut c = cycle::Cycle::new(svc, opts, start, (from_manager, activated_tx), (probe, live), runner)?;
+    let side =
+        Side::spawn("loop-manager", move |done| manager.run(&done)).map_err(LoopError::Thread)?;
+    let mut c = cycle::Cycle::new(
+        svc,
+        opts,
+        start,
+        (from_manager, activated_tx),
+        (probe, live),
+        runner,
+    )?;
     let plan = Plan {
         svc,
         rt: Some(svc.cfg.control.rt.clone()),

@@ -15,7 +15,7 @@
 use super::protocol::ApplyArgs;
 use super::state::{JobKind, Published, write_atomic};
 use super::verify::{Expected, Recording, Verdict, estimator, judge};
-use super::{Designer, Work};
+use super::{Designer, JobPhase, Work};
 use crate::control::params::{PARAMS_FORMAT, ParamSet};
 use crate::design::predict::{self, ModalLoop};
 use crate::design::{DesignOptions, DesignOutput, default_channels, design, parse_ppf};
@@ -131,7 +131,7 @@ impl Designer {
 
     /// Designs from the FRD under a new version and starts recording the before.
     pub(super) fn apply(&mut self, request: u64, a: &ApplyArgs) -> Result<(), String> {
-        self.phase = "designing".into();
+        self.phase = JobPhase::Designing;
         let frd = self.load_frd(a)?;
         let floor = self.loop_version();
         let version = self.state.next_version(floor);
@@ -159,7 +159,7 @@ impl Designer {
     }
 
     fn publish(&mut self, version: u64, set: &ParamSet) -> Result<(), String> {
-        self.phase = format!("publishing version {version}");
+        self.phase = JobPhase::Publishing(version);
         if let Err(e) = self.ports.params.publish(set, 0, VERDICT_TIMEOUT) {
             self.mark_bad(version);
             return Err(e.to_string());
@@ -188,8 +188,8 @@ impl Designer {
         let which = (phase == Phase::After).then_some(version);
         let job = Recording::new(which, self.verify_samples(), self.waits(phase), &self.rig);
         self.phase = match phase {
-            Phase::Before => "recording before".into(),
-            Phase::After => format!("verifying version {version}"),
+            Phase::Before => JobPhase::RecordingBefore,
+            Phase::After => JobPhase::Verifying(version),
         };
         let v = Verifying {
             phase,
@@ -242,7 +242,7 @@ impl Designer {
             self.waits(Phase::After),
             &self.rig,
         );
-        self.phase = format!("verifying version {version}");
+        self.phase = JobPhase::Verifying(version);
         self.reply(
             request,
             DesignerReply::PROGRESS,
@@ -340,7 +340,7 @@ impl Designer {
         after_db: &[f64],
         saturated: f64,
     ) -> Result<serde_json::Value, String> {
-        self.phase = "judging".into();
+        self.phase = JobPhase::Judging;
         let expected: Vec<Expected> = v
             .design
             .peak_changes

@@ -69,11 +69,60 @@ pub fn state_dir(cfg: &crate::rig::RigConfig, run_dir: &std::path::Path) -> Path
 
 /// The designer's main: the rig file, then [`run`].
 pub fn main(a: &DesignerArgs) -> Result<(), Box<dyn std::error::Error>> {
-    let svc = Service::start("modalrt-designer", &a.common.config, a.common.rig.as_deref())?;
+    let svc = Service::start(
+        "modalrt-designer",
+        &a.common.config,
+        a.common.rig.as_deref(),
+    )?;
     let dir = a.state_dir.clone().unwrap_or_else(|| {
-        state_dir(&svc.cfg, &crate::runtime::supervisor::rig::default_run_dir(&svc.cfg.rig))
+        state_dir(
+            &svc.cfg,
+            &crate::runtime::supervisor::rig::default_run_dir(&svc.cfg.rig),
+        )
     });
     Ok(run(&svc, &dir)?)
+}
+
+/// What the designer is doing (the `phase` of its replies and status).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JobPhase {
+    /// No job.
+    Idle,
+    /// Exciting the rig through the loop and recording.
+    Identifying,
+    /// Estimating the FRD from the records.
+    Estimating,
+    /// Designing a set from the FRD.
+    Designing,
+    /// Publishing this version to the loop.
+    Publishing(u64),
+    /// Recording the rig before switching on.
+    RecordingBefore,
+    /// Recording the rig with this version on.
+    Verifying(u64),
+    /// Comparing the records with the prediction.
+    Judging,
+}
+
+impl std::fmt::Display for JobPhase {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            JobPhase::Idle => f.write_str("idle"),
+            JobPhase::Identifying => f.write_str("identifying"),
+            JobPhase::Estimating => f.write_str("estimating"),
+            JobPhase::Designing => f.write_str("designing"),
+            JobPhase::Publishing(v) => write!(f, "publishing version {v}"),
+            JobPhase::RecordingBefore => f.write_str("recording before"),
+            JobPhase::Verifying(v) => write!(f, "verifying version {v}"),
+            JobPhase::Judging => f.write_str("judging"),
+        }
+    }
+}
+
+impl serde::Serialize for JobPhase {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
 }
 
 /// Progress replies (and status) this often while a job runs.
@@ -96,7 +145,7 @@ pub struct Designer {
     ports: Ports,
     work: Option<(u64, Work)>,
     last_progress: Instant,
-    phase: String,
+    phase: JobPhase,
     /// Deadline misses per sample above which a record says more of the host than of the
     /// design (the rig's `[verdict] miss_degraded`).
     miss_degraded: f64,
@@ -135,7 +184,7 @@ impl Designer {
             ports: Ports::new(&svc.endpoints, svc.cfg.status_hz)?,
             work: None,
             last_progress: Instant::now(),
-            phase: "idle".into(),
+            phase: JobPhase::Idle,
             miss_degraded: svc.cfg.verdict.miss_degraded,
         };
         d.state.save(&d.dir)?;
@@ -257,7 +306,7 @@ impl Designer {
         self.work = None;
         self.state.job = None;
         self.save();
-        self.phase = "idle".into();
+        self.phase = JobPhase::Idle;
         match r {
             Ok(v) => self.reply(request, DesignerReply::DONE, (1, 1), v),
             Err(e) => self.fail(request, &e),
@@ -272,7 +321,7 @@ impl Designer {
         }
         self.save();
         self.ports.stream.discard();
-        self.phase = "identifying".into();
+        self.phase = JobPhase::Identifying;
         self.work = Some((request, Work::Identify(Box::new(job))));
     }
 
@@ -327,7 +376,7 @@ impl Designer {
     }
 
     fn finish_identify(&mut self, job: &IdentifyJob) -> Result<serde_json::Value, String> {
-        self.phase = "estimating".into();
+        self.phase = JobPhase::Estimating;
         let frd = job.estimate(&self.acc_unit)?;
         let request = self.state.job.as_ref().map_or(0, |j| j.request);
         let name = format!("frd-{request}.csv");

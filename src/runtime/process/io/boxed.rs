@@ -65,7 +65,10 @@ impl Cycle<'_> {
     /// published.
     pub(super) fn box_step(&mut self) -> Result<Flow, IoError> {
         let st = &self.boxed;
-        if st.seq_end.is_some_and(|b| st.prev.is_some_and(|p| p.0 + 1 >= b)) {
+        if st
+            .seq_end
+            .is_some_and(|b| st.prev.is_some_and(|p| p.0 + 1 >= b))
+        {
             return Ok(Flow::Done);
         }
         let cfg = &self.svc.cfg;
@@ -120,12 +123,7 @@ impl Cycle<'_> {
     /// The loop's command answering sample `seq`, waited for at most `timeout_ns`. In real
     /// time io sleeps between polls (15 µs, then 10 µs; timer slack 1 ns): it runs above the
     /// loop, often on the same CPU, so a spinning io would keep the loop from answering.
-    fn await_answer(
-        &self,
-        seq: u64,
-        timeout_ns: u64,
-        lockstep: bool,
-    ) -> Option<(Command, u64)> {
+    fn await_answer(&self, seq: u64, timeout_ns: u64, lockstep: bool) -> Option<(Command, u64)> {
         let ports = &self.ports;
         let mut answer = None;
         let mut last_update = now_ns();

@@ -16,9 +16,9 @@ use crate::frf::excite::SignalStream;
 use crate::ipc::{Command, IpcError, MAX_CHANNELS, Sample};
 use crate::rt::latency::{self, CycleTimes, Probe};
 use crate::rt::now_ns;
-use crate::runtime::shared::backend::{self, Backend, BackendError, Clocking};
 use crate::runtime::process::{self, Flow, Plan, Side, Task};
 use crate::runtime::shared::args::{self, RigArgs};
+use crate::runtime::shared::backend::{self, Backend, BackendError, Clocking};
 use crate::runtime::shared::service::Service;
 use crate::runtime::shared::watchdog::{Watchdog, WatchdogEvent};
 use clock::TickSource;
@@ -284,40 +284,40 @@ impl<'a> Cycle<'a> {
         let cfg = &svc.cfg;
         let budget = opts.seconds.map(|s| (s * cfg.rate_hz).round() as u64);
         let clocking = backend.clocking();
-    Ok(Cycle {
-        svc,
-        opts,
-        clock: TickSource::new(
-            opts.lockstep,
-            cfg.rate_hz,
-            cfg.io.wait,
-            cfg.io.lockstep_timeout_ms,
-        ),
-        outputs: Outputs::new(
-            cfg.channels().actuators,
-            cfg.io.miss_policy,
-            Watchdog::new(cfg.io.watchdog_misses, cfg.io.watchdog_ramp_samples),
-        ),
-        dist: SignalStream::new(cfg.io.disturbance, cfg.rate_hz),
-        live,
-        probe,
-        recorder: opts
-            .record
-            .as_ref()
-            .map(|_| Recorder::new(record_capacity(budget, cfg.rate_hz))),
-        pacer: match (opts.lockstep, clocking) {
-            (true, Clocking::Ticked) => Some(Pacer::new(&svc.endpoints)?),
-            _ => None,
-        },
-        ports,
-        backend,
-        clocking,
-        budget,
-        k: 0,
-        y: [0.0; MAX_CHANNELS],
-        prev_t_sample: 0,
-        boxed: boxed::BoxState::default(),
-    })
+        Ok(Cycle {
+            svc,
+            opts,
+            clock: TickSource::new(
+                opts.lockstep,
+                cfg.rate_hz,
+                cfg.io.wait,
+                cfg.io.lockstep_timeout_ms,
+            ),
+            outputs: Outputs::new(
+                cfg.channels().actuators,
+                cfg.io.miss_policy,
+                Watchdog::new(cfg.io.watchdog_misses, cfg.io.watchdog_ramp_samples),
+            ),
+            dist: SignalStream::new(cfg.io.disturbance, cfg.rate_hz),
+            live,
+            probe,
+            recorder: opts
+                .record
+                .as_ref()
+                .map(|_| Recorder::new(record_capacity(budget, cfg.rate_hz))),
+            pacer: match (opts.lockstep, clocking) {
+                (true, Clocking::Ticked) => Some(Pacer::new(&svc.endpoints)?),
+                _ => None,
+            },
+            ports,
+            backend,
+            clocking,
+            budget,
+            k: 0,
+            y: [0.0; MAX_CHANNELS],
+            prev_t_sample: 0,
+            boxed: boxed::BoxState::default(),
+        })
     }
 }
 
@@ -331,7 +331,9 @@ impl Task for Cycle<'_> {
         let _ = self.ports.publisher.update_connections();
         match self.clocking {
             Clocking::Ticked => self.clock.anchor(),
-            Clocking::OwnsTick => self.boxed = boxed::BoxState::new(self.svc, self.opts, self.budget),
+            Clocking::OwnsTick => {
+                self.boxed = boxed::BoxState::new(self.svc, self.opts, self.budget)
+            }
         }
         Ok(())
     }
@@ -398,7 +400,8 @@ impl Cycle<'_> {
         let (na, ns) = (ch.actuators, ch.sensors);
         // the command answering the previous sample, with its io arrival time
         let mut answer: Option<(Command, u64)> = None;
-        let (publisher, commands, live) = (&self.ports.publisher, &self.ports.commands, &*self.live);
+        let (publisher, commands, live) =
+            (&self.ports.publisher, &self.ports.commands, &*self.live);
         // every queued command is taken; the one answering sample k − 1 is applied, any
         // other (an older sample's, arriving late) is counted
         let mut poll = || take_answer(commands, k.checked_sub(1), live, &mut answer);
@@ -487,14 +490,7 @@ impl Cycle<'_> {
 impl Cycle<'_> {
     /// Sample `seq` as io publishes it: these inputs, with the outputs applied during it.
     #[inline]
-    fn sample(
-        &self,
-        seq: u64,
-        t_sample_ns: u64,
-        flags: u32,
-        acc: f64,
-        stack: f64,
-    ) -> Sample {
+    fn sample(&self, seq: u64, t_sample_ns: u64, flags: u32, acc: f64, stack: f64) -> Sample {
         let ch = self.svc.cfg.channels();
         Sample {
             n_sensors: ch.sensors as u32,

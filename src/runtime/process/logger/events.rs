@@ -8,16 +8,14 @@ use crate::ipc::{ParamsMsg, Status};
 /// The event for a published parameter set.
 pub fn params_event(m: &ParamsMsg) -> String {
     // the set as published (names and report included); a message without text, unpacked
-    let text = m
-        .text()
-        .map_or_else(
-            || {
-                m.to_params().to_toml().unwrap_or_else(|e| {
-                    format!("# the set as received has no TOML form: {e}\n")
-                })
-            },
-            str::to_string,
-        );
+    let text = m.text().map_or_else(
+        || {
+            m.to_params()
+                .to_toml()
+                .unwrap_or_else(|e| format!("# the set as received has no TOML form: {e}\n"))
+        },
+        str::to_string,
+    );
     crate::log::param_events::published(m.version, m.activate_at_seq, &text)
 }
 

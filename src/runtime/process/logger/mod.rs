@@ -9,21 +9,21 @@
 
 pub mod events;
 
-use crate::ipc::services::STREAM_BUFFER;
 use crate::control::params::ParamSet;
+use crate::ipc::services::STREAM_BUFFER;
 use crate::ipc::{Command, Endpoints, IpcError, Logged, ParamsMsg, Sample, Status};
 use crate::log::writer::{LogOpenError, RunInfo, UsedDir, resolve_dir};
 use crate::log::{LogWriter, Rotation, Row, RunId};
 use crate::rt::now_ns;
-use crate::runtime::shared::joiner::{Arrival, Joiner};
 use crate::runtime::process::{self, Flow, Plan, Task};
 use crate::runtime::shared::args::{self, RigArgs};
+use crate::runtime::shared::joiner::{Arrival, Joiner};
 use crate::runtime::shared::service::Service;
+use crate::runtime::shared::status::StatusPublisher;
+use events::{StatusEvents, params_event};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
-use crate::runtime::shared::status::StatusPublisher;
-use events::{StatusEvents, params_event};
 use std::path::PathBuf;
 
 /// Rows waiting this many samples for their command are written without it.
@@ -99,9 +99,7 @@ pub fn main(a: &LoggerArgs) -> Result<LoggerReport, Box<dyn std::error::Error>> 
     let start = match &a.start_params {
         Some(p) => {
             let set = ParamSet::load(p)?;
-            let text = set
-                .to_toml()
-                .map_err(|e| format!("{}: {e}", p.display()))?;
+            let text = set.to_toml().map_err(|e| format!("{}: {e}", p.display()))?;
             Some((set.version, text))
         }
         None => None,

@@ -191,7 +191,7 @@ pub fn main(a: &EmulatorArgs) -> Result<(), Box<dyn std::error::Error>> {
             seq_jump_at: a.seq_jump_at,
             seed: a.seed,
         },
-        offer: offer(&a)?,
+        offer: offer(a)?,
         max_sessions: None,
     };
     if let Some(c) = a.cpu

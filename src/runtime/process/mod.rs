@@ -77,7 +77,9 @@ mod tests {
             state_dir: Some("state".into()),
         });
         let mut emu = EmulatorArgs::new("127.0.0.1:47800".into());
-        round_trip(emu.clone());
+        let line = round_trip(emu.clone());
+        // defaults are left out: the rig file's own emulator options follow without a clash
+        assert!(line.is_empty(), "{line:?}");
         emu.rig = Some("r1".into());
         emu.beam = Some("beam.toml".into());
         (emu.drop, emu.delay_us, emu.seed) = (0.25, 10, 7);

@@ -60,6 +60,9 @@ pub trait ToArgs: clap::Args + serde::Serialize {
                 Some(serde_json::Value::String(s)) => s.clone(),
                 Some(_) => return Err(bad("a list or a table")),
             };
+            if is_default(arg, &text) {
+                continue; // the process's own default: a line that names only what differs
+            }
             match arg.get_long() {
                 Some(long) => options.extend([format!("--{long}").into(), text.into()]),
                 None => positional.push(text.into()),
@@ -71,6 +74,15 @@ pub trait ToArgs: clap::Args + serde::Serialize {
 }
 
 impl<T: clap::Args + serde::Serialize> ToArgs for T {}
+
+/// Whether `text` is `arg`'s default value (as text, or as the same number: `0` and `0.0`).
+fn is_default(arg: &clap::Arg, text: &str) -> bool {
+    let [d] = arg.get_default_values() else {
+        return false;
+    };
+    let d = d.to_string_lossy();
+    d == text || matches!((d.parse::<f64>(), text.parse::<f64>()), (Ok(a), Ok(b)) if a == b)
+}
 
 /// Parses `args` (without a program name) as the options `T`: what a process's main does with
 /// its command line, for the round-trip tests.

@@ -267,16 +267,18 @@ impl Designer {
             }
             Request::Identify(a) => {
                 match a.resolve(&self.cfg, self.rig.limit_v, self.rig.na, self.rig.fs) {
-                    Ok(spec) => {
-                        self.set_job(JobKind::Identify, id, &spec);
-                        self.start_identify(id, spec);
-                    }
+                    Ok(spec) => match self.set_job(JobKind::Identify, id, &spec) {
+                        Ok(()) => self.start_identify(id, spec),
+                        Err(e) => self.fail(id, &e),
+                    },
                     Err(e) => self.fail(id, &e),
                 }
             }
             Request::Apply(a) => match a.check() {
                 Ok(()) => {
-                    self.set_job(JobKind::Apply, id, &a);
+                    if let Err(e) = self.set_job(JobKind::Apply, id, &a) {
+                        return self.fail(id, &e);
+                    }
                     if let Err(e) = self.apply(id, &a) {
                         self.end_job(id, Err(e));
                     }
@@ -290,15 +292,25 @@ impl Designer {
         }
     }
 
-    fn set_job<T: serde::Serialize>(&mut self, kind: JobKind, request: u64, args: &T) {
+    /// The job in the state (so a restarted designer serves it again); an error when its
+    /// arguments cannot be kept.
+    fn set_job<T: serde::Serialize>(
+        &mut self,
+        kind: JobKind,
+        request: u64,
+        args: &T,
+    ) -> Result<(), String> {
+        let args = serde_json::to_string(args)
+            .map_err(|e| format!("cannot keep the request in the state: {e}"))?;
         self.state.job = Some(Job {
             kind,
             request,
             segments_done: 0,
             segments: 0,
-            args: serde_json::to_string(args).unwrap_or_default(),
+            args,
         });
         self.save();
+        Ok(())
     }
 
     /// Ends the job with a final reply.

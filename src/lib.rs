@@ -20,8 +20,14 @@
 //! - [`log`]: the lossless log format, its writer, reader and exports.
 //! - [`rig`]: the runtime configuration of a rig (`configs/sim.toml`).
 //! - [`design`] (above them): blend vectors, PPF, closed-loop prediction, plots.
-//! - [`runtime`] (top): the service skeleton, the hardware backends, the io / loop / logger
-//!   processes as library types, the parameter client and the supervisor.
+//! - [`runtime`] (top), in four folders: `process` (io, loop, logger, designer, the box
+//!   emulator's command line, and the one runner of every process's life), `supervisor`
+//!   (`modalrt up` and the run's verdict), `shared` (service skeleton, hardware backends,
+//!   watchdog, joiner, status, parameter client, the processes' `clap::Args` command lines) and
+//!   `tools` (doctor, demo, latency report).
+//!
+//! [`files`] writes a file whole or not at all. Without the default `runtime` feature the
+//! library is the numerics and the parsers (no iceoryx2, figures or HDF5): what `fuzz/` builds.
 //!
 //! [`checks`] holds the properties the fuzz targets check on every parser.
 //!

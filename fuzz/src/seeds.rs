@@ -126,7 +126,7 @@ fn params(root: &Path) {
             ..Default::default()
         };
         let out = modalrt::design::design(&frd, &opts).expect("design");
-        let mut b = out.params.to_toml().into_bytes();
+        let mut b = out.params.to_toml().expect("a designed set as TOML").into_bytes();
         b.push(0); // sensor bytes follow the set
         b.extend((0..=255u8).step_by(7));
         put_raw(&root.join("param_set"), name, &b);

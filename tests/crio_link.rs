@@ -32,20 +32,12 @@ fn rig_file(
     extra: &str,
     io: &str,
 ) -> (String, PathBuf, tempfile::TempDir) {
-    let dir = tempfile::tempdir().unwrap();
-    std::fs::write(dir.path().join("beam.toml"), beam).unwrap();
-    let rig = format!("c{}-{tag}", std::process::id());
-    let cfg = dir.path().join("rig.toml");
-    std::fs::write(
-        &cfg,
-        format!(
-            "rig = \"{rig}\"\nbeam = \"beam.toml\"\nrate_hz = 10000.0\n[io]\n\
-             backend = {{ {}{extra} }}\nlockstep_timeout_ms = 2000\n{io}\n[loop]\nenable_ramp_ms = 0.0\n",
-            kind.replace("PORT", &common::free_port().to_string())
-        ),
-    )
-    .unwrap();
-    (rig, cfg, dir)
+    let body = format!(
+        "[io]\nbackend = {{ {}{extra} }}\nlockstep_timeout_ms = 2000\n{io}\n[loop]\nenable_ramp_ms = 0.0",
+        kind.replace("PORT", &common::free_port().to_string())
+    );
+    let r = common::TestRig::with_beam("c", tag, beam, &body);
+    (r.name, r.config, r.dir)
 }
 
 /// `modalrt up` on `cfg` with `args` (`{dir}` is `dir`), stderr piped.

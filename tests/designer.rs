@@ -34,26 +34,14 @@ lease_ms = 1000.0
 /// The lease of [`DESIGNER`] in samples.
 const LEASE: u64 = 10_000;
 
-struct Rig {
-    dir: tempfile::TempDir,
-    name: String,
-    config: PathBuf,
-}
+type Rig = common::TestRig;
 
 fn rig(tag: &str) -> Rig {
-    let dir = tempfile::tempdir().unwrap();
-    std::fs::write(dir.path().join("beam.toml"), DEFAULT_BEAM_TOML).unwrap();
-    let name = format!("d{}-{tag}", std::process::id());
-    let config = dir.path().join("rig.toml");
-    let text = format!("rig = \"{name}\"\nbeam = \"beam.toml\"\nrate_hz = 10000.0\n{DESIGNER}");
-    std::fs::write(&config, text).unwrap();
-    Rig { dir, name, config }
+    Rig::new("d", tag, DESIGNER)
 }
 
-impl Rig {
-    fn state_dir(&self) -> PathBuf {
-        self.dir.path().join("run").join("designer")
-    }
+fn state_dir(r: &Rig) -> PathBuf {
+    r.path().join("run").join("designer")
 }
 
 /// `modalrt up --lockstep` until dropped; stderr into `up.err`.
@@ -370,7 +358,7 @@ fn kill_9_of_the_designer_at_any_step_changes_nothing_for_the_loop_and_the_jobs_
     let r = rig("kill");
     let _rig = up(&r, &[]);
     let track = Tracker::new(&r.name);
-    let dir = r.state_dir();
+    let dir = state_dir(&r);
     // during identification: the lease lapses, the restarted designer identifies again
     let out = r.dir.path().join("id.csv");
     let mut id = Reap(
@@ -457,7 +445,7 @@ fn kill_9_of_the_designer_at_any_step_changes_nothing_for_the_loop_and_the_jobs_
 #[test]
 fn a_corrupt_state_directory_starts_afresh_with_one_line() {
     let r = rig("corrupt");
-    let dir = r.state_dir();
+    let dir = state_dir(&r);
     std::fs::create_dir_all(&dir).unwrap();
     std::fs::write(dir.join("state.toml"), "format = 1\nlast_version = \"x\"\n").unwrap();
     let d = Reap(

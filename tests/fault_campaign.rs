@@ -11,35 +11,25 @@ mod common;
 use common::{await_seq, bin, kill9, rig_pid, rig_pids, wait_for};
 use modalrt::frf::timedata;
 use modalrt::log::LogFiles;
-use modalrt::model::config::DEFAULT_BEAM_TOML;
 use rand::{RngExt, SeedableRng};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-struct Rig {
-    dir: tempfile::TempDir,
-    name: String,
-    config: PathBuf,
-}
+type Rig = common::TestRig;
 
 fn rig(tag: &str, extra: &str) -> Rig {
-    let dir = tempfile::tempdir().unwrap();
-    std::fs::write(dir.path().join("beam.toml"), DEFAULT_BEAM_TOML).unwrap();
-    let name = format!("f{}-{tag}", std::process::id());
-    let config = dir.path().join("rig.toml");
-    let text = format!(
-        "rig = \"{name}\"\nbeam = \"beam.toml\"\nrate_hz = 10000.0\n[io]\n\
+    let body = format!(
+        "[io]\n\
          disturbance = {{ kind = \"random\", rms = 0.2, f_min = 1.0, f_max = 1000.0, seed = 8 }}\n\
          lockstep_timeout_ms = 50\nwatchdog_misses = 4\nwatchdog_ramp_samples = 10\n\
-         [supervise]\nbackoff_ms = 200\nmax_backoff_ms = 200\n{extra}\n"
+         [supervise]\nbackoff_ms = 200\nmax_backoff_ms = 200\n{extra}"
     );
-    std::fs::write(&config, text).unwrap();
-    Rig { dir, name, config }
+    Rig::new("f", tag, &body)
 }
 
 fn up(r: &Rig, extra: &[&str]) -> common::Reap {
-    common::up_lockstep(&r.config, r.dir.path(), extra)
+    r.up_lockstep(extra)
 }
 
 /// The cycle a fault strikes at: drawn from the campaign's seed and the fault's name.

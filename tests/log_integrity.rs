@@ -11,7 +11,6 @@ use modalrt::log::format::{self, CHUNK_HEADER_LEN, CHUNK_MAGIC, Layout};
 use modalrt::log::reader::LogReadError;
 use modalrt::log::writer::{LogOpenError, RunInfo, UsedDir, resolve_dir};
 use modalrt::log::{LogFiles, LogWriter, Rotation, Row, RunId, export};
-use modalrt::model::config::DEFAULT_BEAM_TOML;
 use std::path::Path;
 use std::process::Command;
 
@@ -102,19 +101,9 @@ fn a_log_directory_belongs_to_one_run() {
 }
 
 fn rig(tag: &str) -> (tempfile::TempDir, String, std::path::PathBuf) {
-    let dir = tempfile::tempdir().unwrap();
-    std::fs::write(dir.path().join("beam.toml"), DEFAULT_BEAM_TOML).unwrap();
-    let name = format!("li{}-{tag}", std::process::id());
-    let cfg = dir.path().join("rig.toml");
-    std::fs::write(
-        &cfg,
-        format!(
-            "rig = \"{name}\"\nbeam = \"beam.toml\"\nrate_hz = 10000.0\n[io]\n\
-             disturbance = {{ kind = \"random\", rms = 0.2, f_min = 1.0, f_max = 1000.0, seed = 5 }}\n"
-        ),
-    )
-    .unwrap();
-    (dir, name, cfg)
+    let io = "[io]\ndisturbance = { kind = \"random\", rms = 0.2, f_min = 1.0, f_max = 1000.0, seed = 5 }";
+    let r = common::TestRig::new("li", tag, io);
+    (r.dir, r.name, r.config)
 }
 
 fn up(cfg: &Path, run: &Path, seconds: &str, extra: &[&str]) -> std::process::Output {

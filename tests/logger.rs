@@ -20,16 +20,8 @@ use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 fn rig(tag: &str, extra: &str) -> (tempfile::TempDir, String, PathBuf) {
-    let dir = tempfile::tempdir().unwrap();
-    std::fs::write(dir.path().join("beam.toml"), DEFAULT_BEAM_TOML).unwrap();
-    let name = format!("l{}-{tag}", std::process::id());
-    let cfg = dir.path().join("rig.toml");
-    std::fs::write(
-        &cfg,
-        format!("rig = \"{name}\"\nbeam = \"beam.toml\"\nrate_hz = 10000.0\n[io]\n{extra}\n"),
-    )
-    .unwrap();
-    (dir, name, cfg)
+    let r = common::TestRig::new("l", tag, &format!("[io]\n{extra}"));
+    (r.dir, r.name, r.config)
 }
 
 fn verify_json(dir: &Path) -> serde_json::Value {

@@ -10,31 +10,20 @@ use modalrt::control::params::ParamSet;
 use modalrt::frf::timedata;
 use modalrt::model::ModalModel;
 use modalrt::model::config::DEFAULT_BEAM_TOML;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-struct Rig {
-    dir: tempfile::TempDir,
-    name: String,
-    config: PathBuf,
-}
+type Rig = common::TestRig;
 
 /// A noise-free rig (beam + runtime config) with a unique name.
 fn rig(tag: &str, io_extra: &str) -> Rig {
-    let dir = tempfile::tempdir().unwrap();
     let beam = DEFAULT_BEAM_TOML
         .replace("sensor_noise_std = 0.0005", "sensor_noise_std = 0.0")
         .replace("acc_noise_std = 0.0005", "acc_noise_std = 0.0")
         .replace("adc_bits = 16", "adc_bits = 0");
-    std::fs::write(dir.path().join("beam.toml"), beam).unwrap();
-    let name = format!("t{}-{tag}", std::process::id());
-    let cfg = format!(
-        "rig = \"{name}\"\nbeam = \"beam.toml\"\nrate_hz = 10000.0\n[io]\n{io_extra}\n[loop]\nenable_ramp_ms = 0.0\n"
-    );
-    let config = dir.path().join("rig.toml");
-    std::fs::write(&config, cfg).unwrap();
-    Rig { dir, name, config }
+    let body = format!("[io]\n{io_extra}\n[loop]\nenable_ramp_ms = 0.0");
+    Rig::with_beam("t", tag, &beam, &body)
 }
 
 fn up(r: &Rig, extra: &[&str]) -> Output {

@@ -8,31 +8,17 @@ mod common;
 use common::{bin, kill9, rig_pid, rig_pids, wait_for};
 use modalrt::frf::timedata;
 use modalrt::log::LogReader;
-use modalrt::model::config::DEFAULT_BEAM_TOML;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-struct Rig {
-    dir: tempfile::TempDir,
-    name: String,
-    config: PathBuf,
-}
+type Rig = common::TestRig;
 
 fn rig(tag: &str, extra: &str) -> Rig {
-    let dir = tempfile::tempdir().unwrap();
-    std::fs::write(dir.path().join("beam.toml"), DEFAULT_BEAM_TOML).unwrap();
-    let name = format!("s{}-{tag}", std::process::id());
-    let config = dir.path().join("rig.toml");
-    std::fs::write(
-        &config,
-        format!("rig = \"{name}\"\nbeam = \"beam.toml\"\nrate_hz = 10000.0\n{extra}\n"),
-    )
-    .unwrap();
-    Rig { dir, name, config }
+    Rig::new("s", tag, extra)
 }
 
 fn up(r: &Rig, extra: &[&str]) -> common::Reap {
-    common::up_lockstep(&r.config, r.dir.path(), extra)
+    r.up_lockstep(extra)
 }
 
 /// Kills `name` and waits until the supervisor has started a new one; returns the new pid.

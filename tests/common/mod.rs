@@ -234,3 +234,43 @@ pub fn free_port() -> u16 {
         .unwrap()
         .port()
 }
+
+/// A rig of one test: its own directory holding a beam file and a rig file whose rig is
+/// named `<prefix><pid>-<tag>` (tests run in parallel; every rig name is its own).
+pub struct TestRig {
+    /// The directory (removed on drop).
+    pub dir: tempfile::TempDir,
+    /// The rig's name.
+    pub name: String,
+    /// The rig file.
+    pub config: std::path::PathBuf,
+}
+
+impl TestRig {
+    /// The built-in beam; `body` is the rig file after its first lines (`rig`, `beam`,
+    /// `rate_hz = 10000.0`).
+    pub fn new(prefix: &str, tag: &str, body: &str) -> TestRig {
+        TestRig::with_beam(prefix, tag, modalrt::model::config::DEFAULT_BEAM_TOML, body)
+    }
+
+    /// As [`TestRig::new`] with the beam file `beam`.
+    pub fn with_beam(prefix: &str, tag: &str, beam: &str, body: &str) -> TestRig {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("beam.toml"), beam).unwrap();
+        let name = format!("{prefix}{}-{tag}", std::process::id());
+        let config = dir.path().join("rig.toml");
+        let text = format!("rig = \"{name}\"\nbeam = \"beam.toml\"\nrate_hz = 10000.0\n{body}\n");
+        std::fs::write(&config, text).unwrap();
+        TestRig { dir, name, config }
+    }
+
+    /// The rig's directory.
+    pub fn path(&self) -> &std::path::Path {
+        self.dir.path()
+    }
+
+    /// `modalrt up` of this rig in lockstep ([`up_lockstep`]).
+    pub fn up_lockstep(&self, extra: &[&str]) -> Reap {
+        up_lockstep(&self.config, self.dir.path(), extra)
+    }
+}

@@ -12,7 +12,9 @@
 //! and its before-peaks are saved, it records the after again; otherwise the newest set (never
 //! sent, or rejected) is marked bad and the apply starts again under a new version.
 
+use super::error::{ApplyError, RollbackError};
 use super::protocol::ApplyArgs;
+use super::reply;
 use super::state::{JobKind, Published, write_atomic};
 use super::verify::{Expected, Recording, Verdict, estimator, judge};
 use super::{Designer, JobPhase, Work};
@@ -22,7 +24,6 @@ use crate::design::{DesignOptions, DesignOutput, default_channels, design, parse
 use crate::frf::Frd;
 use crate::frf::estimate::WelchOptions;
 use crate::ipc::DesignerReply;
-use serde_json::json;
 use std::time::{Duration, Instant};
 
 /// Time the loop gets to accept or reject a set.
@@ -91,54 +92,60 @@ fn low_coherence(frd: &Frd, opts: &DesignOptions, modes_hz: &[f64], min: f64) ->
 }
 
 impl Designer {
-    fn load_frd(&self, a: &ApplyArgs) -> Result<Frd, String> {
+    fn load_frd(&self, a: &ApplyArgs) -> Result<Frd, ApplyError> {
         let path = match (&a.frd, &self.state.last_frd) {
             (Some(p), _) => p.clone(),
             (None, Some(name)) => self.dir.join(name),
-            (None, None) => return Err("no FRD: identify first or give one".into()),
+            (None, None) => return Err(ApplyError::NoFrd),
         };
-        crate::frf::read(&path).map_err(|e| e.to_string())
+        Ok(crate::frf::read(&path)?)
     }
 
-    fn design_set(&self, frd: &Frd, a: &ApplyArgs, version: u64) -> Result<DesignOutput, String> {
-        rig_channels(frd, self.rig.na, self.rig.ns)?;
+    fn design_set(
+        &self,
+        frd: &Frd,
+        a: &ApplyArgs,
+        version: u64,
+    ) -> Result<DesignOutput, ApplyError> {
+        rig_channels(frd, self.rig.na, self.rig.ns).map_err(ApplyError::Frd)?;
         let ch = default_channels(frd, "stack", "acc");
         if ch.perf.is_none() {
-            return Err("the FRD has no stack → acc channel: it cannot be verified".into());
+            return Err(ApplyError::Frd(
+                "the FRD has no stack → acc channel: it cannot be verified".into(),
+            ));
         }
         let opts = DesignOptions {
             actuators: ch.actuators,
             sensors: ch.sensors,
             targets: a.targets.iter().map(|t| t - 1).collect(),
-            ppf: parse_ppf(&a.ppf)?,
+            ppf: parse_ppf(&a.ppf).map_err(ApplyError::Ppf)?,
             fs: self.rig.fs,
             perf: ch.perf,
             actuator_limit_v: self.rig.limit_v,
             version,
             ..Default::default()
         };
-        let d = design(frd, &opts).map_err(|e| e.to_string())?;
+        let d = design(frd, &opts)?;
         let low = low_coherence(frd, &opts, &d.modes_hz, a.min_coherence);
         if !low.is_empty() && !a.allow_low_coherence {
-            return Err(format!(
+            return Err(ApplyError::Frd(format!(
                 "the FRD's coherence is below {} at {} (actuator → sensor entries weighted by |G|²): identify again, or allow it (--ignore-coherence)",
                 a.min_coherence,
                 low.join(", ")
-            ));
+            )));
         }
         Ok(d)
     }
 
     /// Designs from the FRD under a new version and starts recording the before.
-    pub(super) fn apply(&mut self, request: u64, a: &ApplyArgs) -> Result<(), String> {
+    pub(super) fn apply(&mut self, request: u64, a: &ApplyArgs) -> Result<(), ApplyError> {
         self.phase = JobPhase::Designing;
         let frd = self.load_frd(a)?;
         let floor = self.loop_version();
         let version = self.state.next_version(floor);
         let d = self.design_set(&frd, a, version)?;
         let file = format!("set-v{version}.toml");
-        let text = d.params.to_toml().map_err(|e| e.to_string())?;
-        write_atomic(&self.dir, &file, &text).map_err(|e| e.to_string())?;
+        write_atomic(&self.dir, &file, &d.params.to_toml()?)?;
         self.state.record(Published {
             version,
             file,
@@ -150,19 +157,22 @@ impl Designer {
         self.save();
         if !a.verify {
             self.publish(version, &d.params)?;
-            let body = json!({"version": version, "predicted": d.peak_changes});
-            self.end_job(request, Ok(body));
+            let body = reply::Applied {
+                version,
+                predicted: d.peak_changes,
+            };
+            self.end_job(request, Ok(reply::Done::Applied(body)));
             return Ok(());
         }
         self.begin(request, Phase::Before, d, a, version, Vec::new());
         Ok(())
     }
 
-    fn publish(&mut self, version: u64, set: &ParamSet) -> Result<(), String> {
+    fn publish(&mut self, version: u64, set: &ParamSet) -> Result<(), ApplyError> {
         self.phase = JobPhase::Publishing(version);
         if let Err(e) = self.ports.params.publish(set, 0, VERDICT_TIMEOUT) {
             self.mark_bad(version);
-            return Err(e.to_string());
+            return Err(e.into());
         }
         tracing::info!("version {version} accepted by the loop");
         Ok(())
@@ -209,11 +219,11 @@ impl Designer {
         &mut self,
         request: u64,
         v: &mut Verifying,
-    ) -> Option<Result<serde_json::Value, String>> {
+    ) -> Option<Result<reply::Verified, ApplyError>> {
         let modes = v.design.modes_hz.clone();
         let (peaks, saturated) = match v.job.measure(&modes, &self.verify_welch()) {
             Ok(m) => m,
-            Err(e) => return Some(Err(e)),
+            Err(e) => return Some(Err(ApplyError::Verify(e))),
         };
         if v.phase == Phase::After {
             return Some(self.conclude(v, &peaks, saturated));
@@ -243,12 +253,11 @@ impl Designer {
             &self.rig,
         );
         self.phase = JobPhase::Verifying(version);
-        self.reply(
-            request,
-            DesignerReply::PROGRESS,
-            (0, 1),
-            json!({"phase": self.phase}),
-        );
+        let body = reply::Progress {
+            phase: self.phase,
+            detail: None,
+        };
+        self.reply(request, DesignerReply::PROGRESS, (0, 1), &body);
         None
     }
 
@@ -299,7 +308,7 @@ impl Designer {
     }
 
     /// After a restart: record the after if the loop runs the newest set, else apply again.
-    pub(super) fn resume_apply(&mut self, request: u64, a: &ApplyArgs) -> Result<(), String> {
+    pub(super) fn resume_apply(&mut self, request: u64, a: &ApplyArgs) -> Result<(), ApplyError> {
         let running = self.wait_for_loop_version(Duration::from_secs(2));
         match self.state.published.last().cloned() {
             Some(p) if !p.bad && running == Some(p.version) && !p.before_db.is_empty() => {
@@ -339,7 +348,7 @@ impl Designer {
         v: &Verifying,
         after_db: &[f64],
         saturated: f64,
-    ) -> Result<serde_json::Value, String> {
+    ) -> Result<reply::Verified, ApplyError> {
         self.phase = JobPhase::Judging;
         let expected: Vec<Expected> = v
             .design
@@ -368,19 +377,24 @@ impl Designer {
         self.save();
         let missed = self.record_misses(v);
         match (&verdict.rollback, missed) {
-            (None, _) => Ok(json!({"version": version, "verdict": verdict,
-                                   "record_miss_ratio": missed})),
+            (None, _) => Ok(reply::Verified {
+                version,
+                verdict,
+                record_miss_ratio: missed,
+            }),
             (Some(why), Some(m)) if m > self.miss_degraded => {
                 // the record says more of the host than of the design: safe, but not bad
                 let restored = self.restore(false);
-                Err(format!(
+                Err(ApplyError::RolledBack(format!(
                     "version {version} rolled back: {why}; the loop missed {:.1} % of its deadlines during the record: not the design. {restored}; the set is not marked bad — run the same apply again when the host is quieter",
                     100.0 * m
-                ))
+                )))
             }
             (Some(why), _) => {
                 let restored = self.restore(true);
-                Err(format!("version {version} rolled back: {why}; {restored}"))
+                Err(ApplyError::RolledBack(format!(
+                    "version {version} rolled back: {why}; {restored}"
+                )))
             }
         }
     }
@@ -396,38 +410,37 @@ impl Designer {
     /// The rollback's account, the newest set marked bad or not.
     fn restore(&mut self, bad: bool) -> String {
         match self.rollback_marking(bad) {
-            Ok(r) => format!("rolled back to {}", r["restored"].as_str().unwrap_or("?")),
+            Ok(r) => format!("rolled back to {}", r.restored),
             Err(e) => format!("rollback failed: {e}"),
         }
     }
 
     /// Marks the newest set bad and publishes the newest good one before it (or an open-loop
     /// set when there is none) under a new version.
-    pub(super) fn rollback(&mut self) -> Result<serde_json::Value, String> {
+    pub(super) fn rollback(&mut self) -> Result<reply::RolledBack, RollbackError> {
         self.rollback_marking(true)
     }
 
     /// As [`Designer::rollback`], the newest set marked bad only when `bad`.
-    fn rollback_marking(&mut self, bad: bool) -> Result<serde_json::Value, String> {
+    fn rollback_marking(&mut self, bad: bool) -> Result<reply::RolledBack, RollbackError> {
         let newest = self
             .state
             .published
             .last()
             .map(|p| p.version)
-            .ok_or("nothing to roll back: this designer has published no set")?;
+            .ok_or(RollbackError::NothingPublished)?;
         if bad {
             self.mark_bad(newest);
         }
         let target = self.state.previous().cloned();
         let mut set = match &target {
-            Some(p) => ParamSet::load(&self.dir.join(&p.file)).map_err(|e| e.to_string())?,
+            Some(p) => ParamSet::load(&self.dir.join(&p.file))?,
             None => self.open_loop_set(),
         };
         let floor = self.loop_version();
         set.version = self.state.next_version(floor);
         let file = format!("set-v{}.toml", set.version);
-        let text = set.to_toml().map_err(|e| e.to_string())?;
-        write_atomic(&self.dir, &file, &text).map_err(|e| e.to_string())?;
+        write_atomic(&self.dir, &file, &set.to_toml()?)?;
         self.state.record(Published {
             version: set.version,
             file,
@@ -441,10 +454,7 @@ impl Designer {
             before_db: Vec::new(),
         });
         self.save();
-        self.ports
-            .params
-            .publish(&set, 0, VERDICT_TIMEOUT)
-            .map_err(|e| e.to_string())?;
+        self.ports.params.publish(&set, 0, VERDICT_TIMEOUT)?;
         let from = target.map_or("open loop".to_string(), |p| {
             format!("version {}", p.version)
         });
@@ -452,7 +462,11 @@ impl Designer {
             "rolled back from version {newest} to {from} (as version {})",
             set.version
         );
-        Ok(json!({"version": set.version, "restored": from, "replaced": newest}))
+        Ok(reply::RolledBack {
+            version: set.version,
+            restored: from,
+            replaced: newest,
+        })
     }
 
     fn mark_bad(&mut self, version: u64) {

@@ -10,10 +10,12 @@
 
 pub mod apply;
 pub mod client;
+pub mod error;
 pub mod identify;
 pub mod ports;
 pub mod protocol;
 pub mod record;
+pub mod reply;
 pub mod state;
 pub mod verify;
 
@@ -22,10 +24,10 @@ use crate::rig::DesignerConfig;
 use crate::runtime::Service;
 use crate::runtime::process::{self, Flow, Plan, Task};
 use crate::runtime::shared::args::RigArgs;
+use error::{ApplyError, IdentifyError, JobError};
 use identify::{Action, IdentifyJob, RigView};
 use ports::Ports;
 use protocol::{ApplyArgs, Identify, Request};
-use serde_json::json;
 use state::{DesignerState, Job, JobKind};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -197,8 +199,25 @@ impl Designer {
         }
     }
 
-    fn reply(&mut self, request: u64, st: u32, progress: (u64, u64), body: serde_json::Value) {
-        self.ports.reply(request, st, progress, &body.to_string());
+    /// Sends `body`, serialised here and only here; a body that has no JSON form is a failed
+    /// reply saying so.
+    fn reply<T: serde::Serialize>(
+        &mut self,
+        request: u64,
+        st: u32,
+        progress: (u64, u64),
+        body: &T,
+    ) {
+        match serde_json::to_string(body) {
+            Ok(text) => self.ports.reply(request, st, progress, &text),
+            Err(e) => {
+                let why = format!("the reply has no JSON form: {e}");
+                tracing::error!("request {request}: {why}");
+                let text = serde_json::json!({ "error": why }).to_string();
+                self.ports
+                    .reply(request, DesignerReply::FAILED, (0, 0), &text);
+            }
+        }
     }
 
     fn fail(&mut self, request: u64, why: &str) {
@@ -207,7 +226,7 @@ impl Designer {
             request,
             DesignerReply::FAILED,
             (0, 0),
-            json!({ "error": why }),
+            &reply::Failed { error: why },
         );
     }
 
@@ -219,16 +238,16 @@ impl Designer {
         tracing::info!("resuming {:?} for request {}", job.kind, job.request);
         let started = match job.kind {
             JobKind::Identify => serde_json::from_str::<Identify>(&job.args)
-                .map_err(|e| e.to_string())
+                .map_err(|e| JobError::Resume(e.to_string()))
                 .map(|spec| self.start_identify(job.request, spec)),
             JobKind::Apply | JobKind::Verify => serde_json::from_str::<ApplyArgs>(&job.args)
-                .map_err(|e| e.to_string())
-                .and_then(|a| self.resume_apply(job.request, &a)),
+                .map_err(|e| JobError::Resume(e.to_string()))
+                .and_then(|a| Ok(self.resume_apply(job.request, &a)?)),
         };
         if let Err(e) = started {
             self.state.job = None;
             self.save();
-            self.fail(job.request, &format!("cannot resume: {e}"));
+            self.fail(job.request, &e.to_string());
         }
     }
 
@@ -261,10 +280,7 @@ impl Designer {
             return self.fail(id, &format!("busy with request {busy} ({})", self.phase));
         }
         match req {
-            Request::Status => {
-                let s = self.status_json();
-                self.reply(id, DesignerReply::DONE, (0, 0), s);
-            }
+            Request::Status => self.reply_status(id),
             Request::Identify(a) => {
                 match a.resolve(&self.cfg, self.rig.limit_v, self.rig.na, self.rig.fs) {
                     Ok(spec) => match self.set_job(JobKind::Identify, id, &spec) {
@@ -280,14 +296,14 @@ impl Designer {
                         return self.fail(id, &e);
                     }
                     if let Err(e) = self.apply(id, &a) {
-                        self.end_job(id, Err(e));
+                        self.end_job(id, Err(e.into()));
                     }
                 }
                 Err(e) => self.fail(id, &e),
             },
             Request::Rollback => {
-                let r = self.rollback();
-                self.end_job(id, r);
+                let r = self.rollback().map(reply::Done::RolledBack);
+                self.end_job(id, r.map_err(JobError::from));
             }
         }
     }
@@ -314,14 +330,14 @@ impl Designer {
     }
 
     /// Ends the job with a final reply.
-    fn end_job(&mut self, request: u64, r: Result<serde_json::Value, String>) {
+    fn end_job(&mut self, request: u64, r: Result<reply::Done, JobError>) {
         self.work = None;
         self.state.job = None;
         self.save();
         self.phase = JobPhase::Idle;
         match r {
-            Ok(v) => self.reply(request, DesignerReply::DONE, (1, 1), v),
-            Err(e) => self.fail(request, &e),
+            Ok(v) => self.reply(request, DesignerReply::DONE, (1, 1), &v),
+            Err(e) => self.fail(request, &e.to_string()),
         }
     }
 
@@ -355,10 +371,7 @@ impl Designer {
         }
     }
 
-    fn step_identify(
-        &mut self,
-        job: &mut IdentifyJob,
-    ) -> Option<Result<serde_json::Value, String>> {
+    fn step_identify(&mut self, job: &mut IdentifyJob) -> Option<Result<reply::Done, JobError>> {
         self.ports.stream.poll(|j| job.on(j));
         match job.action() {
             Action::Wait => None,
@@ -378,45 +391,51 @@ impl Designer {
             }
             Action::Failed(why, stop) => {
                 self.ports.excite(stop);
-                Some(Err(format!("identification failed: {why}")))
+                Some(Err(IdentifyError::Failed(why.to_string()).into()))
             }
             Action::Finished(stop) => {
                 self.ports.excite(stop);
-                Some(self.finish_identify(job))
+                Some(
+                    self.finish_identify(job)
+                        .map(reply::Done::Identified)
+                        .map_err(JobError::from),
+                )
             }
         }
     }
 
-    fn finish_identify(&mut self, job: &IdentifyJob) -> Result<serde_json::Value, String> {
+    fn finish_identify(&mut self, job: &IdentifyJob) -> Result<reply::Identified, IdentifyError> {
         self.phase = JobPhase::Estimating;
-        let frd = job.estimate(&self.acc_unit)?;
+        let frd = job
+            .estimate(&self.acc_unit)
+            .map_err(IdentifyError::Estimate)?;
         let request = self.state.job.as_ref().map_or(0, |j| j.request);
         let name = format!("frd-{request}.csv");
-        state::write_atomic(&self.dir, &name, &crate::frf::csv_io::to_string(&frd))
-            .map_err(|e| e.to_string())?;
+        state::write_atomic(&self.dir, &name, &crate::frf::csv_io::to_string(&frd))?;
         self.state.last_frd = Some(name.clone());
-        let coherent = coherent_fraction(&frd);
-        Ok(json!({
-            "frd": self.dir.join(&name),
-            "bins": frd.len(),
-            "inputs": frd.inputs().iter().map(|c| c.name.clone()).collect::<Vec<_>>(),
-            "outputs": frd.outputs().iter().map(|c| c.name.clone()).collect::<Vec<_>>(),
-            "coherent_fraction": coherent,
-            "samples": job.progress().1,
-        }))
+        let names = |c: &[crate::frf::Channel]| c.iter().map(|c| c.name.clone()).collect();
+        Ok(reply::Identified {
+            frd: self.dir.join(&name),
+            bins: frd.len(),
+            inputs: names(frd.inputs()),
+            outputs: names(frd.outputs()),
+            coherent_fraction: coherent_fraction(&frd),
+            samples: job.progress().1,
+        })
     }
 
     fn step_verify(
         &mut self,
         request: u64,
         v: &mut apply::Verifying,
-    ) -> Option<Result<serde_json::Value, String>> {
+    ) -> Option<Result<reply::Done, JobError>> {
         self.ports.stream.poll(|j| v.job.on(j));
-        match v.job.finished() {
+        let r = match v.job.finished() {
             Ok(false) => None,
             Ok(true) => self.next_phase(request, v),
-            Err(e) => Some(Err(format!("verification failed: {e}"))),
-        }
+            Err(e) => Some(Err(ApplyError::Verify(e))),
+        };
+        r.map(|r| r.map(reply::Done::Verified).map_err(JobError::from))
     }
 
     /// Sends a progress reply when one is due.
@@ -425,20 +444,29 @@ impl Designer {
             return;
         }
         self.last_progress = Instant::now();
-        let (p, extra) = match &self.work {
+        let (p, detail) = match &self.work {
             Some((_, Work::Identify(j))) => (
                 j.progress(),
-                json!({"segment": j.segments_done() + 1, "segments": j.segments(),
-                       "stage": j.stage()}),
+                Some(reply::ProgressDetail::Identify {
+                    segment: j.segments_done() + 1,
+                    segments: j.segments(),
+                    stage: j.stage(),
+                }),
             ),
             Some((_, Work::Verify(v))) => (
                 v.job.progress(),
-                json!({"version": v.version, "stage": v.job.stage()}),
+                Some(reply::ProgressDetail::Verify {
+                    version: v.version,
+                    stage: v.job.stage(),
+                }),
             ),
-            None => ((0, 0), json!({})),
+            None => ((0, 0), None),
         };
-        let body = json!({"phase": self.phase, "detail": extra});
-        self.reply(request, DesignerReply::PROGRESS, p, body);
+        let body = reply::Progress {
+            phase: self.phase,
+            detail,
+        };
+        self.reply(request, DesignerReply::PROGRESS, p, &body);
     }
 
     fn stop_excitation(&mut self) {
@@ -454,17 +482,22 @@ impl Designer {
             .map_or(0, |s| s.active_version.max(s.last_seen_version))
     }
 
-    fn status_json(&mut self) -> serde_json::Value {
-        let loop_status = self.ports.loop_status();
-        json!({
-            "phase": self.phase,
-            "job": self.state.job,
-            "last_version": self.state.last_version,
-            "last_frd": self.state.last_frd,
-            "published": self.state.published,
-            "loop_active_version": loop_status.map(|s| s.active_version),
-            "state_dir": self.dir,
-        })
+    fn reply_status(&mut self, request: u64) {
+        let loop_active_version = self.ports.loop_status().map(|s| s.active_version);
+        let body = reply::StatusReply {
+            phase: self.phase,
+            job: &self.state.job,
+            last_version: self.state.last_version,
+            last_frd: &self.state.last_frd,
+            published: &self.state.published,
+            loop_active_version,
+            state_dir: &self.dir,
+        };
+        let text = serde_json::to_string(&body);
+        match text {
+            Ok(t) => self.ports.reply(request, DesignerReply::DONE, (0, 0), &t),
+            Err(e) => self.fail(request, &format!("the status has no JSON form: {e}")),
+        }
     }
 
     fn publish_status(&mut self) {

@@ -391,34 +391,9 @@ impl RigRun {
         }
         self.preflight()?;
         self.settle_crio_address()?;
-        // every spec first: a missing binary fails before anything runs
-        let log = match &self.log_dir {
-            Some(d) => {
-                let run = RunId::new();
-                let dir = resolve_dir(d, run, self.log_dir_used)
-                    .map_err(|e| SupervisorError::Setup(e.to_string()))?;
-                tracing::info!("run {run}: log in {}", dir.display());
-                Some((dir, run))
-            }
-            None => None,
-        };
-        let logger = match &log {
-            Some((dir, run)) => Some(self.logger_spec(dir, *run)?),
-            None => None,
-        };
-        let (lp, io, emu) = (self.loop_spec()?, self.io_spec()?, self.emulator_spec()?);
-        let designer = self.designer_spec()?;
-        let sup_cfg = &self.cfg.supervise;
+        let specs = self.specs()?;
         let mut sup = Supervisor::new(&self.cfg.rig, self.cfg.status_hz, stop);
-        if let Some(spec) = emu {
-            // the box first (io connects to it, retrying); stopped last; it is the hardware
-            sup.start(spec, self.tracker(RestartPolicy::Stop))?;
-        }
-        if let Some(spec) = logger {
-            sup.start(spec, self.tracker(sup_cfg.logger))?;
-            wait_for_logger(&sup, &self.cfg.rig);
-        }
-        if sup.stopping() {
+        if !self.start_all(&mut sup, specs.children)? {
             // a signal before io started: a clean stop of a run that took no sample
             sup.shutdown();
             let why = "stopped by a signal during start-up, before the first sample";
@@ -433,29 +408,12 @@ impl RigRun {
                 verdict,
             });
         }
-        sup.start(lp, self.tracker(sup_cfg.control))?;
-        sup.start(io, self.tracker(sup_cfg.io))?;
-        if let Some(spec) = designer {
-            // the loop never depends on the designer: its failures never stop the rig
-            sup.start(spec, self.tracker(sup_cfg.designer).optional())?;
-        }
-        tracing::info!(
-            "rig '{}': io pid {}, loop pid {}{}{}{}",
-            self.cfg.rig,
-            sup.pid("modalrt-io").unwrap_or(0),
-            sup.pid("modalrt-loop").unwrap_or(0),
-            sup.pid("modalrt-logger")
-                .map_or(String::new(), |p| format!(", logger pid {p}")),
-            sup.pid("modalrt-designer")
-                .map_or(String::new(), |p| format!(", designer pid {p}")),
-            if self.lockstep { " (lockstep)" } else { "" }
-        );
         let end = sup.run("modalrt-io");
         for why in sup.given_up() {
             tracing::warn!("this run went on without {why}");
         }
         let failed = sup.shutdown();
-        if let Some((dir, run)) = &log {
+        if let Some((dir, run)) = &specs.log {
             self.record_end(dir, *run);
         }
         tracing::info!("latency files in {}", self.run_dir.display());
@@ -468,15 +426,89 @@ impl RigRun {
         });
         let error = end.as_ref().err().map(|e| e.to_string());
         let signalled = matches!(end, Ok(RunEnd::Signalled));
-        let facts = self.facts(
-            &sup,
-            log.as_ref().map(|l| l.0.as_path()),
-            (error, signalled),
-        );
+        let log = specs.log.as_ref().map(|l| l.0.as_path());
+        let facts = self.facts(&sup, log, (error, signalled));
         let verdict = crate::runtime::supervisor::verdict::judge(&facts, &self.cfg.verdict);
         tracing::info!("{}", verdict.line);
         Ok(RunReport { end, verdict })
     }
+
+    /// Every process's spec, before anything runs (a missing binary fails here), and the log
+    /// directory with its run.
+    fn specs(&self) -> Result<Specs, SupervisorError> {
+        let log = match &self.log_dir {
+            Some(d) => {
+                let run = RunId::new();
+                let dir = resolve_dir(d, run, self.log_dir_used)
+                    .map_err(|e| SupervisorError::Setup(e.to_string()))?;
+                tracing::info!("run {run}: log in {}", dir.display());
+                Some((dir, run))
+            }
+            None => None,
+        };
+        let logger = match &log {
+            Some((dir, run)) => Some(self.logger_spec(dir, *run)?),
+            None => None,
+        };
+        let children = Children {
+            emulator: self.emulator_spec()?,
+            logger,
+            control: self.loop_spec()?,
+            io: self.io_spec()?,
+            designer: self.designer_spec()?,
+        };
+        Ok(Specs { log, children })
+    }
+
+    /// Starts the box (io connects to it), the logger (and waits for it to subscribe), the
+    /// loop, io and the designer; `false` when a signal came before io started.
+    fn start_all(&self, sup: &mut Supervisor, c: Children) -> Result<bool, SupervisorError> {
+        let policy = &self.cfg.supervise;
+        if let Some(spec) = c.emulator {
+            // the box first (io connects to it, retrying); stopped last; it is the hardware
+            sup.start(spec, self.tracker(RestartPolicy::Stop))?;
+        }
+        if let Some(spec) = c.logger {
+            sup.start(spec, self.tracker(policy.logger))?;
+            wait_for_logger(sup, &self.cfg.rig);
+        }
+        if sup.stopping() {
+            return Ok(false);
+        }
+        sup.start(c.control, self.tracker(policy.control))?;
+        sup.start(c.io, self.tracker(policy.io))?;
+        if let Some(spec) = c.designer {
+            // the loop never depends on the designer: its failures never stop the rig
+            sup.start(spec, self.tracker(policy.designer).optional())?;
+        }
+        tracing::info!(
+            "rig '{}': io pid {}, loop pid {}{}{}{}",
+            self.cfg.rig,
+            sup.pid("modalrt-io").unwrap_or(0),
+            sup.pid("modalrt-loop").unwrap_or(0),
+            sup.pid("modalrt-logger")
+                .map_or(String::new(), |p| format!(", logger pid {p}")),
+            sup.pid("modalrt-designer")
+                .map_or(String::new(), |p| format!(", designer pid {p}")),
+            if self.lockstep { " (lockstep)" } else { "" }
+        );
+        Ok(true)
+    }
+}
+
+/// The processes of a run, specified.
+struct Children {
+    emulator: Option<ChildSpec>,
+    logger: Option<ChildSpec>,
+    control: ChildSpec,
+    io: ChildSpec,
+    designer: Option<ChildSpec>,
+}
+
+/// A run's processes and its log (directory, run id).
+struct Specs {
+    log: Option<(PathBuf, RunId)>,
+    children: Children,
 }
 
 /// The logger subscribes before io publishes sample 0: wait (≤ 1.5 s, or a signal) for its

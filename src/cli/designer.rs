@@ -23,73 +23,89 @@ pub struct RigArg {
 #[derive(Debug, Subcommand)]
 pub enum DesignerCmd {
     /// Identify the rig through the running loop (controllers stay on); writes the FRD.
-    Identify {
-        #[command(flatten)]
-        rig: RigArg,
-        /// Total excitation time [s] (default: the rig file's designer.identify_seconds; the
-        /// designer refuses one too short for the estimate and names the minimum).
-        #[arg(long, value_parser = modalrt::runtime::shared::args::positive)]
-        seconds: Option<f64>,
-        /// Excitation per actuator [V]: RMS (random, multisine) or peak (sweep).
-        #[arg(long, value_parser = modalrt::runtime::shared::args::positive)]
-        amplitude: Option<f64>,
-        /// random: every actuator at once, uncorrelated; sweep, multisine: one at a time.
-        #[arg(long)]
-        signal: Option<IdentSignal>,
-        /// FRD file to write (.csv, .uff).
-        #[arg(long, short)]
-        out: PathBuf,
-        /// Also draw the FRD (each actuator → its sensor, stack → acc; coherence under it)
-        /// as .svg or .png.
-        #[arg(long)]
-        plot: Option<PathBuf>,
-    },
+    Identify(DesignerIdentifyArgs),
     /// Design from an FRD (default: the last identified), switch on, verify from live data;
     /// rolled back by the designer if worse than predicted (exit 1).
-    Apply {
-        #[command(flatten)]
-        rig: RigArg,
-        /// FRD file (default: the designer's last identification).
-        #[arg(long)]
-        frd: Option<PathBuf>,
-        /// Target mode, 1-based; repeat for several modal controllers.
-        #[arg(long, required = true)]
-        target: Vec<usize>,
-        /// PPF: `auto`, `auto:kappa=K`, or `g=G,zeta=Z,wf=auto|HZ`.
-        #[arg(long, default_value = "auto")]
-        ppf: String,
-        /// Switch on without verifying.
-        #[arg(long)]
-        no_verify: bool,
-        /// Draw stack → acc open and as the new set closes it (predicted on the FRD), each
-        /// mode marked with its predicted and measured change, as .svg or .png.
-        #[arg(long)]
-        plot: Option<PathBuf>,
-        /// Refuse an FRD whose coherence at a listed mode (its actuator → sensor entries
-        /// weighted by |G|²) is below this (a good identification through this rig's loop has
-        /// 0.5 at mode 1, where 0.61 Hz bins leak, and 0.7–0.9 at modes 2–3).
-        #[arg(long, default_value_t = 0.3, value_parser = modalrt::runtime::shared::args::non_negative)]
-        min_coherence: f64,
-        /// Design even when the coherence is below --min-coherence.
-        #[arg(long)]
-        ignore_coherence: bool,
-        /// One JSON object instead of the report.
-        #[arg(long)]
-        json: bool,
-    },
+    Apply(DesignerApplyArgs),
     /// What the designer is doing and what it published.
-    Status {
-        #[command(flatten)]
-        rig: RigArg,
-        /// JSON instead of text.
-        #[arg(long)]
-        json: bool,
-    },
+    Status(DesignerStatusArgs),
     /// Restore the set before the newest one (open loop if there is none).
-    Rollback {
-        #[command(flatten)]
-        rig: RigArg,
-    },
+    Rollback(DesignerRollbackArgs),
+}
+
+/// The options of `Identify`.
+#[derive(Debug, clap::Args)]
+pub struct DesignerIdentifyArgs {
+    #[command(flatten)]
+    pub rig: RigArg,
+    /// Total excitation time [s] (default: the rig file's designer.identify_seconds; the
+    /// designer refuses one too short for the estimate and names the minimum).
+    #[arg(long, value_parser = modalrt::runtime::shared::args::positive)]
+    pub seconds: Option<f64>,
+    /// Excitation per actuator [V]: RMS (random, multisine) or peak (sweep).
+    #[arg(long, value_parser = modalrt::runtime::shared::args::positive)]
+    pub amplitude: Option<f64>,
+    /// random: every actuator at once, uncorrelated; sweep, multisine: one at a time.
+    #[arg(long)]
+    pub signal: Option<IdentSignal>,
+    /// FRD file to write (.csv, .uff).
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Also draw the FRD (each actuator → its sensor, stack → acc; coherence under it)
+    /// as .svg or .png.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+}
+
+/// The options of `Apply`.
+#[derive(Debug, clap::Args)]
+pub struct DesignerApplyArgs {
+    #[command(flatten)]
+    pub rig: RigArg,
+    /// FRD file (default: the designer's last identification).
+    #[arg(long)]
+    pub frd: Option<PathBuf>,
+    /// Target mode, 1-based; repeat for several modal controllers.
+    #[arg(long, required = true)]
+    pub target: Vec<usize>,
+    /// PPF: `auto`, `auto:kappa=K`, or `g=G,zeta=Z,wf=auto|HZ`.
+    #[arg(long, default_value = "auto")]
+    pub ppf: String,
+    /// Switch on without verifying.
+    #[arg(long)]
+    pub no_verify: bool,
+    /// Draw stack → acc open and as the new set closes it (predicted on the FRD), each
+    /// mode marked with its predicted and measured change, as .svg or .png.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+    /// Refuse an FRD whose coherence at a listed mode (its actuator → sensor entries
+    /// weighted by |G|²) is below this (a good identification through this rig's loop has
+    /// 0.5 at mode 1, where 0.61 Hz bins leak, and 0.7–0.9 at modes 2–3).
+    #[arg(long, default_value_t = 0.3, value_parser = modalrt::runtime::shared::args::non_negative)]
+    pub min_coherence: f64,
+    /// Design even when the coherence is below --min-coherence.
+    #[arg(long)]
+    pub ignore_coherence: bool,
+    /// One JSON object instead of the report.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The options of `Status`.
+#[derive(Debug, clap::Args)]
+pub struct DesignerStatusArgs {
+    #[command(flatten)]
+    pub rig: RigArg,
+    /// JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The options of `Rollback`.
+#[derive(Debug, clap::Args)]
+pub struct DesignerRollbackArgs {
+    #[command(flatten)]
+    pub rig: RigArg,
 }
 
 /// Follows the designer's progress replies: a bar on a terminal (the phase and what it waits
@@ -178,93 +194,105 @@ pub fn call(rig: &str, req: Value) -> Result<Value, Box<dyn std::error::Error>> 
 pub fn run(cmd: DesignerCmd) -> Result<(), Box<dyn std::error::Error>> {
     modalrt::runtime::shared::service::init_tracing();
     match cmd {
-        DesignerCmd::Identify {
-            rig,
-            seconds,
-            amplitude,
-            signal,
-            out,
-            plot,
-        } => {
-            if let Some(p) = &plot {
-                modalrt::figure::check_path(p)?;
-            }
-            let req = json!({"op": "identify", "seconds": seconds, "amplitude_v": amplitude,
-                             "signal": signal});
-            let r = call(&rig.rig, req)?;
-            let src = PathBuf::from(r["frd"].as_str().ok_or("the designer sent no FRD path")?);
-            let frd = modalrt::frf::read(&src)?;
-            modalrt::frf::write(&frd, &out)?;
-            if let Some(p) = &plot {
-                plot_identified(&frd, p)?;
-            }
-            modalrt::say!(
-                "wrote {} ({} bins, {} × {}; {:.0} % of entries with coherence > 0.9)",
-                out.display(),
-                frd.len(),
-                frd.ny(),
-                frd.nu(),
-                100.0 * r["coherent_fraction"].as_f64().unwrap_or(0.0)
-            );
-            Ok(())
-        }
-        DesignerCmd::Apply {
-            rig,
-            frd,
-            target,
-            ppf,
-            no_verify,
-            plot,
-            min_coherence,
-            ignore_coherence,
-            json,
-        } => {
-            if let Some(p) = &plot {
-                modalrt::figure::check_path(p)?;
-            }
-            let frd = frd.map(std::path::absolute).transpose()?;
-            let req = json!({"op": "apply", "frd": frd, "targets": target, "ppf": ppf,
-                             "verify": !no_verify, "min_coherence": min_coherence,
-                             "allow_low_coherence": ignore_coherence});
-            match call(&rig.rig, req) {
-                Ok(r) => {
-                    if json {
-                        println!("{}", serde_json::to_string_pretty(&r)?);
-                    } else {
-                        print_apply(&r);
-                    }
-                    match &plot {
-                        Some(p) => plot_applied(&rig.rig, frd.as_deref(), &r, p),
-                        None => Ok(()),
-                    }
-                }
-                Err(e) if json => {
-                    println!("{}", json!({"error": e.to_string()}));
-                    Err(e)
-                }
-                Err(e) => Err(e),
-            }
-        }
-        DesignerCmd::Status { rig, json } => {
-            let r = call(&rig.rig, json!({"op": "status"}))?;
+        DesignerCmd::Identify(a) => identify(a),
+        DesignerCmd::Apply(a) => apply(a),
+        DesignerCmd::Status(a) => status(a),
+        DesignerCmd::Rollback(a) => rollback(a),
+    }
+}
+
+fn identify(a: DesignerIdentifyArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let DesignerIdentifyArgs {
+        rig,
+        seconds,
+        amplitude,
+        signal,
+        out,
+        plot,
+    } = a;
+    if let Some(p) = &plot {
+        modalrt::figure::check_path(p)?;
+    }
+    let req = json!({"op": "identify", "seconds": seconds, "amplitude_v": amplitude,
+                     "signal": signal});
+    let r = call(&rig.rig, req)?;
+    let src = PathBuf::from(r["frd"].as_str().ok_or("the designer sent no FRD path")?);
+    let frd = modalrt::frf::read(&src)?;
+    modalrt::frf::write(&frd, &out)?;
+    if let Some(p) = &plot {
+        plot_identified(&frd, p)?;
+    }
+    modalrt::say!(
+        "wrote {} ({} bins, {} × {}; {:.0} % of entries with coherence > 0.9)",
+        out.display(),
+        frd.len(),
+        frd.ny(),
+        frd.nu(),
+        100.0 * r["coherent_fraction"].as_f64().unwrap_or(0.0)
+    );
+    Ok(())
+}
+
+fn apply(a: DesignerApplyArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let DesignerApplyArgs {
+        rig,
+        frd,
+        target,
+        ppf,
+        no_verify,
+        plot,
+        min_coherence,
+        ignore_coherence,
+        json,
+    } = a;
+    if let Some(p) = &plot {
+        modalrt::figure::check_path(p)?;
+    }
+    let frd = frd.map(std::path::absolute).transpose()?;
+    let req = json!({"op": "apply", "frd": frd, "targets": target, "ppf": ppf,
+                     "verify": !no_verify, "min_coherence": min_coherence,
+                     "allow_low_coherence": ignore_coherence});
+    match call(&rig.rig, req) {
+        Ok(r) => {
             if json {
                 println!("{}", serde_json::to_string_pretty(&r)?);
             } else {
-                print_status(&r);
+                print_apply(&r);
             }
-            Ok(())
+            match &plot {
+                Some(p) => plot_applied(&rig.rig, frd.as_deref(), &r, p),
+                None => Ok(()),
+            }
         }
-        DesignerCmd::Rollback { rig } => {
-            let r = call(&rig.rig, json!({"op": "rollback"}))?;
-            println!(
-                "restored {} as version {} (replacing version {})",
-                r["restored"].as_str().unwrap_or("?"),
-                r["version"],
-                r["replaced"]
-            );
-            Ok(())
+        Err(e) if json => {
+            println!("{}", json!({"error": e.to_string()}));
+            Err(e)
         }
+        Err(e) => Err(e),
     }
+}
+
+fn status(a: DesignerStatusArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let DesignerStatusArgs { rig, json } = a;
+    let r = call(&rig.rig, json!({"op": "status"}))?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        print_status(&r);
+    }
+    Ok(())
+}
+
+fn rollback(a: DesignerRollbackArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let DesignerRollbackArgs { rig } = a;
+    let r = call(&rig.rig, json!({"op": "rollback"}))?;
+    println!(
+        "restored {} as version {} (replacing version {})",
+        r["restored"].as_str().unwrap_or("?"),
+        r["version"],
+        r["replaced"]
+    );
+    Ok(())
 }
 
 fn print_apply(r: &Value) {

@@ -12,196 +12,224 @@ use std::path::PathBuf;
 #[derive(Debug, Subcommand)]
 pub enum LogCmd {
     /// Check every chunk's CRC and the sequence numbers; list the gaps.
-    Verify {
-        /// Log directory (or one .mrtlog file).
-        path: PathBuf,
-        /// JSON: {"samples", "first_seq", "last_seq", "gaps": [[first, len]], "crc_errors", …}.
-        #[arg(long)]
-        json: bool,
-    },
+    Verify(LogVerifyArgs),
     /// Export to CSV (MATLAB readtable, pandas), NumPy (.npy per column) or HDF5 (MATLAB
     /// h5read, h5py: a dataset per column, rate, names, units, gaps, events, parameter versions).
-    Export {
-        /// Log directory (or one .mrtlog file).
-        path: PathBuf,
-        /// CSV file to write.
-        #[arg(long)]
-        csv: Option<PathBuf>,
-        /// Directory for one .npy per column.
-        #[arg(long)]
-        npy: Option<PathBuf>,
-        /// HDF5 file to write.
-        #[arg(long)]
-        h5: Option<PathBuf>,
-    },
+    Export(LogExportArgs),
     /// H1 estimate (Welch) from a logged run.
-    Frd {
-        /// Log directory (or one .mrtlog file).
-        path: PathBuf,
-        /// Input columns, e.g. act1 or stack.
-        #[arg(long, value_delimiter = ',', required = true)]
-        inputs: Vec<String>,
-        /// Output columns, e.g. sensor1,sensor2,acc.
-        #[arg(long, value_delimiter = ',', required = true)]
-        outputs: Vec<String>,
-        /// Sample rate [Hz] (default: the rate recorded in the log; given, it must match it).
-        #[arg(long, value_parser = args::positive)]
-        fs: Option<f64>,
-        /// Welch segment length (16 … 2^22).
-        #[arg(long, default_value_t = 16384, value_parser = clap::value_parser!(u32).range(16..=1 << 22))]
-        nperseg: u32,
-        /// Overlap, a fraction in [0, 1).
-        #[arg(long, default_value_t = 0.5, value_parser = args::fraction)]
-        overlap: f64,
-        /// Lowest frequency kept [Hz] (default: where the inputs' PSD rises above 60 dB under
-        /// its peak: the band the run excited).
-        #[arg(long, value_parser = args::non_negative)]
-        f_min: Option<f64>,
-        /// Highest frequency kept [Hz] (default: where the inputs' PSD falls 60 dB under its
-        /// peak; beyond it S_uu is singular).
-        #[arg(long, value_parser = args::band_edge)]
-        f_max: Option<f64>,
-        /// FRD file to write (.csv or .uff).
-        #[arg(long, short)]
-        out: PathBuf,
-    },
+    Frd(LogFrdArgs),
     /// Draw channels over time (min/max envelope, gaps left open, parameter switches marked)
     /// and their power spectral densities, as .svg or .png.
-    Plot {
-        /// Log directory (or one .mrtlog file).
-        path: PathBuf,
-        /// Columns, e.g. stack,acc or sensor1,modal_u1 (`log export --csv` names them).
-        #[arg(long, value_delimiter = ',', default_value = "stack,acc")]
-        channels: Vec<String>,
-        /// Start of the window [s from the first sample].
-        #[arg(long, value_parser = args::non_negative)]
-        from: Option<f64>,
-        /// End of the window [s from the first sample].
-        #[arg(long, value_parser = args::positive)]
-        to: Option<f64>,
-        /// Welch segment length for the PSD (16 … 2^22).
-        #[arg(long, default_value_t = 8192, value_parser = clap::value_parser!(u32).range(16..=1 << 22))]
-        nperseg: u32,
-        /// Figure to write (.svg or .png).
-        #[arg(long, short)]
-        out: PathBuf,
-    },
+    Plot(LogPlotArgs),
+}
+
+/// The options of `Verify`.
+#[derive(Debug, clap::Args)]
+pub struct LogVerifyArgs {
+    /// Log directory (or one .mrtlog file).
+    pub path: PathBuf,
+    /// JSON: {"samples", "first_seq", "last_seq", "gaps": [[first, len]], "crc_errors", …}.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The options of `Export`.
+#[derive(Debug, clap::Args)]
+pub struct LogExportArgs {
+    /// Log directory (or one .mrtlog file).
+    pub path: PathBuf,
+    /// CSV file to write.
+    #[arg(long)]
+    pub csv: Option<PathBuf>,
+    /// Directory for one .npy per column.
+    #[arg(long)]
+    pub npy: Option<PathBuf>,
+    /// HDF5 file to write.
+    #[arg(long)]
+    h5: Option<PathBuf>,
+}
+
+/// The options of `Frd`.
+#[derive(Debug, clap::Args)]
+pub struct LogFrdArgs {
+    /// Log directory (or one .mrtlog file).
+    pub path: PathBuf,
+    /// Input columns, e.g. act1 or stack.
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub inputs: Vec<String>,
+    /// Output columns, e.g. sensor1,sensor2,acc.
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub outputs: Vec<String>,
+    /// Sample rate [Hz] (default: the rate recorded in the log; given, it must match it).
+    #[arg(long, value_parser = args::positive)]
+    pub fs: Option<f64>,
+    /// Welch segment length (16 … 2^22).
+    #[arg(long, default_value_t = 16384, value_parser = clap::value_parser!(u32).range(16..=1 << 22))]
+    pub nperseg: u32,
+    /// Overlap, a fraction in [0, 1).
+    #[arg(long, default_value_t = 0.5, value_parser = args::fraction)]
+    pub overlap: f64,
+    /// Lowest frequency kept [Hz] (default: where the inputs' PSD rises above 60 dB under
+    /// its peak: the band the run excited).
+    #[arg(long, value_parser = args::non_negative)]
+    pub f_min: Option<f64>,
+    /// Highest frequency kept [Hz] (default: where the inputs' PSD falls 60 dB under its
+    /// peak; beyond it S_uu is singular).
+    #[arg(long, value_parser = args::band_edge)]
+    pub f_max: Option<f64>,
+    /// FRD file to write (.csv or .uff).
+    #[arg(long, short)]
+    pub out: PathBuf,
+}
+
+/// The options of `Plot`.
+#[derive(Debug, clap::Args)]
+pub struct LogPlotArgs {
+    /// Log directory (or one .mrtlog file).
+    pub path: PathBuf,
+    /// Columns, e.g. stack,acc or sensor1,modal_u1 (`log export --csv` names them).
+    #[arg(long, value_delimiter = ',', default_value = "stack,acc")]
+    pub channels: Vec<String>,
+    /// Start of the window [s from the first sample].
+    #[arg(long, value_parser = args::non_negative)]
+    pub from: Option<f64>,
+    /// End of the window [s from the first sample].
+    #[arg(long, value_parser = args::positive)]
+    pub to: Option<f64>,
+    /// Welch segment length for the PSD (16 … 2^22).
+    #[arg(long, default_value_t = 8192, value_parser = clap::value_parser!(u32).range(16..=1 << 22))]
+    pub nperseg: u32,
+    /// Figure to write (.svg or .png).
+    #[arg(long, short)]
+    pub out: PathBuf,
 }
 
 pub fn run(cmd: LogCmd) -> Result<(), Box<dyn std::error::Error>> {
     match cmd {
-        LogCmd::Verify { path, json } => {
-            let v = LogFiles::open(&path)?.verify()?;
-            if json {
-                println!("{}", serde_json::to_string_pretty(&v)?);
-            } else {
-                print_verify(&path, &v);
-            }
-            if let Some((s, want)) = v.out_of_order.first() {
-                return Err(format!(
-                    "{}: seq goes backwards or repeats ({} places, the first: {s} where {want} or later was due): not one run's log",
-                    path.display(),
-                    v.out_of_order_count
-                )
-                .into());
-            }
-            Ok(())
-        }
-        LogCmd::Export { path, csv, npy, h5 } => {
-            if csv.is_none() && npy.is_none() && h5.is_none() {
-                return Err("give --csv FILE, --npy DIR and/or --h5 FILE".into());
-            }
-            let log = LogFiles::open(&path)?;
-            if let Some(c) = csv {
-                let n = export::csv(&log, &c, &mut rows_progress(&c))?;
-                modalrt::say!("wrote {} ({n} rows)", c.display());
-            }
-            if let Some(d) = npy {
-                let n = export::npy(&log, &d, &mut rows_progress(&d))?;
-                modalrt::say!("wrote {} ({n} rows, one .npy per column)", d.display());
-            }
-            if let Some(h) = h5 {
-                let n = modalrt::log::h5::h5(&log, &h, &mut rows_progress(&h))?;
-                modalrt::say!("wrote {} ({n} rows, one dataset per column)", h.display());
-            }
-            Ok(())
-        }
-        LogCmd::Frd {
-            path,
-            inputs,
-            outputs,
-            fs,
-            nperseg,
-            overlap,
-            f_min,
-            f_max,
-            out,
-        } => {
-            let log = LogReader::open(&path)?;
-            let fs = sample_rate(&path, fs, log.fs_hz())?;
-            let v = log.verify();
-            if !v.gaps.is_empty() || !v.unaccounted.is_empty() {
-                modalrt::say!("warning: the log has gaps; H1 runs over the samples as recorded");
-            }
-            let opts = WelchOptions {
-                nperseg: nperseg as usize,
-                overlap,
-                window: Window::Hann,
-                detrend: true,
-            };
-            let band = match (f_min, f_max) {
-                (Some(lo), Some(hi)) => (lo, hi),
-                (lo, hi) => {
-                    let (a, b) = identify::excited_band(&log, &inputs, fs, opts.nperseg)?;
-                    let band = (lo.unwrap_or(a), hi.unwrap_or(b));
-                    modalrt::say!(
-                        "band {:.2} … {:.2} Hz: where the inputs are excited (--f-min/--f-max to choose)",
-                        band.0,
-                        band.1
-                    );
-                    band
-                }
-            };
-            let frd = identify::h1(&log, &inputs, &outputs, fs, &opts, band)
-                .map_err(|e| format!("{e} (--f-min/--f-max)"))?;
-            frf::write(&frd, &out)?;
-            modalrt::say!(
-                "wrote {} ({} frequencies, {} × {}, with coherence)",
-                out.display(),
-                frd.len(),
-                frd.ny(),
-                frd.nu()
-            );
-            Ok(())
-        }
-        LogCmd::Plot {
-            path,
-            channels,
-            from,
-            to,
-            nperseg,
-            out,
-        } => {
-            modalrt::figure::check_path(&out)?;
-            let log = LogReader::open(&path)?;
-            let opts = modalrt::log::plot::PlotOptions {
-                channels,
-                window: (from, to),
-                nperseg: nperseg as usize,
-            };
-            let s = modalrt::log::plot::plot(&log, &opts, &out)
-                .map_err(|e| format!("{}: {e}", path.display()))?;
-            modalrt::say!(
-                "wrote {} ({} samples in {} piece{}; PSD over {} segments)",
-                out.display(),
-                s.samples,
-                s.pieces,
-                if s.pieces == 1 { "" } else { "s" },
-                s.psd_segments
-            );
-            Ok(())
-        }
+        LogCmd::Verify(a) => verify(a),
+        LogCmd::Export(a) => export(a),
+        LogCmd::Frd(a) => frd(a),
+        LogCmd::Plot(a) => plot(a),
     }
+}
+
+fn verify(a: LogVerifyArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let LogVerifyArgs { path, json } = a;
+    let v = LogFiles::open(&path)?.verify()?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        print_verify(&path, &v);
+    }
+    if let Some((s, want)) = v.out_of_order.first() {
+        return Err(format!(
+            "{}: seq goes backwards or repeats ({} places, the first: {s} where {want} or later was due): not one run's log",
+            path.display(),
+            v.out_of_order_count
+        )
+        .into());
+    }
+    Ok(())
+}
+
+fn export(a: LogExportArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let LogExportArgs { path, csv, npy, h5 } = a;
+    if csv.is_none() && npy.is_none() && h5.is_none() {
+        return Err("give --csv FILE, --npy DIR and/or --h5 FILE".into());
+    }
+    let log = LogFiles::open(&path)?;
+    if let Some(c) = csv {
+        let n = export::csv(&log, &c, &mut rows_progress(&c))?;
+        modalrt::say!("wrote {} ({n} rows)", c.display());
+    }
+    if let Some(d) = npy {
+        let n = export::npy(&log, &d, &mut rows_progress(&d))?;
+        modalrt::say!("wrote {} ({n} rows, one .npy per column)", d.display());
+    }
+    if let Some(h) = h5 {
+        let n = modalrt::log::h5::h5(&log, &h, &mut rows_progress(&h))?;
+        modalrt::say!("wrote {} ({n} rows, one dataset per column)", h.display());
+    }
+    Ok(())
+}
+
+fn frd(a: LogFrdArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let LogFrdArgs {
+        path,
+        inputs,
+        outputs,
+        fs,
+        nperseg,
+        overlap,
+        f_min,
+        f_max,
+        out,
+    } = a;
+    let log = LogReader::open(&path)?;
+    let fs = sample_rate(&path, fs, log.fs_hz())?;
+    let v = log.verify();
+    if !v.gaps.is_empty() || !v.unaccounted.is_empty() {
+        modalrt::say!("warning: the log has gaps; H1 runs over the samples as recorded");
+    }
+    let opts = WelchOptions {
+        nperseg: nperseg as usize,
+        overlap,
+        window: Window::Hann,
+        detrend: true,
+    };
+    let band = match (f_min, f_max) {
+        (Some(lo), Some(hi)) => (lo, hi),
+        (lo, hi) => {
+            let (a, b) = identify::excited_band(&log, &inputs, fs, opts.nperseg)?;
+            let band = (lo.unwrap_or(a), hi.unwrap_or(b));
+            modalrt::say!(
+                "band {:.2} … {:.2} Hz: where the inputs are excited (--f-min/--f-max to choose)",
+                band.0,
+                band.1
+            );
+            band
+        }
+    };
+    let frd = identify::h1(&log, &inputs, &outputs, fs, &opts, band)
+        .map_err(|e| format!("{e} (--f-min/--f-max)"))?;
+    frf::write(&frd, &out)?;
+    modalrt::say!(
+        "wrote {} ({} frequencies, {} × {}, with coherence)",
+        out.display(),
+        frd.len(),
+        frd.ny(),
+        frd.nu()
+    );
+    Ok(())
+}
+
+fn plot(a: LogPlotArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let LogPlotArgs {
+        path,
+        channels,
+        from,
+        to,
+        nperseg,
+        out,
+    } = a;
+    modalrt::figure::check_path(&out)?;
+    let log = LogReader::open(&path)?;
+    let opts = modalrt::log::plot::PlotOptions {
+        channels,
+        window: (from, to),
+        nperseg: nperseg as usize,
+    };
+    let s = modalrt::log::plot::plot(&log, &opts, &out)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    modalrt::say!(
+        "wrote {} ({} samples in {} piece{}; PSD over {} segments)",
+        out.display(),
+        s.samples,
+        s.pieces,
+        if s.pieces == 1 { "" } else { "s" },
+        s.psd_segments
+    );
+    Ok(())
 }
 
 /// An export's progress: a bar on a terminal, a line per quarter when stderr is not one.

@@ -143,47 +143,7 @@ pub fn run_design(a: DesignArgs) -> Result<(), Box<dyn std::error::Error>> {
         .as_ref()
         .map(|p| modalrt::rig::RigConfig::load(p))
         .transpose()?;
-    let version = match (a.param_version.as_str(), &rig) {
-        ("next", None) => {
-            return Err(
-                "--param-version next needs --rig R.toml (the rig whose loop is asked)".into(),
-            );
-        }
-        (v, Some(r)) => super::runtime::version_arg(v, &r.rig)?,
-        (v, None) => super::runtime::version_arg(v, "")?,
-    };
-    let defaults = default_channels(&frd, &a.perf_input, &a.perf_output);
-    let actuators = if a.actuators.is_empty() {
-        defaults.actuators
-    } else {
-        one_based(&a.actuators, "actuator")?
-    };
-    let sensors = if a.sensors.is_empty() {
-        defaults.sensors
-    } else {
-        one_based(&a.sensors, "sensor")?
-    };
-    let opts = DesignOptions {
-        actuators,
-        sensors,
-        modes_hz: (!a.modes_hz.is_empty()).then(|| a.modes_hz.clone()),
-        targets: one_based(&a.target, "target")?,
-        isolate: (!a.isolate.is_empty())
-            .then(|| one_based(&a.isolate, "isolate"))
-            .transpose()?,
-        method: match a.method {
-            MethodArg::Svd => ShapeMethod::Svd,
-            MethodArg::Thesis => ShapeMethod::Thesis { seed: a.seed },
-        },
-        decouple: !a.no_decouple,
-        ppf: parse_ppf(&a.ppf)?,
-        fs: a.fs,
-        prewarp: a.prewarp,
-        perf: defaults.perf,
-        actuator_limit_v: a.actuator_limit,
-        version,
-        ..Default::default()
-    };
+    let opts = design_options(&a, &frd, rig.as_ref())?;
     let d = design(&frd, &opts)?;
     let coherence = mode_coherence(&frd, &opts, &d.modes_hz);
     for &(k, f, c) in coherence.iter().filter(|m| m.2 < a.min_coherence) {
@@ -205,8 +165,64 @@ pub fn run_design(a: DesignArgs) -> Result<(), Box<dyn std::error::Error>> {
     if let Some(p) = &a.loop_frd {
         write_loop_frd(&d, p)?;
     }
+    report(&a, &d, &coherence)
+}
+
+/// The design's options from the command line, the FRD's default channels and the rig (for
+/// `--param-version next`).
+fn design_options(
+    a: &DesignArgs,
+    frd: &frf::Frd,
+    rig: Option<&modalrt::rig::RigConfig>,
+) -> Result<DesignOptions, Box<dyn std::error::Error>> {
+    let version = match (a.param_version.as_str(), rig) {
+        ("next", None) => {
+            return Err(
+                "--param-version next needs --rig R.toml (the rig whose loop is asked)".into(),
+            );
+        }
+        (v, Some(r)) => super::runtime::version_arg(v, &r.rig)?,
+        (v, None) => super::runtime::version_arg(v, "")?,
+    };
+    let defaults = default_channels(frd, &a.perf_input, &a.perf_output);
+    let pick = |given: &[usize], default: Vec<usize>, what| {
+        if given.is_empty() {
+            Ok(default)
+        } else {
+            one_based(given, what)
+        }
+    };
+    Ok(DesignOptions {
+        actuators: pick(&a.actuators, defaults.actuators, "actuator")?,
+        sensors: pick(&a.sensors, defaults.sensors, "sensor")?,
+        modes_hz: (!a.modes_hz.is_empty()).then(|| a.modes_hz.clone()),
+        targets: one_based(&a.target, "target")?,
+        isolate: (!a.isolate.is_empty())
+            .then(|| one_based(&a.isolate, "isolate"))
+            .transpose()?,
+        method: match a.method {
+            MethodArg::Svd => ShapeMethod::Svd,
+            MethodArg::Thesis => ShapeMethod::Thesis { seed: a.seed },
+        },
+        decouple: !a.no_decouple,
+        ppf: parse_ppf(&a.ppf)?,
+        fs: a.fs,
+        prewarp: a.prewarp,
+        perf: defaults.perf,
+        actuator_limit_v: a.actuator_limit,
+        version,
+        ..Default::default()
+    })
+}
+
+/// The design report: JSON, or the table with the coherence at the modes.
+fn report(
+    a: &DesignArgs,
+    d: &modalrt::design::DesignOutput,
+    coherence: &[(usize, f64, f64)],
+) -> Result<(), Box<dyn std::error::Error>> {
     if a.json {
-        let mut j = report_json(&d);
+        let mut j = report_json(d);
         j["coherence"] = json!(
             coherence
                 .iter()
@@ -214,22 +230,22 @@ pub fn run_design(a: DesignArgs) -> Result<(), Box<dyn std::error::Error>> {
                 .collect::<Vec<_>>()
         );
         println!("{}", serde_json::to_string_pretty(&j)?);
-    } else {
-        print_report(&d);
-        if !coherence.is_empty() {
-            let c: Vec<String> = coherence
-                .iter()
-                .map(|(k, _, c)| format!("{k}: {c:.3}"))
-                .collect();
-            println!(
-                "\ncoherence at the modes (lowest actuator → sensor entry): {}",
-                c.join(", ")
-            );
-        }
-        modalrt::say!("wrote {}", a.out.display());
-        if let Some(p) = &a.plot {
-            modalrt::say!("wrote {}", p.display());
-        }
+        return Ok(());
+    }
+    print_report(d);
+    if !coherence.is_empty() {
+        let c: Vec<String> = coherence
+            .iter()
+            .map(|(k, _, c)| format!("{k}: {c:.3}"))
+            .collect();
+        println!(
+            "\ncoherence at the modes (lowest actuator → sensor entry): {}",
+            c.join(", ")
+        );
+    }
+    modalrt::say!("wrote {}", a.out.display());
+    if let Some(p) = &a.plot {
+        modalrt::say!("wrote {}", p.display());
     }
     Ok(())
 }

@@ -158,14 +158,13 @@ fn check(sig: &[Signal<'_>]) -> Result<usize, EstimateError> {
     Ok(n)
 }
 
-fn spectra(
+/// The sample rate, the Welch options and the channel counts, checked.
+fn check_options(
     fs: f64,
     inputs: &[Signal<'_>],
     outputs: &[Signal<'_>],
     opts: &WelchOptions,
-    band: (f64, f64),
-    breaks: &[usize],
-) -> Result<Spectra, EstimateError> {
+) -> Result<(), EstimateError> {
     if !(fs.is_finite() && fs > 0.0) {
         return Err(EstimateError::Options(format!(
             "sample rate {fs} must be > 0"
@@ -185,6 +184,28 @@ fn spectra(
             "need at least one input and one output".into(),
         ));
     }
+    Ok(())
+}
+
+/// The segment window, `seg` samples (periodic Hann or rectangular).
+fn window(w: Window, seg: usize) -> Vec<f64> {
+    match w {
+        Window::Hann => (0..seg)
+            .map(|t| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * t as f64 / seg as f64).cos())
+            .collect(),
+        Window::Rectangular => vec![1.0; seg],
+    }
+}
+
+fn spectra(
+    fs: f64,
+    inputs: &[Signal<'_>],
+    outputs: &[Signal<'_>],
+    opts: &WelchOptions,
+    band: (f64, f64),
+    breaks: &[usize],
+) -> Result<Spectra, EstimateError> {
+    check_options(fs, inputs, outputs, opts)?;
     let all: Vec<Signal<'_>> = inputs.iter().chain(outputs).copied().collect();
     let n = check(&all)?;
     let seg = opts.nperseg;
@@ -211,12 +232,7 @@ fn spectra(
     }
     let nb = hi - lo + 1;
     let (nu, ny) = (inputs.len(), outputs.len());
-    let win: Vec<f64> = match opts.window {
-        Window::Hann => (0..seg)
-            .map(|t| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * t as f64 / seg as f64).cos())
-            .collect(),
-        Window::Rectangular => vec![1.0; seg],
-    };
+    let win = window(opts.window, seg);
     let mut planner = RealFftPlanner::<f64>::new();
     let fft = planner.plan_fft_forward(seg);
     let mut buf = fft.make_input_vec();

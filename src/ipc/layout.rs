@@ -224,9 +224,8 @@ pub fn json() -> String {
         "layout_version": super::payload::LAYOUT_VERSION,
         "types": types(),
     });
-    let mut s = serde_json::to_string_pretty(&doc).unwrap_or_default();
-    s.push('\n');
-    s
+    // a `Value` of strings and numbers always has its JSON form: `Display` writes it
+    format!("{doc:#}\n")
 }
 
 #[cfg(test)]

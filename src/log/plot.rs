@@ -146,43 +146,13 @@ pub fn plot(log: &LogReader, opts: &PlotOptions, out: &Path) -> Result<PlotSumma
             label: format!("v{v}"),
         })
         .collect();
-    let mut panels = vec![Panel {
-        title: format!(
-            "{} over time ({samples} samples at {fs} Hz)",
-            opts.channels.join(", ")
-        ),
-        height: 360,
-        x: Axis {
-            label: "time [s from the log's first sample]".into(),
-            ..Default::default()
-        },
-        y: Axis {
-            label: "value [V]".into(),
-            ..Default::default()
-        },
-        series: time,
-        markers,
-    }];
+    let title = format!(
+        "{} over time ({samples} samples at {fs} Hz)",
+        opts.channels.join(", ")
+    );
+    let mut panels = vec![time_panel(title, time, markers)];
     if !psd.is_empty() {
-        panels.push(Panel {
-            title: format!(
-                "PSD (Welch, {} samples per segment, {segments} segments)",
-                opts.nperseg
-            ),
-            height: 360,
-            x: Axis {
-                label: "frequency [Hz]".into(),
-                log: true,
-                range: None,
-            },
-            y: Axis {
-                label: "PSD [V²/Hz]".into(),
-                log: true,
-                range: None,
-            },
-            series: psd,
-            markers: Vec::new(),
-        });
+        panels.push(psd_panel(opts.nperseg, segments, psd));
     }
     crate::figure::write(
         &Figure {
@@ -196,6 +166,44 @@ pub fn plot(log: &LogReader, opts: &PlotOptions, out: &Path) -> Result<PlotSumma
         pieces: pieces.len(),
         psd_segments: segments,
     })
+}
+
+/// The channels over time, the parameter switches marked.
+fn time_panel(title: String, series: Vec<Series>, markers: Vec<Marker>) -> Panel {
+    Panel {
+        title,
+        height: 360,
+        x: Axis {
+            label: "time [s from the log's first sample]".into(),
+            ..Default::default()
+        },
+        y: Axis {
+            label: "value [V]".into(),
+            ..Default::default()
+        },
+        series,
+        markers,
+    }
+}
+
+/// The channels' power spectral densities on log axes.
+fn psd_panel(nperseg: usize, segments: usize, series: Vec<Series>) -> Panel {
+    Panel {
+        title: format!("PSD (Welch, {nperseg} samples per segment, {segments} segments)"),
+        height: 360,
+        x: Axis {
+            label: "frequency [Hz]".into(),
+            log: true,
+            range: None,
+        },
+        y: Axis {
+            label: "PSD [V²/Hz]".into(),
+            log: true,
+            range: None,
+        },
+        series,
+        markers: Vec::new(),
+    }
 }
 
 #[cfg(test)]

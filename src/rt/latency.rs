@@ -245,7 +245,7 @@ impl StageSet {
                 s.hgrm(),
             )?;
         }
-        let json = serde_json::to_string_pretty(&self.summary()).unwrap_or_default();
+        let json = serde_json::to_string_pretty(&self.summary()).map_err(std::io::Error::other)?;
         std::fs::write(dir.join(format!("{}_summary.json", self.process)), json)
     }
 }

@@ -92,22 +92,14 @@ fn ratio_text(misses: u64, n: u64, floor: &Option<(f64, String)>, lockstep: bool
     s
 }
 
-/// Judges a run.
-pub fn judge(f: &RunFacts, t: &VerdictConfig) -> Verdict {
-    let n = f.published.unwrap_or(0);
-    let miss = f.misses as f64 / n.max(1) as f64;
-    let (mut bad, mut meh): (Vec<String>, Vec<String>) = (Vec::new(), Vec::new());
-    if let Some(e) = &f.error {
-        bad.push(e.clone());
-    }
-    match f.published {
-        None => bad.push("io did not report what it published (killed?)".into()),
-        Some(p) if f.expected.is_some_and(|e| p * 100 < e * 99) => bad.push(format!(
-            "io published {p} of the {} samples asked for",
-            f.expected.unwrap_or(0)
-        )),
-        _ => {}
-    }
+/// The loop's deadline misses: invalid in lockstep or above `miss_invalid`, degraded above
+/// `miss_degraded` (said to be within the machine's floor when they are).
+fn judge_misses(
+    f: &RunFacts,
+    t: &VerdictConfig,
+    miss: f64,
+    (bad, meh): (&mut Vec<String>, &mut Vec<String>),
+) {
     if f.lockstep && f.misses > 0 {
         bad.push(format!("{} misses in lockstep: the loop hung", f.misses));
     } else if miss > t.miss_invalid {
@@ -128,6 +120,25 @@ pub fn judge(f: &RunFacts, t: &VerdictConfig) -> Verdict {
             100.0 * miss
         ));
     }
+}
+
+/// Judges a run.
+pub fn judge(f: &RunFacts, t: &VerdictConfig) -> Verdict {
+    let n = f.published.unwrap_or(0);
+    let miss = f.misses as f64 / n.max(1) as f64;
+    let (mut bad, mut meh): (Vec<String>, Vec<String>) = (Vec::new(), Vec::new());
+    if let Some(e) = &f.error {
+        bad.push(e.clone());
+    }
+    match f.published {
+        None => bad.push("io did not report what it published (killed?)".into()),
+        Some(p) if f.expected.is_some_and(|e| p * 100 < e * 99) => bad.push(format!(
+            "io published {p} of the {} samples asked for",
+            f.expected.unwrap_or(0)
+        )),
+        _ => {}
+    }
+    judge_misses(f, t, miss, (&mut bad, &mut meh));
     if f.watchdog_trips > 0 {
         meh.push(counted(f.watchdog_trips, "watchdog trip"));
     }

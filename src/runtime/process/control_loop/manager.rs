@@ -73,6 +73,9 @@ struct Verdicts {
 impl Manager {
     /// Runs until the cycle thread is `done`.
     pub fn run(mut self, done: &AtomicBool) {
+        if let Some(d) = &self.latency_dir {
+            self.collector.log_intervals(d);
+        }
         let ep = crate::ipc::Endpoints::new(&self.cfg.rig, "modalrt-loop-manager");
         let params_sub = ep.as_ref().map_err(|e| e.to_string()).and_then(|ep| {
             ep.params()

@@ -145,22 +145,13 @@ pub fn run(svc: &Service, opts: &LoopArgs) -> Result<LoopReport, LoopError> {
     let initial = start_set(opts)?;
     let start = prepare_start(svc, initial.as_ref())?;
     if let (Some(p), Some(f)) = (&initial, &opts.active_file) {
-        let written = p
-            .to_toml()
-            .map_err(std::io::Error::other)
-            .and_then(|text| write_atomic(f, text.as_bytes()));
-        if let Err(e) = written {
-            tracing::warn!("cannot write the active set to {}: {e}", f.display());
-        }
+        keep_active(p, f);
     }
     let live = Arc::new(Live::default());
     live.active_version.store(start.version, Ordering::Relaxed);
     let (to_cycle, from_manager) = rtrb::RingBuffer::<Prepared>::new(4);
     let (activated_tx, activated) = rtrb::RingBuffer::<(u64, u64)>::new(16);
-    let (probe, mut collector) = latency::channel("loop", &STAGES, 1 << 16);
-    if let Some(d) = &opts.latency_dir {
-        collector.log_intervals(d);
-    }
+    let (probe, collector) = latency::channel("loop", &STAGES, 1 << 16);
     let (keeper, runner) = excitation(&svc.cfg);
     let manager = Manager {
         excite: keeper,
@@ -191,6 +182,18 @@ pub fn run(svc: &Service, opts: &LoopArgs) -> Result<LoopReport, LoopError> {
         side: Some(side),
     };
     process::run(plan, &mut c)
+}
+
+/// Writes the start set into the active-set file (a restarted loop resumes with it); a
+/// failure is a warning.
+fn keep_active(p: &ParamSet, f: &std::path::Path) {
+    let written = p
+        .to_toml()
+        .map_err(std::io::Error::other)
+        .and_then(|text| write_atomic(f, text.as_bytes()));
+    if let Err(e) = written {
+        tracing::warn!("cannot write the active set to {}: {e}", f.display());
+    }
 }
 
 /// The excitation's two ends: the manager's (requests, lease) and the cycle's, with the rig

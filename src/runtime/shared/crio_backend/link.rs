@@ -166,36 +166,7 @@ pub(super) fn handshake(spec: &Spec<'_>, mut tcp: TcpStream) -> Result<Link, Ref
         .write(&mut tcp)
         .map_err(retry(addr))?;
     let mut reader = ControlReader::default();
-    let stop = || spec.stop.load(Ordering::Relaxed);
-    let a = match reader.read_within(&tcp, HANDSHAKE_TIMEOUT, &stop) {
-        Ok(Control::Accept(a)) => a,
-        Ok(Control::Reject(code, why)) => {
-            let mut r = rejected(addr, code, &why);
-            if let (3, Refusal::Permanent(text)) = (code, &mut r) {
-                text.push_str(&format!(
-                    " (io asked for {} inputs and {} outputs, layout hash {:016x}: {})",
-                    hello.n_ai,
-                    hello.n_ao,
-                    hello.layout_hash,
-                    describe_map(&map)
-                ));
-            }
-            return Err(r);
-        }
-        Ok(other) => {
-            return Err(Refusal::Retry(format!(
-                "the box at {addr} answered HELLO with {}, not ACCEPT or REJECT",
-                other.name()
-            )));
-        }
-        Err(ControlError::Stopped) => return Err(Refusal::Stopped),
-        Err(ControlError::Timeout(ms)) => {
-            return Err(Refusal::Retry(format!(
-                "no ACCEPT or REJECT from the box at {addr} within {ms} ms of HELLO"
-            )));
-        }
-        Err(e) => return Err(Refusal::Retry(format!("the box at {addr}: {e}"))),
-    };
+    let a = await_accept(spec, &tcp, &mut reader, &hello, &map)?;
     check_accept(&hello, &map, &a)
         .map_err(|why| Refusal::Permanent(format!("the box at {addr}: {why}")))?;
     let box_wait_ms = a.late_after_ns as u64 / 1_000_000;
@@ -256,5 +227,43 @@ impl Link {
             )),
             Err(e) => ControlNews::Lost(format!("protocol error on the control connection: {e}")),
         }
+    }
+}
+
+/// The box's answer to HELLO: its ACCEPT, or why not (a REJECT of the layout names what io
+/// asked for).
+fn await_accept(
+    spec: &Spec<'_>,
+    tcp: &TcpStream,
+    reader: &mut ControlReader,
+    hello: &Hello,
+    map: &[crate::crio::control::ChannelEntry],
+) -> Result<crate::crio::control::Accept, Refusal> {
+    let addr = spec.address;
+    let stop = || spec.stop.load(Ordering::Relaxed);
+    match reader.read_within(tcp, HANDSHAKE_TIMEOUT, &stop) {
+        Ok(Control::Accept(a)) => Ok(a),
+        Ok(Control::Reject(code, why)) => {
+            let mut r = rejected(addr, code, &why);
+            if let (3, Refusal::Permanent(text)) = (code, &mut r) {
+                text.push_str(&format!(
+                    " (io asked for {} inputs and {} outputs, layout hash {:016x}: {})",
+                    hello.n_ai,
+                    hello.n_ao,
+                    hello.layout_hash,
+                    describe_map(&map)
+                ));
+            }
+            Err(r)
+        }
+        Ok(other) => Err(Refusal::Retry(format!(
+            "the box at {addr} answered HELLO with {}, not ACCEPT or REJECT",
+            other.name()
+        ))),
+        Err(ControlError::Stopped) => Err(Refusal::Stopped),
+        Err(ControlError::Timeout(ms)) => Err(Refusal::Retry(format!(
+            "no ACCEPT or REJECT from the box at {addr} within {ms} ms of HELLO"
+        ))),
+        Err(e) => Err(Refusal::Retry(format!("the box at {addr}: {e}"))),
     }
 }

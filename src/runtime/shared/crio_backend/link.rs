@@ -251,7 +251,7 @@ fn await_accept(
                     hello.n_ai,
                     hello.n_ao,
                     hello.layout_hash,
-                    describe_map(&map)
+                    describe_map(map)
                 ));
             }
             Err(r)

@@ -18,7 +18,6 @@ use crate::runtime::process::io::IoArgs;
 use crate::runtime::process::logger::LoggerArgs;
 use crate::runtime::shared::args::{RigArgs, ToArgs};
 use crate::runtime::shared::status::StatusReader;
-use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
@@ -106,6 +105,9 @@ impl RigRun {
         }
         if let Some(d) = &self.disturbance {
             disturbance_kind(d).map_err(setup)?;
+        }
+        if let Some(s) = self.seconds.filter(|s| !(s.is_finite() && *s > 0.0)) {
+            return Err(setup(format!("run length {s} s: want a finite number > 0")));
         }
         self.check_shared_memory()?;
         std::fs::create_dir_all(&self.run_dir)
@@ -251,7 +253,10 @@ impl RigRun {
         else {
             return Ok(None);
         };
-        let mut a = EmulatorArgs::new(self.crio_address.as_ref().unwrap_or(address).clone());
+        // the rig file's own options for its box (fault modes), parsed and checked here, the
+        // ones the supervisor sets refused
+        let mut a = emulator_options(emulator_args)?;
+        a.listen = self.crio_address.as_ref().unwrap_or(address).clone();
         a.rig = Some(self.cfg.rig.clone());
         a.ai_bits = *ai_bits;
         a.beam = self.cfg.beam.clone();
@@ -260,10 +265,7 @@ impl RigRun {
             a.cpu = emulator_cpu(self.cfg.io.rt.core);
             a.priority = 60;
         }
-        let mut spec = self.spec("modalrt-crio-emu", &a)?;
-        // the rig file's own extra options for its box (fault modes), as written there
-        spec.args.extend(emulator_args.iter().map(OsString::from));
-        Ok(Some(spec))
+        self.spec("modalrt-crio-emu", &a).map(Some)
     }
 
     /// The logger of run `run` into `dir` (resolved: free or this run's, so that a restarted
@@ -530,7 +532,70 @@ fn wait_for_logger(sup: &Supervisor, rig: &str) {
     }
 }
 
+/// The box emulator's options as the rig file's `io.backend.emulator_args` give them; an
+/// option the supervisor sets itself (address, rig, AI bits, beam, CPU, priority) is refused.
+fn emulator_options(given: &[String]) -> Result<EmulatorArgs, SupervisorError> {
+    use clap::{Args, FromArgMatches, parser::ValueSource};
+    let setup = |m: String| SupervisorError::Setup(format!("io.backend.emulator_args: {m}"));
+    let cmd = EmulatorArgs::augment_args(clap::Command::new("emulator_args").no_binary_name(true));
+    let m = cmd.try_get_matches_from(given).map_err(|e| {
+        let text = e.to_string();
+        setup(
+            text.lines()
+                .next()
+                .unwrap_or("invalid")
+                .trim_start_matches("error: ")
+                .into(),
+        )
+    })?;
+    for owned in ["listen", "rig", "ai_bits", "beam", "cpu", "priority"] {
+        if m.value_source(owned) == Some(ValueSource::CommandLine) {
+            return Err(setup(format!(
+                "--{} is set by modalrt up (from io.backend.address, ai_bits, the rig's beam and [io.rt])",
+                owned.replace('_', "-")
+            )));
+        }
+    }
+    EmulatorArgs::from_arg_matches(&m).map_err(|e| setup(e.to_string()))
+}
+
 /// The CPU for the emulated box: the highest one below io's (none on one CPU or unpinned io).
 fn emulator_cpu(io_core: Option<usize>) -> Option<usize> {
     io_core.and_then(|c| c.checked_sub(1))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn opts(a: &[&str]) -> Result<EmulatorArgs, String> {
+        let given: Vec<String> = a.iter().map(|s| s.to_string()).collect();
+        emulator_options(&given).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn the_rig_files_emulator_options_are_checked_and_the_supervisors_own_refused() {
+        let a = opts(&["--drop", "0.01", "--seed", "3", "--extra-input"]).unwrap();
+        assert_eq!((a.drop, a.seed, a.extra_input), (0.01, 3, true));
+        assert_eq!(a.ai_bits, 16, "the rest at the emulator's defaults");
+        for (given, why) in [
+            (
+                &["--listen", "127.0.0.1:1"][..],
+                "--listen is set by modalrt up",
+            ),
+            (&["--ai-bits", "12"][..], "--ai-bits is set by modalrt up"),
+            (&["--priority", "10"][..], "--priority is set by modalrt up"),
+            (
+                &["--drop", "x"][..],
+                "io.backend.emulator_args: invalid value 'x'",
+            ),
+            (
+                &["--no-such"][..],
+                "io.backend.emulator_args: unexpected argument",
+            ),
+        ] {
+            let e = opts(given).unwrap_err();
+            assert!(e.contains(why), "{given:?}: {e}");
+        }
+    }
 }

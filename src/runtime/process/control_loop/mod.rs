@@ -153,28 +153,30 @@ pub fn run(svc: &Service, opts: &LoopArgs) -> Result<LoopReport, LoopError> {
     let (activated_tx, activated) = rtrb::RingBuffer::<(u64, u64)>::new(16);
     let (probe, collector) = latency::channel("loop", &STAGES, 1 << 16);
     let (keeper, runner) = excitation(&svc.cfg);
+    let start_version = start.version;
+    // the cycle's ports first: a loop that cannot open them starts no manager thread
+    let mut c = cycle::Cycle::new(
+        svc,
+        opts,
+        start,
+        (from_manager, activated_tx),
+        (probe, Arc::clone(&live)),
+        runner,
+    )?;
     let manager = Manager {
         excite: keeper,
         cfg: svc.cfg.clone(),
         to_cycle,
         activated,
         collector,
-        live: Arc::clone(&live),
-        start_version: start.version,
+        live,
+        start_version,
         latency_dir: opts.latency_dir.clone(),
         active_file: opts.active_file.clone(),
         lockstep: opts.lockstep,
     };
     let side =
         Side::spawn("loop-manager", move |done| manager.run(&done)).map_err(LoopError::Thread)?;
-    let mut c = cycle::Cycle::new(
-        svc,
-        opts,
-        start,
-        (from_manager, activated_tx),
-        (probe, live),
-        runner,
-    )?;
     let plan = Plan {
         svc,
         rt: Some(svc.cfg.control.rt.clone()),

@@ -242,7 +242,10 @@ impl Designer {
                 .map(|spec| self.start_identify(job.request, spec)),
             JobKind::Apply | JobKind::Verify => serde_json::from_str::<ApplyArgs>(&job.args)
                 .map_err(|e| JobError::Resume(e.to_string()))
-                .and_then(|a| Ok(self.resume_apply(job.request, &a)?)),
+                .and_then(|a| {
+                    self.resume_apply(job.request, &a)
+                        .map_err(|e| JobError::Resume(e.to_string()))
+                }),
         };
         if let Err(e) = started {
             self.state.job = None;

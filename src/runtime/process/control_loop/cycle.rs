@@ -63,10 +63,12 @@ impl<'a> Cycle<'a> {
         opts: &super::LoopArgs,
         start: Prepared,
         (from_manager, activated): (rtrb::Consumer<Prepared>, rtrb::Producer<(u64, u64)>),
-        (probe, live): (Probe, Arc<Live>),
+        probe: Probe,
         excitation: super::excite::Runner,
     ) -> Result<Self, super::LoopError> {
         let cfg = &svc.cfg;
+        let live = Arc::new(Live::default());
+        live.active_version.store(start.version, Ordering::Relaxed);
         let ep = &svc.endpoints;
         let samples = ep.samples().and_then(|f| Endpoints::subscriber(&f, 64))?;
         let publisher = ep.commands().and_then(|f| Endpoints::publisher(&f))?;

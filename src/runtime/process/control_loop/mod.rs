@@ -19,10 +19,9 @@ use crate::rt::latency;
 use crate::runtime::process::{self, Plan, Side};
 use crate::runtime::shared::args::RigArgs;
 use crate::runtime::shared::service::Service;
-use manager::{Live, Manager, STAGES};
+use manager::{Manager, STAGES};
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::Ordering;
 
 /// The loop's command line: the options its main parses and the supervisor writes.
 #[derive(Debug, Clone, PartialEq, Default, clap::Args, serde::Serialize)]
@@ -147,29 +146,21 @@ pub fn run(svc: &Service, opts: &LoopArgs) -> Result<LoopReport, LoopError> {
     if let (Some(p), Some(f)) = (&initial, &opts.active_file) {
         keep_active(p, f);
     }
-    let live = Arc::new(Live::default());
-    live.active_version.store(start.version, Ordering::Relaxed);
     let (to_cycle, from_manager) = rtrb::RingBuffer::<Prepared>::new(4);
     let (activated_tx, activated) = rtrb::RingBuffer::<(u64, u64)>::new(16);
     let (probe, collector) = latency::channel("loop", &STAGES, 1 << 16);
     let (keeper, runner) = excitation(&svc.cfg);
     let start_version = start.version;
     // the cycle's ports first: a loop that cannot open them starts no manager thread
-    let mut c = cycle::Cycle::new(
-        svc,
-        opts,
-        start,
-        (from_manager, activated_tx),
-        (probe, Arc::clone(&live)),
-        runner,
-    )?;
+    let rings = (from_manager, activated_tx);
+    let mut c = cycle::Cycle::new(svc, opts, start, rings, probe, runner)?;
     let manager = Manager {
         excite: keeper,
         cfg: svc.cfg.clone(),
         to_cycle,
         activated,
         collector,
-        live,
+        live: Arc::clone(&c.live),
         start_version,
         latency_dir: opts.latency_dir.clone(),
         active_file: opts.active_file.clone(),

@@ -10,37 +10,6 @@ use crate::runtime::shared::service::init_tracing_as;
 use std::path::PathBuf;
 use std::time::Duration;
 
-impl EmulatorArgs {
-    /// The defaults, listening on `listen` (what `modalrt up` changes them from).
-    pub fn new(listen: String) -> EmulatorArgs {
-        EmulatorArgs {
-            beam: None,
-            listen,
-            rig: None,
-            ai_bits: 16,
-            drop: 0.0,
-            duplicate: 0.0,
-            corrupt: 0.0,
-            reorder: 0.0,
-            delay_us: 0,
-            disconnect_at: None,
-            fault_at: None,
-            seq_jump_at: None,
-            seed: 1,
-            rate_hz: None,
-            accept_any: false,
-            swap_inputs: None,
-            extra_input: false,
-            frames_from_other_port: false,
-            silent_after_start: false,
-            reject_after: None,
-            cpu: None,
-            priority: 0,
-            lockstep_timeout_ms: 4000,
-        }
-    }
-}
-
 /// The box emulator's command line: the options its main parses and the supervisor writes.
 #[derive(Debug, Clone, PartialEq, clap::Args, serde::Serialize)]
 pub struct EmulatorArgs {

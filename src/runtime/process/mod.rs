@@ -76,7 +76,7 @@ mod tests {
             common: common(),
             state_dir: Some("state".into()),
         });
-        let mut emu = EmulatorArgs::new("127.0.0.1:47800".into());
+        let mut emu: EmulatorArgs = from_args::<EmulatorArgs>(&[]).unwrap();
         let line = round_trip(emu.clone());
         // defaults are left out: the rig file's own emulator options follow without a clash
         assert!(line.is_empty(), "{line:?}");

@@ -171,6 +171,16 @@ mod tests {
         Service::with_config("modalrt-runner-test", cfg).expect("a node")
     }
 
+    /// A plan without RT settings.
+    fn plan(svc: &Service, side: Option<Side>) -> Plan<'_> {
+        Plan {
+            svc,
+            rt: None,
+            lockstep: false,
+            side,
+        }
+    }
+
     #[test]
     fn steps_to_done_stops_joins_the_side_thread_and_reports() {
         let svc = service("runner_done");
@@ -187,13 +197,10 @@ mod tests {
             budget: 5,
             ..Counter::default()
         };
-        let plan = Plan {
-            svc: &svc,
-            rt: None,
-            lockstep: true,
-            side: Some(side),
-        };
-        assert_eq!(run(plan, &mut c), Ok("5 steps".to_string()));
+        assert_eq!(
+            run(plan(&svc, Some(side)), &mut c),
+            Ok("5 steps".to_string())
+        );
         assert!(c.started && c.stopped && seen.load(Ordering::Relaxed));
     }
 
@@ -205,13 +212,10 @@ mod tests {
             fail_at: Some(3),
             ..Counter::default()
         };
-        let plan = Plan {
-            svc: &svc,
-            rt: None,
-            lockstep: false,
-            side: None,
-        };
-        assert_eq!(run(plan, &mut c), Err("failed at 3".to_string()));
+        assert_eq!(
+            run(plan(&svc, None), &mut c),
+            Err("failed at 3".to_string())
+        );
         assert!(c.stopped);
         assert_eq!(c.steps, 3);
     }
@@ -224,12 +228,6 @@ mod tests {
             budget: 1000,
             ..Counter::default()
         };
-        let plan = Plan {
-            svc: &svc,
-            rt: None,
-            lockstep: false,
-            side: None,
-        };
-        assert_eq!(run(plan, &mut c), Ok("1 steps".to_string()));
+        assert_eq!(run(plan(&svc, None), &mut c), Ok("1 steps".to_string()));
     }
 }

@@ -17,6 +17,17 @@ pub struct RigArgs {
     pub rig: Option<String>,
 }
 
+impl RigArgs {
+    /// The process `name` of this rig: [`Service::start`](crate::runtime::Service::start) with
+    /// the rig file and its `--rig`.
+    pub fn service(
+        &self,
+        name: &'static str,
+    ) -> Result<crate::runtime::Service, crate::runtime::ServiceError> {
+        crate::runtime::Service::start(name, &self.config, self.rig.as_deref())
+    }
+}
+
 /// Why a process's options cannot be written as a command line.
 #[derive(Debug, thiserror::Error)]
 pub enum ToArgsError {
@@ -89,8 +100,16 @@ fn is_default(arg: &clap::Arg, text: &str) -> bool {
 pub fn from_args<T: clap::Args + clap::FromArgMatches>(
     args: &[OsString],
 ) -> Result<T, clap::Error> {
-    let cmd = T::augment_args(clap::Command::new("from_args").no_binary_name(true));
-    T::from_arg_matches(&cmd.try_get_matches_from(args)?)
+    T::from_arg_matches(&matches::<T, _>(args)?)
+}
+
+/// The matches of `args` (without a program name) against the options `T` (for a caller that
+/// asks which of them were given).
+pub fn matches<T: clap::Args, A: Into<OsString> + Clone>(
+    args: &[A],
+) -> Result<clap::ArgMatches, clap::Error> {
+    T::augment_args(clap::Command::new("from_args").no_binary_name(true))
+        .try_get_matches_from(args.iter().cloned())
 }
 
 /// Serialises a `clap::ValueEnum` as its command-line name (for [`ToArgs`]).
@@ -179,7 +198,7 @@ pub fn parse<T: clap::Parser>() -> T {
 }
 
 /// The first line of a clap error.
-fn one_line(text: &str) -> &str {
+pub fn one_line(text: &str) -> &str {
     text.lines()
         .find(|l| !l.trim().is_empty())
         .unwrap_or("error: invalid arguments")

@@ -535,15 +535,12 @@ fn wait_for_logger(sup: &Supervisor, rig: &str) {
 /// The box emulator's options as the rig file's `io.backend.emulator_args` give them; an
 /// option the supervisor sets itself (address, rig, AI bits, beam, CPU, priority) is refused.
 fn emulator_options(given: &[String]) -> Result<EmulatorArgs, SupervisorError> {
-    use clap::{Args, FromArgMatches, parser::ValueSource};
+    use crate::runtime::shared::args::{matches, one_line};
+    use clap::{FromArgMatches, parser::ValueSource};
     let setup = |m: String| SupervisorError::Setup(format!("io.backend.emulator_args: {m}"));
-    let cmd = EmulatorArgs::augment_args(clap::Command::new("emulator_args").no_binary_name(true));
-    let m = cmd.try_get_matches_from(given).map_err(|e| {
-        let text = e.to_string();
+    let m = matches::<EmulatorArgs, _>(given).map_err(|e| {
         setup(
-            text.lines()
-                .next()
-                .unwrap_or("invalid")
+            one_line(&e.to_string())
                 .trim_start_matches("error: ")
                 .into(),
         )

@@ -208,13 +208,7 @@ impl Manager {
         let set = waiting.remove(i);
         waiting.retain(|p| p.version > version);
         if let Some(f) = &self.active_file {
-            let written = set
-                .to_toml()
-                .map_err(std::io::Error::other)
-                .and_then(|text| crate::files::write_atomic(f, text.as_bytes()));
-            if let Err(e) = written {
-                tracing::warn!("cannot write the active set to {}: {e}", f.display());
-            }
+            super::keep_active(&set, f);
         }
     }
 

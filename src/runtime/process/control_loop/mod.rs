@@ -47,7 +47,7 @@ pub struct LoopArgs {
 
 /// The loop's main: the rig file, then [`run`].
 pub fn main(a: &LoopArgs) -> Result<LoopReport, Box<dyn std::error::Error>> {
-    let svc = Service::start("modalrt-loop", &a.common.config, a.common.rig.as_deref())?;
+    let svc = a.common.service("modalrt-loop")?;
     Ok(run(&svc, a)?)
 }
 
@@ -177,8 +177,8 @@ pub fn run(svc: &Service, opts: &LoopArgs) -> Result<LoopReport, LoopError> {
     process::run(plan, &mut c)
 }
 
-/// Writes the start set into the active-set file (a restarted loop resumes with it); a
-/// failure is a warning.
+/// Writes `p` into the active-set file (a restarted loop resumes with it): the start set, and
+/// each activated one; a failure is a warning.
 fn keep_active(p: &ParamSet, f: &std::path::Path) {
     let written = p
         .to_toml()

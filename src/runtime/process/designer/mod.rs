@@ -71,11 +71,7 @@ pub fn state_dir(cfg: &crate::rig::RigConfig, run_dir: &std::path::Path) -> Path
 
 /// The designer's main: the rig file, then [`run`].
 pub fn main(a: &DesignerArgs) -> Result<(), Box<dyn std::error::Error>> {
-    let svc = Service::start(
-        "modalrt-designer",
-        &a.common.config,
-        a.common.rig.as_deref(),
-    )?;
+    let svc = a.common.service("modalrt-designer")?;
     let dir = a.state_dir.clone().unwrap_or_else(|| {
         state_dir(
             &svc.cfg,
@@ -199,8 +195,7 @@ impl Designer {
         }
     }
 
-    /// Sends `body`, serialised here and only here; a body that has no JSON form is a failed
-    /// reply saying so.
+    /// Sends `body` ([`send`]).
     fn reply<T: serde::Serialize>(
         &mut self,
         request: u64,
@@ -208,16 +203,7 @@ impl Designer {
         progress: (u64, u64),
         body: &T,
     ) {
-        match serde_json::to_string(body) {
-            Ok(text) => self.ports.reply(request, st, progress, &text),
-            Err(e) => {
-                let why = format!("the reply has no JSON form: {e}");
-                tracing::error!("request {request}: {why}");
-                let text = serde_json::json!({ "error": why }).to_string();
-                self.ports
-                    .reply(request, DesignerReply::FAILED, (0, 0), &text);
-            }
-        }
+        send(&mut self.ports, request, (st, progress), body);
     }
 
     fn fail(&mut self, request: u64, why: &str) {
@@ -496,11 +482,12 @@ impl Designer {
             loop_active_version,
             state_dir: &self.dir,
         };
-        let text = serde_json::to_string(&body);
-        match text {
-            Ok(t) => self.ports.reply(request, DesignerReply::DONE, (0, 0), &t),
-            Err(e) => self.fail(request, &format!("the status has no JSON form: {e}")),
-        }
+        send(
+            &mut self.ports,
+            request,
+            (DesignerReply::DONE, (0, 0)),
+            &body,
+        );
     }
 
     fn publish_status(&mut self) {
@@ -520,6 +507,25 @@ impl Designer {
         };
         st.set_message(&msg);
         self.ports.status.publish(st);
+    }
+}
+
+/// Sends `body` as the reply to `request` (status, progress), serialised here and only here; a
+/// body that has no JSON form is a failed reply saying so.
+fn send<T: serde::Serialize>(
+    ports: &mut Ports,
+    request: u64,
+    (st, progress): (u32, (u64, u64)),
+    body: &T,
+) {
+    match serde_json::to_string(body) {
+        Ok(text) => ports.reply(request, st, progress, &text),
+        Err(e) => {
+            let why = format!("the reply has no JSON form: {e}");
+            tracing::error!("request {request}: {why}");
+            let text = serde_json::json!({ "error": why }).to_string();
+            ports.reply(request, DesignerReply::FAILED, (0, 0), &text);
+        }
     }
 }
 

@@ -65,7 +65,7 @@ pub struct IoArgs {
 
 /// io's main: the rig file with this command line's overrides, then [`run`].
 pub fn main(a: &IoArgs) -> Result<IoReport, Box<dyn std::error::Error>> {
-    let mut svc = Service::start("modalrt-io", &a.common.config, a.common.rig.as_deref())?;
+    let mut svc = a.common.service("modalrt-io")?;
     if let Some(d) = &a.disturbance {
         svc.cfg.io.disturbance = crate::rig::disturbance_kind(d)?;
     }

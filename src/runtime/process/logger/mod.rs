@@ -32,6 +32,13 @@ pub const JOIN_WINDOW: u64 = 2000;
 /// the sample seq is no outage of this run, and is one event instead.
 pub const MAX_GAP: u64 = u32::MAX as u64;
 
+/// The logger's defaults (its command line's and [`LoggerArgs::new`]'s): rotation size [MiB]
+/// and age [s], rows per chunk, poll period [ms].
+const DEFAULT_ROTATE_MB: u64 = 256;
+const DEFAULT_ROTATE_S: f64 = 3600.0;
+const DEFAULT_CHUNK_ROWS: u32 = 2048;
+const DEFAULT_POLL_MS: u64 = 2;
+
 /// The logger's command line: the options its main parses and the supervisor writes.
 #[derive(Debug, Clone, PartialEq, clap::Args, serde::Serialize)]
 pub struct LoggerArgs {
@@ -43,16 +50,16 @@ pub struct LoggerArgs {
     #[arg(long)]
     pub log_dir: PathBuf,
     /// Rotate after this many MiB.
-    #[arg(long, default_value_t = 256, value_parser = clap::value_parser!(u64).range(1..=1 << 20))]
+    #[arg(long, default_value_t = DEFAULT_ROTATE_MB, value_parser = clap::value_parser!(u64).range(1..=1 << 20))]
     pub rotate_mb: u64,
     /// Rotate after this many seconds.
-    #[arg(long, default_value_t = 3600.0, value_parser = args::positive)]
+    #[arg(long, default_value_t = DEFAULT_ROTATE_S, value_parser = args::positive)]
     pub rotate_s: f64,
     /// Rows per chunk (1 … 65536).
-    #[arg(long, default_value_t = 2048, value_parser = clap::value_parser!(u32).range(1..=65536))]
+    #[arg(long, default_value_t = DEFAULT_CHUNK_ROWS, value_parser = clap::value_parser!(u32).range(1..=65536))]
     pub chunk_rows: u32,
     /// Poll period [ms] (1 … 1000).
-    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    #[arg(long, default_value_t = DEFAULT_POLL_MS, value_parser = clap::value_parser!(u64).range(1..=1000))]
     pub poll_ms: u64,
     /// The run this logger belongs to (32 hex digits; `modalrt up` passes one, kept across
     /// restarts; default: a new run).
@@ -75,10 +82,10 @@ impl LoggerArgs {
         LoggerArgs {
             common,
             log_dir,
-            rotate_mb: 256,
-            rotate_s: 3600.0,
-            chunk_rows: 2048,
-            poll_ms: 2,
+            rotate_mb: DEFAULT_ROTATE_MB,
+            rotate_s: DEFAULT_ROTATE_S,
+            chunk_rows: DEFAULT_CHUNK_ROWS,
+            poll_ms: DEFAULT_POLL_MS,
             run_id: None,
             on_used_log_dir: UsedDir::Refuse,
             start_params: None,
@@ -95,7 +102,7 @@ impl LoggerArgs {
 
 /// The logger's main: the rig file and the start set, then [`run`].
 pub fn main(a: &LoggerArgs) -> Result<LoggerReport, Box<dyn std::error::Error>> {
-    let svc = Service::start("modalrt-logger", &a.common.config, a.common.rig.as_deref())?;
+    let svc = a.common.service("modalrt-logger")?;
     let start = match &a.start_params {
         Some(p) => {
             let set = ParamSet::load(p)?;

@@ -409,3 +409,139 @@ mod tests {
         assert!(!t.path().join("a.pdf").exists());
     }
 }
+
+/// A stacked horizontal bar chart: one bar per row, made of the same segments in each row
+/// (a latency budget: a row per statistic, a segment per stage), with an optional reference
+/// line across all rows (the transport floor).
+#[derive(Debug, Clone, Default)]
+pub struct Bars {
+    /// Caption.
+    pub title: String,
+    /// Width [px] (the height follows from the rows and the legend).
+    pub width: u32,
+    /// The value axis' label with its unit.
+    pub x_label: String,
+    /// Row names, top first.
+    pub rows: Vec<String>,
+    /// Segments in stacking order: (legend text, one value ≥ 0 per row).
+    pub segments: Vec<(String, Vec<f64>)>,
+    /// A vertical reference line: (label, value).
+    pub reference: Option<(String, f64)>,
+}
+
+/// Writes `bars` to `path` (`.svg` or `.png`; any other extension is refused).
+pub fn write_bars(bars: &Bars, path: &Path) -> Result<(), String> {
+    let svg = format(path)?;
+    font();
+    let legend_rows = bars.segments.len().div_ceil(3) as u32;
+    let h = 80 + 48 * bars.rows.len().max(1) as u32 + 20 * legend_rows;
+    let w = bars.width.max(400);
+    let drawn = if svg {
+        render_bars(bars, SVGBackend::new(path, (w, h)).into_drawing_area())
+    } else {
+        render_bars(bars, BitMapBackend::new(path, (w, h)).into_drawing_area())
+    };
+    drawn.map_err(|e| format!("{}: {e}", path.display()))
+}
+
+fn render_bars<DB: DrawingBackend>(b: &Bars, root: DrawingArea<DB, Shift>) -> Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE).map_err(err)?;
+    let legend_h = 20 * b.segments.len().div_ceil(3) as u32 + 8;
+    let (chart_area, legend) = root.split_vertically(root.dim_in_pixel().1 - legend_h);
+    let n = b.rows.len().max(1);
+    let total = |r: usize| -> f64 {
+        b.segments
+            .iter()
+            .map(|s| s.1.get(r).copied().unwrap_or(0.0))
+            .filter(|v| v.is_finite() && *v > 0.0)
+            .sum()
+    };
+    let reference = b.reference.as_ref().map_or(0.0, |r| r.1);
+    let xmax = (0..n).map(total).fold(reference, f64::max).max(1e-9) * 1.08;
+    let rows = b.rows.clone();
+    let fy = move |v: &f64| {
+        let i = (n as f64 - 0.5 - *v).round();
+        if (*v - (n as f64 - 0.5 - i)).abs() < 1e-6 && i >= 0.0 && (i as usize) < rows.len() {
+            rows[i as usize].clone()
+        } else {
+            String::new()
+        }
+    };
+    let mut c = ChartBuilder::on(&chart_area)
+        .caption(&b.title, ("sans-serif", 16))
+        .margin(8)
+        .x_label_area_size(40)
+        .y_label_area_size(110)
+        .build_cartesian_2d(0.0..xmax, 0.0..n as f64)
+        .map_err(err)?;
+    c.configure_mesh()
+        .disable_y_mesh()
+        .x_desc(b.x_label.as_str())
+        .x_labels(10)
+        .x_label_formatter(&|v: &f64| short(*v))
+        .y_labels(2 * n + 1)
+        .y_label_formatter(&fy)
+        .label_style(("sans-serif", 12))
+        .draw()
+        .map_err(err)?;
+    for r in 0..n {
+        let (y0, y1) = ((n - 1 - r) as f64 + 0.2, (n - 1 - r) as f64 + 0.8);
+        let mut x = 0.0;
+        for (i, (_, values)) in b.segments.iter().enumerate() {
+            let v = values.get(r).copied().unwrap_or(0.0);
+            if !(v.is_finite() && v > 0.0) {
+                continue;
+            }
+            let color = PALETTE[i % PALETTE.len()].mix(if i < PALETTE.len() { 0.9 } else { 0.5 });
+            c.draw_series(std::iter::once(Rectangle::new(
+                [(x, y0), (x + v, y1)],
+                color.filled(),
+            )))
+            .map_err(err)?;
+            x += v;
+        }
+    }
+    if let Some((label, v)) = &b.reference {
+        c.draw_series(DashedLineSeries::new(
+            [(*v, 0.0), (*v, n as f64)],
+            5,
+            4,
+            BLACK.stroke_width(2),
+        ))
+        .map_err(err)?;
+        c.draw_series(std::iter::once(Text::new(
+            label.clone(),
+            (*v, n as f64),
+            ("sans-serif", 12).into_font(),
+        )))
+        .map_err(err)?;
+    }
+    bar_legend(&legend, &b.segments)?;
+    root.present().map_err(err)
+}
+
+fn bar_legend<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    segments: &[(String, Vec<f64>)],
+) -> Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    let col_w = (area.dim_in_pixel().0 as i32 - 120) / 3;
+    for (i, (label, _)) in segments.iter().enumerate() {
+        let (x, y) = (110 + col_w * (i % 3) as i32, 4 + 20 * (i / 3) as i32);
+        let color = PALETTE[i % PALETTE.len()].mix(if i < PALETTE.len() { 0.9 } else { 0.5 });
+        area.draw(&Rectangle::new([(x, y), (x + 14, y + 12)], color.filled()))
+            .map_err(err)?;
+        area.draw(&Text::new(
+            label.clone(),
+            (x + 20, y),
+            ("sans-serif", 13).into_font(),
+        ))
+        .map_err(err)?;
+    }
+    Ok(())
+}

@@ -10,7 +10,10 @@ use modalrt::rt::signals;
 use modalrt::runtime::ParamsClient;
 use modalrt::runtime::shared::status::{StatusReader, render, status_json};
 use modalrt::runtime::supervisor::rig::RigRun;
-use modalrt::runtime::tools::latency_report::{plot_percentiles, summaries};
+use modalrt::runtime::tools::latency_report::{
+    budget, plot_budget, plot_percentiles, render_budget, summaries, write_floor,
+};
+use modalrt::runtime::tools::pingpong;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -106,16 +109,51 @@ pub fn version_arg(v: &str, rig: &str) -> Result<u64, String> {
 /// Latency tools.
 #[derive(Debug, Subcommand)]
 pub enum LatencyCmd {
-    /// Print (and plot) the percentiles written by io and loop on exit.
+    /// Print (and plot) the percentiles io and the loop wrote on exit, and the round trip's
+    /// latency budget (every stage from io's tick to the command back in io).
     Report {
-        /// Directory with *_summary.json and *.hgrm files.
+        /// Directory with *_summary.json and *.hgrm files (`modalrt up --latency-dir`;
+        /// default modalrt-run/<rig>).
         dir: PathBuf,
-        /// Percentile plot (.svg or .png).
+        /// Percentile plot of every stage (.svg or .png).
         #[arg(long)]
         plot: Option<PathBuf>,
-        /// JSON instead of a table.
+        /// The budget as stacked bars (p50, p90, p99, mean per stage; .svg or .png).
+        #[arg(long)]
+        budget_plot: Option<PathBuf>,
+        /// JSON instead of tables.
         #[arg(long)]
         json: bool,
+        /// Measure the bare iceoryx2 round trip now (see `latency floor`), write it into DIR
+        /// as floor_summary.json and show the budget against it.
+        #[arg(long)]
+        with_floor: bool,
+        /// Round trips of --with-floor.
+        #[arg(long, default_value_t = 200_000, value_parser = clap::value_parser!(u64).range(1..=100_000_000))]
+        round_trips: u64,
+    },
+    /// Measure the transport floor: the bare iceoryx2 round trip (a Sample out, its Command
+    /// back) between this process and a peer it starts, both busy-polling, no work.
+    Floor {
+        /// Round trips to measure (after 1000 to warm up).
+        #[arg(long, default_value_t = 200_000, value_parser = clap::value_parser!(u64).range(1..=100_000_000))]
+        round_trips: u64,
+        /// Also write floor_summary.json and floor_bare_round_trip.hgrm into this directory.
+        #[arg(long)]
+        write: Option<PathBuf>,
+        /// JSON instead of a line.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The floor's peer (started by `latency floor`).
+    #[command(hide = true)]
+    Pong {
+        /// The rig name the measuring side chose.
+        #[arg(long)]
+        rig: String,
+        /// Give up after this long [s].
+        #[arg(long, default_value_t = 600.0, value_parser = modalrt::runtime::shared::args::positive)]
+        seconds: f64,
     },
 }
 
@@ -279,58 +317,135 @@ pub fn run_params(cmd: ParamsCmd) -> Result<(), Box<dyn std::error::Error>> {
 }
 
 pub fn run_latency(cmd: LatencyCmd) -> Result<(), Box<dyn std::error::Error>> {
-    let LatencyCmd::Report { dir, plot, json } = cmd;
-    if let Some(p) = &plot {
-        modalrt::figure::check_path(p)?;
-    }
-    let summaries = summaries(&dir)?;
-    if json {
-        println!("{}", serde_json::to_string_pretty(&summaries)?);
-    } else {
-        println!(
-            "{:<6} {:<18} {:>10} {:>9} {:>9} {:>9} {:>9} {:>10} {:>10}",
-            "proc",
-            "stage",
-            "count",
-            "p50 µs",
-            "p99 µs",
-            "p99.9 µs",
-            "p99.99 µs",
-            "max µs",
-            "> deadline"
-        );
-        for s in &summaries {
-            for (name, x) in &s.stages {
-                let over = if x.over_deadline > 0 {
-                    x.over_deadline.to_string()
-                } else {
-                    "-".into()
-                };
-                let us = |v: u64| v as f64 / 1e3;
+    match cmd {
+        LatencyCmd::Report {
+            dir,
+            plot,
+            budget_plot,
+            json,
+            with_floor,
+            round_trips,
+        } => {
+            for p in plot.iter().chain(&budget_plot) {
+                modalrt::figure::check_path(p)?;
+            }
+            if with_floor {
+                let floor = measure_floor(round_trips)?;
+                write_floor(&dir, &floor)?;
+            }
+            latency_report(&dir, json, plot.as_deref(), budget_plot.as_deref())
+        }
+        LatencyCmd::Floor {
+            round_trips,
+            write,
+            json,
+        } => {
+            let floor = measure_floor(round_trips)?;
+            if let Some(d) = &write {
+                write_floor(d, &floor)?;
+            }
+            let s = floor.summary();
+            if json {
+                println!("{}", serde_json::to_string_pretty(&s)?);
+            } else {
+                let x = &s.stages[0].1;
                 println!(
-                    "{:<6} {:<18} {:>10} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>10.2} {:>10}",
-                    s.process,
-                    name,
-                    x.count,
-                    us(x.p50_ns),
-                    us(x.p99_ns),
-                    us(x.p999_ns),
-                    us(x.p9999_ns),
-                    us(x.max_ns),
-                    over
+                    "bare iceoryx2 round trip ({} × Sample → Command, both sides busy-polling): p50 {:.3} µs, p90 {:.3} µs, p99 {:.3} µs, p99.9 {:.3} µs, max {:.1} µs, lost {}",
+                    s.cycles,
+                    x.p50_ns as f64 / 1e3,
+                    x.p90_ns as f64 / 1e3,
+                    x.p99_ns as f64 / 1e3,
+                    x.p999_ns as f64 / 1e3,
+                    x.max_ns as f64 / 1e3,
+                    s.misses
                 );
             }
-            println!(
-                "{:<6} cycles {} misses {} watchdog trips {}",
-                s.process, s.cycles, s.misses, s.watchdog_trips
-            );
+            Ok(())
+        }
+        LatencyCmd::Pong { rig, seconds } => {
+            let stop = signals::termination_flag();
+            let stopping = || stop.load(std::sync::atomic::Ordering::Relaxed);
+            pingpong::pong(&rig, Duration::from_secs_f64(seconds), &stopping)?;
+            Ok(())
+        }
+    }
+}
+
+/// The floor against a peer that is this program's `latency pong`.
+fn measure_floor(round_trips: u64) -> Result<pingpong::Floor, Box<dyn std::error::Error>> {
+    let exe = std::env::current_exe()?;
+    modalrt::say!("measuring the bare iceoryx2 round trip ({round_trips} round trips)…");
+    Ok(pingpong::ping(round_trips, |rig| {
+        std::process::Command::new(&exe)
+            .args(["latency", "pong", "--rig", rig])
+            .stdout(std::process::Stdio::null())
+            .spawn()
+    })?)
+}
+
+/// The tables (or JSON) of a run's latency directory, and its plots.
+fn latency_report(
+    dir: &std::path::Path,
+    json: bool,
+    plot: Option<&std::path::Path>,
+    budget_plot: Option<&std::path::Path>,
+) -> Result<(), Box<dyn std::error::Error>> {
+    let summaries = summaries(dir)?;
+    let b = budget(&summaries);
+    if json {
+        let v = serde_json::json!({ "processes": summaries, "budget": b });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        print_stages(&summaries);
+        match &b {
+            Some(b) => print!("\n{}", render_budget(b)),
+            None => println!("\nno latency budget in {} (a box that owns the tick has its link stages instead)", dir.display()),
         }
     }
     if let Some(p) = plot {
-        plot_percentiles(&dir, &p)?;
+        plot_percentiles(dir, p)?;
+        modalrt::say!("wrote {}", p.display());
+    }
+    if let Some(p) = budget_plot {
+        let b = b.ok_or_else(|| format!("{}: no latency budget to plot", dir.display()))?;
+        plot_budget(&b, p)?;
         modalrt::say!("wrote {}", p.display());
     }
     Ok(())
+}
+
+/// Every process's stages, one line each.
+fn print_stages(summaries: &[modalrt::rt::latency::RunSummary]) {
+    println!(
+        "{:<6} {:<18} {:>10} {:>9} {:>9} {:>9} {:>9} {:>10} {:>10}",
+        "proc", "stage", "count", "p50 µs", "p99 µs", "p99.9 µs", "p99.99 µs", "max µs", "> deadline"
+    );
+    for s in summaries {
+        for (name, x) in &s.stages {
+            let over = if x.over_deadline > 0 {
+                x.over_deadline.to_string()
+            } else {
+                "-".into()
+            };
+            let us = |v: u64| v as f64 / 1e3;
+            println!(
+                "{:<6} {:<18} {:>10} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>10.2} {:>10}",
+                s.process,
+                name,
+                x.count,
+                us(x.p50_ns),
+                us(x.p99_ns),
+                us(x.p999_ns),
+                us(x.p9999_ns),
+                us(x.max_ns),
+                over
+            );
+        }
+        println!(
+            "{:<6} cycles {} misses {} watchdog trips {}",
+            s.process, s.cycles, s.misses, s.watchdog_trips
+        );
+    }
 }
 
 pub fn run_doctor(seconds: f64, json: bool) -> Result<(), Box<dyn std::error::Error>> {

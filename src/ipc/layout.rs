@@ -153,6 +153,7 @@ pub fn types() -> Vec<TypeLayout> {
             param_version: u64,
             excitation: f64,
             excitation_id: u64,
+            t_kernel_ns: u64,
         }),
         layout!(Status {
             layout: u32,

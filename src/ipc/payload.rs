@@ -78,7 +78,7 @@ impl Sample {
 
 /// The loop's answer to one sample.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("modalrt::Command_v2")]
+#[type_name("modalrt::Command_v3")]
 #[repr(C)]
 pub struct Command {
     /// [`LAYOUT_VERSION`].
@@ -108,6 +108,9 @@ pub struct Command {
     pub excitation: [f64; MAX_CHANNELS],
     /// The excitation request it belongs to (0: none running).
     pub excitation_id: u64,
+    /// CLOCK_MONOTONIC [ns] when the kernel had computed it (the loop's share of the latency
+    /// budget, [`crate::rt::budget`]).
+    pub t_kernel_ns: u64,
 }
 
 impl Command {
@@ -127,6 +130,7 @@ impl Command {
             param_version: 0,
             excitation: [0.0; MAX_CHANNELS],
             excitation_id: 0,
+            t_kernel_ns: 0,
         }
     }
 }

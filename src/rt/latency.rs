@@ -250,24 +250,30 @@ impl StageSet {
     }
 }
 
-/// Up to four stage values of one cycle [ns]; 0 means "not measured this cycle".
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct CycleTimes {
+/// Up to `N` stage values of one cycle [ns]; 0 means "not measured this cycle".
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleTimes<const N: usize = 4> {
     /// Values per stage, in the order of the [`StageSet`].
-    pub values: [u64; 4],
+    pub values: [u64; N],
+}
+
+impl<const N: usize> Default for CycleTimes<N> {
+    fn default() -> Self {
+        CycleTimes { values: [0; N] }
+    }
 }
 
 /// The RT side of a latency channel: [`Probe::push`] is wait-free and never allocates.
-pub struct Probe {
-    tx: rtrb::Producer<CycleTimes>,
+pub struct Probe<const N: usize = 4> {
+    tx: rtrb::Producer<CycleTimes<N>>,
     /// Records dropped because the collector fell behind.
     pub dropped: u64,
 }
 
-impl Probe {
+impl<const N: usize> Probe<N> {
     /// Hands one cycle's values to the collector.
     #[inline]
-    pub fn push(&mut self, t: CycleTimes) {
+    pub fn push(&mut self, t: CycleTimes<N>) {
         if self.tx.push(t).is_err() {
             self.dropped += 1;
         }
@@ -275,22 +281,22 @@ impl Probe {
 }
 
 /// The non-RT side: drains the probe into histograms (and, when asked, interval logs).
-pub struct Collector {
-    rx: rtrb::Consumer<CycleTimes>,
+pub struct Collector<const N: usize = 4> {
+    rx: rtrb::Consumer<CycleTimes<N>>,
     /// The histograms.
     pub set: StageSet,
     /// Per-stage deadline [ns] (`u64::MAX`: none).
-    pub deadlines: [u64; 4],
+    pub deadlines: [u64; N],
     /// The `.hlog` files, when a latency directory was given ([`Collector::log_intervals`]).
     pub intervals: Option<IntervalLog>,
 }
 
-impl Collector {
+impl<const N: usize> Collector<N> {
     /// Records everything pushed so far; returns how many cycles.
     pub fn drain(&mut self) -> usize {
         let mut n = 0;
         while let Ok(t) = self.rx.pop() {
-            for (i, st) in self.set.stages.iter_mut().enumerate().take(4) {
+            for (i, st) in self.set.stages.iter_mut().enumerate().take(N) {
                 if t.values[i] > 0 {
                     st.record_with_deadline(t.values[i], self.deadlines[i]);
                     if let Some(l) = self.intervals.as_mut() {
@@ -327,15 +333,19 @@ impl Collector {
     }
 }
 
-/// A probe/collector pair for the named stages (at most 4), buffering `capacity` cycles.
-pub fn channel(process: &str, names: &[&str], capacity: usize) -> (Probe, Collector) {
+/// A probe/collector pair for the named stages (at most `N`), buffering `capacity` cycles.
+pub fn channel<const N: usize>(
+    process: &str,
+    names: &[&str],
+    capacity: usize,
+) -> (Probe<N>, Collector<N>) {
     let (tx, rx) = rtrb::RingBuffer::new(capacity);
     (
         Probe { tx, dropped: 0 },
         Collector {
             rx,
-            set: StageSet::new(process, &names[..names.len().min(4)]),
-            deadlines: [u64::MAX; 4],
+            set: StageSet::new(process, &names[..names.len().min(N)]),
+            deadlines: [u64::MAX; N],
             intervals: None,
         },
     )

@@ -2,6 +2,7 @@
 //! — core pinning, SCHED_FIFO, memory locking ([`setup`]) — and latency histograms
 //! ([`latency`]).
 
+pub mod budget;
 pub mod clock;
 pub mod floor;
 pub mod interval_log;

@@ -323,7 +323,7 @@ fn main() {
 
 /// The bare iceoryx2 round trip (`bench --bin bench-pingpong`), as its JSON.
 fn pingpong() -> Value {
-    service_binary("pingpong")
+    service_binary("bench-pingpong")
         .ok()
         .and_then(|p| {
             Command::new(p)

@@ -146,7 +146,7 @@ where
 
 /// Writes a process's latency histograms and the last latency interval into `dir` (if given);
 /// a failure is a warning.
-pub fn write_latency(collector: &mut Collector, dir: Option<&Path>) {
+pub fn write_latency<const N: usize>(collector: &mut Collector<N>, dir: Option<&Path>) {
     if let Err(e) = collector.finish(dir) {
         let d = dir.map_or("the latency directory".into(), |d| d.display().to_string());
         tracing::warn!("cannot write latency files to {d}: {e}");

@@ -3,3 +3,4 @@
 pub mod demo;
 pub mod doctor;
 pub mod latency_report;
+pub mod pingpong;

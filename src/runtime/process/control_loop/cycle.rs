@@ -150,6 +150,7 @@ impl Cycle<'_> {
         y[..ns].copy_from_slice(&s.sensors[..ns]);
         let exc_id = self.excitation.sample(s.seq, &mut exc);
         self.kernel.step(&y, &exc, &mut u, &mut my, &mut mu);
+        let t_kernel = now_ns();
         if self.kernel.nonfinite() != self.state.nonfinite {
             self.state.nonfinite = self.kernel.nonfinite();
             let mask = u64::from(self.kernel.disabled_mask());
@@ -171,6 +172,7 @@ impl Cycle<'_> {
             param_version: active.version,
             excitation: exc,
             excitation_id: exc_id,
+            t_kernel_ns: t_kernel,
             ..Command::zeroed()
         };
         self.publisher.send_copy(cmd).map_err(|e| {

@@ -14,6 +14,7 @@ pub mod status;
 
 use crate::frf::excite::SignalStream;
 use crate::ipc::{Command, IpcError, MAX_CHANNELS, Sample};
+use crate::rt::budget::{self, IoStamps, LoopStamps, Stamps};
 use crate::rt::latency::{self, CycleTimes, Probe};
 use crate::rt::now_ns;
 use crate::runtime::process::{self, Flow, Plan, Side, Task};
@@ -142,8 +143,8 @@ pub fn run(svc: &Service, opts: &IoArgs) -> Result<IoReport, IoError> {
         Clocking::Ticked => STAGES,
         Clocking::OwnsTick => LINK_STAGES,
     };
-    let (probe, side) = spawn_status(svc, opts, &live, stages)?;
-    let mut cycle = Cycle::new(svc, opts, backend, ports, (live, probe))?;
+    let (probes, side) = spawn_status(svc, opts, &live, stages)?;
+    let mut cycle = Cycle::new(svc, opts, backend, ports, (live, probes))?;
     let plan = Plan {
         svc,
         rt: Some(cfg.io.rt.clone()),
@@ -198,15 +199,17 @@ fn record_capacity(budget: Option<u64>, rate_hz: f64) -> usize {
     budget.unwrap_or(ten_minutes).min(ten_minutes) as usize
 }
 
-/// The latency probe of the RT thread and the status thread that drains it.
+/// The latency probes of the RT thread (io's stages, the round trip's budget) and the status
+/// thread that drains them.
 fn spawn_status(
     svc: &Service,
     opts: &IoArgs,
     live: &Arc<Live>,
     stages: [&'static str; 4],
-) -> Result<(Probe, Side), IoError> {
+) -> Result<(Probes, Side), IoError> {
     let cfg = &svc.cfg;
     let (probe, mut collector) = latency::channel("io", &stages, 1 << 16);
+    let (budget, budget_collector) = latency::channel(budget::PROCESS, &budget::STAGES, 1 << 16);
     if let Some(d) = &opts.latency_dir {
         collector.log_intervals(d);
     }
@@ -222,10 +225,19 @@ fn spawn_status(
         stages,
         live: Arc::clone(live),
         collector,
+        budget: budget_collector,
         latency_dir: opts.latency_dir.clone(),
     };
     let side = Side::spawn("io-status", move |done| task.run(&done)).map_err(IoError::Thread)?;
-    Ok((probe, side))
+    Ok((Probes { probe, budget }, side))
+}
+
+/// The RT thread's latency probes.
+struct Probes {
+    /// io's own stages.
+    probe: Probe,
+    /// The round trip's budget ([`budget`]).
+    budget: Probe<{ budget::N }>,
 }
 
 fn write_record(
@@ -256,6 +268,8 @@ struct Cycle<'a> {
     dist: SignalStream,
     live: Arc<Live>,
     probe: Probe,
+    /// The round trip's budget, and io's stamps of the sample whose answer is awaited.
+    round_trip: (Probe<{ budget::N }>, Option<IoStamps>),
     recorder: Option<Recorder>,
     /// Lockstep with io's own clock: the logger's backpressure.
     pacer: Option<Pacer>,
@@ -279,7 +293,7 @@ impl<'a> Cycle<'a> {
         opts: &'a IoArgs,
         backend: Box<dyn Backend>,
         ports: Ports,
-        (live, probe): (Arc<Live>, Probe),
+        (live, probes): (Arc<Live>, Probes),
     ) -> Result<Self, IoError> {
         let cfg = &svc.cfg;
         let budget = opts.seconds.map(|s| (s * cfg.rate_hz).round() as u64);
@@ -300,7 +314,8 @@ impl<'a> Cycle<'a> {
             ),
             dist: SignalStream::new(cfg.io.disturbance, cfg.rate_hz),
             live,
-            probe,
+            probe: probes.probe,
+            round_trip: (probes.budget, None),
             recorder: opts
                 .record
                 .as_ref()
@@ -430,17 +445,26 @@ impl Cycle<'_> {
         let stack = self.dist.sample();
         let t_c0 = now_ns();
         self.backend.write(&self.outputs.values()[..na], stack)?;
+        let written = now_ns();
         let acc = self.backend.read(&mut self.y[..ns])?;
-        let t_pub = now_ns();
+        let read = now_ns();
         let sample = self.sample(k, tick.at_ns, flags, acc, stack);
-        self.emit(&sample)?;
+        let published = self.emit(&sample)?;
+        let stamps = IoStamps {
+            tick: tick.at_ns,
+            written,
+            read,
+            built: sample.t_pub_ns,
+            published,
+        };
+        self.account(answer.as_ref(), stamps);
         self.backend.settle();
         let jitter = match self.clock {
             TickSource::Realtime { .. } => tick.at_ns.saturating_sub(tick.deadline_ns).max(1),
             _ => 0, // no deadline of io's own
         };
         self.probe.push(CycleTimes {
-            values: [jitter, e2e, transport, (t_pub - t_c0).max(1)],
+            values: [jitter, e2e, transport, (read - t_c0).max(1)],
         });
         self.prev_t_sample = tick.at_ns;
         self.k += 1;
@@ -508,10 +532,36 @@ impl Cycle<'_> {
         }
     }
 
-    /// Publishes a sample, wakes the loop, keeps it for `--record`, counts it for status.
+    /// Completes the budget of the previous sample with its `answer` (applied at this tick's
+    /// write) and keeps this sample's stamps for the next tick.
     #[inline]
-    fn emit(&mut self, sample: &Sample) -> Result<(), IoError> {
+    fn account(&mut self, answer: Option<&(Command, u64)>, now: IoStamps) {
+        let (probe, pending) = &mut self.round_trip;
+        if let (Some(io), Some((c, cmd_rx))) = (pending.take(), answer) {
+            let lp = LoopStamps {
+                rx: c.t_rx_ns,
+                kernel: c.t_kernel_ns,
+                tx: c.t_tx_ns,
+            };
+            let whole = Stamps {
+                io,
+                lp,
+                cmd_rx: *cmd_rx,
+                applied: now.written,
+            };
+            if let Some(t) = whole.times() {
+                probe.push(t);
+            }
+        }
+        *pending = Some(now);
+    }
+
+    /// Publishes a sample, wakes the loop, keeps it for `--record`, counts it for status; when
+    /// `send` returned.
+    #[inline]
+    fn emit(&mut self, sample: &Sample) -> Result<u64, IoError> {
         publish(&self.ports.publisher, *sample)?;
+        let published = now_ns();
         if let Some(n) = &self.ports.notifier {
             let _ = n.notify();
         }
@@ -523,7 +573,7 @@ impl Cycle<'_> {
         l.last_seq.store(sample.seq, Ordering::Relaxed);
         l.applied_version
             .store(sample.applied_param_version, Ordering::Relaxed);
-        Ok(())
+        Ok(published)
     }
 }
 

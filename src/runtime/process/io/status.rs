@@ -4,6 +4,7 @@
 
 use crate::ipc::payload::StageStats;
 use crate::ipc::{LinkCounters, Status};
+use crate::rt::budget;
 use crate::rt::latency::Collector;
 use crate::runtime::shared::service::write_latency;
 use crate::runtime::shared::status::StatusPublisher;
@@ -77,6 +78,8 @@ pub struct StatusTask {
     pub live: Arc<Live>,
     /// Latency histograms.
     pub collector: Collector,
+    /// The round trip's budget ([`crate::rt::budget`]).
+    pub budget: Collector<{ budget::N }>,
     /// Where to write them on exit.
     pub latency_dir: Option<PathBuf>,
 }
@@ -95,6 +98,7 @@ impl StatusTask {
         loop {
             let done = done.load(Ordering::Relaxed);
             self.collector.drain();
+            self.budget.drain();
             let now_on = self.live.watchdog.load(Ordering::Relaxed);
             if now_on != watchdog {
                 watchdog = now_on;
@@ -141,6 +145,12 @@ impl StatusTask {
         set.misses = self.live.misses.load(Ordering::Relaxed);
         set.watchdog_trips = self.live.trips.load(Ordering::Relaxed);
         write_latency(&mut self.collector, self.latency_dir.as_deref());
+        let b = &mut self.budget.set;
+        b.cycles = b.stages[budget::ROUND_TRIP].count();
+        if b.cycles > 0 {
+            // none when the box owns the tick: the link has its own stages
+            write_latency(&mut self.budget, self.latency_dir.as_deref());
+        }
     }
 
     fn status(&self) -> Status {

@@ -1,0 +1,198 @@
+//! The latency budget of the sample → command path against the transport floor, interleaved in
+//! one run: floor, rig, floor, rig, …, floor. The floor is the bare iceoryx2 round trip
+//! (`modalrt latency floor`); the rig is `modalrt up` in real time — `spin` (io and the loop
+//! busy-poll, SCHED_OTHER, unpinned: the configuration whose round trip the floor bounds) or
+//! `default` (the shipped sleeping configuration) — and each rig run's budget is read back from
+//! its latency directory with the report's own code. Each rig run is compared with the mean of
+//! the floors right before and right after it.
+//!
+//! `cargo build --release --workspace && target/release/bench-budget [--seconds 5] [--rounds 2]
+//!  [--modes spin,default] [--hogs 0|2] [--round-trips 200000] [--json]`
+
+use modalrt::rig::service_binary;
+use modalrt::rt::latency::RunSummary;
+use modalrt::runtime::tools::latency_report::{self, Budget};
+use modalrt::runtime::tools::pingpong;
+use modalrt_bench::machine;
+use modalrt_bench::rig_run::{arg, median, num_arg};
+use serde_json::{Value, json};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+
+fn rig_file(dir: &Path, rig: &str, mode: &str) -> PathBuf {
+    let beam = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/beam.toml");
+    let (top, io, lp) = match mode {
+        "spin" => (
+            "placement = \"any\"",
+            "wait = { kind = \"spin\" }\nrt = { priority = 0 }",
+            "wait = { kind = \"spin\" }\nrt = { priority = 0 }",
+        ),
+        _ => ("", "", ""),
+    };
+    let text = format!(
+        "rig = \"{rig}\"\nbeam = \"{}\"\nrate_hz = 10000.0\n{top}\n[io]\n{io}\ndisturbance = {{ kind = \"random\", rms = 0.2, f_min = 1.0, f_max = 1000.0, seed = 7 }}\n[loop]\n{lp}\n",
+        beam.display()
+    );
+    let p = dir.join(format!("{rig}.toml"));
+    std::fs::write(&p, text).expect("write the rig file");
+    p
+}
+
+fn floor(modalrt: &Path, round_trips: u64) -> pingpong::Floor {
+    pingpong::ping(round_trips, |rig| {
+        Command::new(modalrt)
+            .args(["latency", "pong", "--rig", rig])
+            .stdout(Stdio::null())
+            .spawn()
+    })
+    .expect("the floor")
+}
+
+/// One rig run; its budget and io's e2e p50 [µs].
+fn rig(modalrt: &Path, dir: &Path, mode: &str, seconds: f64, i: usize) -> (Budget, f64) {
+    let name = format!("budget{}-{i}", std::process::id());
+    let cfg = rig_file(dir, &name, mode);
+    let lat = dir.join(format!("lat{i}"));
+    let st = Command::new(modalrt)
+        .arg("up")
+        .arg(&cfg)
+        .args(["--seconds", &seconds.to_string()])
+        .arg("--latency-dir")
+        .arg(&lat)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .expect("modalrt up");
+    assert!(st.success() || st.code() == Some(0), "modalrt up failed");
+    let all = latency_report::summaries(&lat).expect("the run's summaries");
+    let e2e = all
+        .iter()
+        .find(|s| s.process == "io")
+        .and_then(|s: &RunSummary| s.stages.iter().find(|(n, _)| n == "e2e"))
+        .map_or(f64::NAN, |(_, s)| s.p50_ns as f64 / 1e3);
+    (latency_report::budget(&all).expect("a budget"), e2e)
+}
+
+fn hogs(n: usize) -> Vec<Child> {
+    (0..n)
+        .filter_map(|_| {
+            Command::new("sh")
+                .args(["-c", "while :; do :; done"])
+                .spawn()
+                .ok()
+        })
+        .collect()
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let seconds = num_arg(&args, "--seconds", 5.0, (0.5, 600.0));
+    let rounds = num_arg(&args, "--rounds", 2usize, (1, 50));
+    let n_hogs = num_arg(&args, "--hogs", 0usize, (0, 8));
+    let round_trips = num_arg(&args, "--round-trips", 200_000u64, (1_000, 10_000_000));
+    let modes: Vec<String> = arg(&args, "--modes")
+        .unwrap_or("spin")
+        .split(',')
+        .map(str::to_string)
+        .collect();
+    let modalrt = service_binary("modalrt").expect("the modalrt binary");
+    let dir = std::env::temp_dir().join(format!("modalrt-budget-{}", std::process::id()));
+    let _ = std::fs::create_dir_all(&dir);
+    let mut _load = hogs(n_hogs);
+    let mut floors = vec![floor(&modalrt, round_trips)];
+    let mut runs = Vec::new();
+    for r in 0..rounds {
+        for (j, mode) in modes.iter().enumerate() {
+            let (b, e2e) = rig(&modalrt, &dir, mode, seconds, r * modes.len() + j);
+            floors.push(floor(&modalrt, round_trips));
+            let n = floors.len();
+            let fl = (floors[n - 2].rtt.summary().p50_ns + floors[n - 1].rtt.summary().p50_ns)
+                as f64
+                / 2e3;
+            runs.push(json!({
+                "round": r, "mode": mode, "e2e_p50_us": e2e,
+                "round_trip_p50_us": b.round_trip.p50_us, "floor_p50_us": fl,
+                "ratio": b.round_trip.p50_us / fl, "budget": b,
+            }));
+        }
+    }
+    for mut h in _load.drain(..) {
+        let _ = h.kill();
+        let _ = h.wait();
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    report(&args, &modes, &runs, &floors, (seconds, n_hogs));
+}
+
+fn report(
+    args: &[String],
+    modes: &[String],
+    runs: &[Value],
+    floors: &[pingpong::Floor],
+    (seconds, n_hogs): (f64, usize),
+) {
+    let floor_p50: Vec<f64> = floors
+        .iter()
+        .map(|f| f.rtt.summary().p50_ns as f64 / 1e3)
+        .collect();
+    let per_mode: Vec<Value> = modes
+        .iter()
+        .map(|m| {
+            let of = |k: &str| {
+                median(
+                    runs.iter()
+                        .filter(|r| r["mode"] == m.as_str())
+                        .filter_map(|r| r[k].as_f64()),
+                )
+            };
+            json!({"mode": m, "round_trip_p50_us": of("round_trip_p50_us"),
+                   "e2e_p50_us": of("e2e_p50_us"), "ratio": of("ratio")})
+        })
+        .collect();
+    let r = json!({
+        "machine": machine::describe(), "seconds": seconds, "hogs": n_hogs,
+        "floors_p50_us": floor_p50, "runs": runs, "medians": per_mode,
+    });
+    if args.iter().any(|a| a == "--json") {
+        println!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
+        return;
+    }
+    println!("machine: {}", r["machine"]);
+    println!("hogs: {n_hogs}; floors p50 [µs]: {floor_p50:.3?}");
+    for run in runs {
+        println!(
+            "\n## round {} — {}: round trip p50 {:.3} µs, floor (mean of its neighbours) {:.3} µs → {:.2}×; e2e p50 {:.2} µs",
+            run["round"],
+            run["mode"].as_str().unwrap_or("?"),
+            run["round_trip_p50_us"].as_f64().unwrap_or(f64::NAN),
+            run["floor_p50_us"].as_f64().unwrap_or(f64::NAN),
+            run["ratio"].as_f64().unwrap_or(f64::NAN),
+            run["e2e_p50_us"].as_f64().unwrap_or(f64::NAN),
+        );
+        if let Ok(b) = serde_json::from_value::<BudgetView>(run["budget"].clone()) {
+            for s in b.stages.iter().chain([&b.round_trip]) {
+                println!(
+                    "{:<17} p50 {:>8.3}  p90 {:>8.3}  p99 {:>8.3}  mean {:>8.3}",
+                    s.stage, s.p50_us, s.p90_us, s.p99_us, s.mean_us
+                );
+            }
+        }
+    }
+    println!("\nmedians: {}", Value::Array(per_mode));
+}
+
+/// The parts of a [`Budget`] the table prints, read back from its JSON.
+#[derive(serde::Deserialize)]
+struct BudgetView {
+    stages: Vec<RowView>,
+    round_trip: RowView,
+}
+
+#[derive(serde::Deserialize)]
+struct RowView {
+    stage: String,
+    p50_us: f64,
+    p90_us: f64,
+    p99_us: f64,
+    mean_us: f64,
+}

@@ -103,10 +103,13 @@ impl LoopWait {
     }
 }
 
-/// The RT settings io and the loop get by default: SCHED_FIFO (io above the loop: io is the
-/// clock), memory locked, timer slack 1 ns; io keeps its CPU awake with a SCHED_IDLE keeper
-/// (cores come from [`Placement`]). Where SCHED_FIFO is not permitted the process warns once
-/// and runs SCHED_OTHER.
+/// The RT settings io and the loop get by default: SCHED_FIFO, memory locked, timer slack
+/// 1 ns; io keeps its CPU awake with a SCHED_IDLE keeper (cores come from [`Placement`]).
+/// Where SCHED_FIFO is not permitted the process warns once and runs SCHED_OTHER. Priorities:
+/// io 80; the loop [`LOOP_PRIORITY_EVENT`] above io when it waits on io's event (it then runs
+/// the moment io notifies, instead of after io has gone back to sleep: measured in
+/// bench/README.md, *Latency budget*), [`LOOP_PRIORITY_SPIN`] below io when it spins (a spinner
+/// above io on io's CPU would hold off io's clock).
 fn default_rt(priority: u8, idle_keeper: bool) -> RtSettings {
     RtSettings {
         priority,
@@ -357,9 +360,14 @@ impl Default for IoConfig {
     }
 }
 
+/// The loop's default SCHED_FIFO priority when it waits on io's event: above io's 80.
+pub const LOOP_PRIORITY_EVENT: u8 = 85;
+/// The loop's default SCHED_FIFO priority when it spins (`spin_then_event`): below io's 80.
+pub const LOOP_PRIORITY_SPIN: u8 = 70;
+
 /// The loop process.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(from = "LoopToml")]
 pub struct LoopConfig {
     /// RT settings of the cycle thread.
     pub rt: RtSettings,
@@ -375,12 +383,45 @@ pub struct LoopConfig {
 
 impl Default for LoopConfig {
     fn default() -> Self {
-        LoopConfig {
-            rt: default_rt(70, false),
+        LoopToml::default().into()
+    }
+}
+
+/// `[loop]` as written: without an `rt` table, the loop's priority follows its wait.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct LoopToml {
+    rt: Option<RtSettings>,
+    wait: LoopWait,
+    limits: ParamLimits,
+    enable_ramp_ms: f64,
+    excitation: Option<Excitation>,
+}
+
+impl Default for LoopToml {
+    fn default() -> Self {
+        LoopToml {
+            rt: None,
             wait: LoopWait::Event,
             limits: ParamLimits::default(),
             enable_ramp_ms: 10.0,
             excitation: None,
+        }
+    }
+}
+
+impl From<LoopToml> for LoopConfig {
+    fn from(t: LoopToml) -> Self {
+        let priority = match t.wait {
+            LoopWait::Event => LOOP_PRIORITY_EVENT,
+            LoopWait::Spin | LoopWait::SpinThenEvent { .. } => LOOP_PRIORITY_SPIN,
+        };
+        LoopConfig {
+            rt: t.rt.unwrap_or_else(|| default_rt(priority, false)),
+            wait: t.wait,
+            limits: t.limits,
+            enable_ramp_ms: t.enable_ramp_ms,
+            excitation: t.excitation,
         }
     }
 }
@@ -515,6 +556,24 @@ impl RigConfig {
         self.validate_crio()
     }
 
+    /// A loop that spins may not run above io's priority where it can share io's CPU: it
+    /// would hold off io's clock (and io's watchdog) for as long as it spins.
+    fn check_priorities(&self) -> Result<(), ConfigError> {
+        let (io, lp) = (&self.io.rt, &self.control.rt);
+        let apart = matches!((io.core, lp.core), (Some(a), Some(b)) if a != b);
+        if self.control.wait != LoopWait::Event
+            && io.priority > 0
+            && lp.priority > io.priority
+            && !apart
+        {
+            return Err(ConfigError::Invalid(format!(
+                "loop.rt.priority {} is above io.rt.priority {} while the loop spins ({:?}) and may share io's CPU: it would hold off io's clock; give the loop a priority below io's, the event wait, or a core of its own",
+                lp.priority, io.priority, self.control.wait
+            )));
+        }
+        Ok(())
+    }
+
     /// The cRIO backend's values: address, converter, calibration names and values, the
     /// reconnection policy, an integer rate (the link carries it as one).
     fn validate_crio(&self) -> Result<(), ConfigError> {
@@ -639,6 +698,7 @@ impl RigConfig {
             .rt
             .validate("loop.rt", self.control.wait.spins_always())
             .map_err(ConfigError::Invalid)?;
+        self.check_priorities()?;
         if let LoopWait::SpinThenEvent { spin_us } = self.control.wait
             && !(1..(1e6 / self.rate_hz) as u64).contains(&spin_us)
         {

@@ -31,11 +31,24 @@ fn refused(body: &str, why: &str) {
 }
 
 #[test]
-fn the_defaults_sleep_and_block_with_fifo_io_above_the_loop() {
+fn the_defaults_sleep_and_block_with_the_event_driven_loop_above_io() {
     let c = load("").unwrap();
     assert_eq!(c.io.wait, WaitStrategy::Sleep);
     assert_eq!(c.control.wait, LoopWait::Event);
-    assert!(c.io.rt.priority > c.control.rt.priority && c.control.rt.priority > 0);
+    // woken by io's event, the loop preempts io the moment io notifies
+    assert_eq!((c.io.rt.priority, c.control.rt.priority), (80, 85));
+    // a spinning loop defaults below io, and above it on io's CPU is refused
+    let hybrid = load("[loop]\nwait = { kind = \"spin_then_event\", spin_us = 20 }").unwrap();
+    assert_eq!(hybrid.control.rt.priority, 70);
+    refused(
+        "[loop]\nwait = { kind = \"spin_then_event\", spin_us = 20 }\nrt = { priority = 85 }",
+        "would hold off io's clock",
+    );
+    let apart = load(
+        "[io]\nrt = { priority = 80, core = 1 }\n[loop]\nwait = { kind = \"spin_then_event\", spin_us = 20 }\nrt = { priority = 85, core = 0 }",
+    )
+    .unwrap();
+    assert_eq!(apart.control.rt.priority, 85, "on a core of its own it may");
     assert!(c.io.rt.lock_memory && c.control.rt.lock_memory);
     assert_eq!(
         (c.io.rt.timer_slack_ns, c.control.rt.timer_slack_ns),

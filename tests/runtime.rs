@@ -483,3 +483,88 @@ fn lockstep_runs_are_bit_identical_under_load_with_the_loop_stopped_for_200_ms()
         a.iter().zip(&b).position(|(x, y)| x != y)
     );
 }
+
+fn latency(args: &[&str], dir: &Path) -> serde_json::Value {
+    let out = Command::new(bin("modalrt"))
+        .arg("latency")
+        .args(args)
+        .arg(dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "latency {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn the_latency_budget_accounts_for_every_round_trip_and_its_stages_add_up_to_it() {
+    let r = rig("budget", "");
+    up(&r, &["--seconds", "1"]);
+    let lat = r.dir.path().join("lat");
+    let plot = r.dir.path().join("budget.svg");
+    let v = latency(
+        &[
+            "report",
+            "--json",
+            "--with-floor",
+            "--round-trips",
+            "3000",
+            "--budget-plot",
+            plot.to_str().unwrap(),
+        ],
+        &lat,
+    );
+    let b = &v["budget"];
+    // 10 000 samples: each but the last answered, and applied at the next tick
+    assert_eq!(b["round_trips"], 9999, "{b}");
+    let stages = b["stages"].as_array().unwrap();
+    let names: Vec<&str> = stages
+        .iter()
+        .map(|s| s["stage"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, &modalrt::rt::budget::STAGES[..9]);
+    let summary: Vec<(String, serde_json::Value)> = serde_json::from_value(
+        v["processes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|p| p["process"] == "budget")
+            .unwrap()["stages"]
+            .clone(),
+    )
+    .unwrap();
+    assert!(
+        summary.iter().all(|(_, s)| s["count"] == 9999),
+        "{summary:?}"
+    );
+    // the round trip is the sum of its eight stages in every record; the means (HdrHistogram,
+    // 3 significant digits) agree to its resolution plus the 1 ns floor of each stage
+    let rt_mean = b["round_trip"]["mean_us"].as_f64().unwrap();
+    let sum = b["sum_of_means_us"].as_f64().unwrap();
+    assert!(
+        (sum - rt_mean).abs() <= 0.002 * rt_mean + 0.008,
+        "{sum} vs {rt_mean}"
+    );
+    let shares: f64 = stages.iter().filter_map(|s| s["share"].as_f64()).sum();
+    assert!((shares - 1.0).abs() < 0.01, "shares {shares}");
+    // the floor measured beside it: every round trip back or counted lost, the ratio its own
+    let floor = &b["floor"];
+    let fp = v["processes"].as_array().unwrap();
+    let f = fp.iter().find(|p| p["process"] == "floor").unwrap();
+    assert_eq!(f["cycles"], 3000);
+    assert_eq!(
+        floor["count"].as_u64().unwrap() + f["misses"].as_u64().unwrap(),
+        3000
+    );
+    let ratio = b["ratio_p50"].as_f64().unwrap();
+    let expect =
+        b["round_trip"]["p50_us"].as_f64().unwrap() * 1e3 / floor["p50_ns"].as_f64().unwrap();
+    assert!((ratio - expect).abs() < 1e-9, "{ratio} vs {expect}");
+    let svg = std::fs::read_to_string(&plot).unwrap();
+    for s in ["io_publish", "cmd_transport", "bare round trip p50"] {
+        assert!(svg.contains(s), "{s} not in the plot");
+    }
+}

@@ -399,7 +399,10 @@ fn latency_report(
         print_stages(&summaries);
         match &b {
             Some(b) => print!("\n{}", render_budget(b)),
-            None => println!("\nno latency budget in {} (a box that owns the tick has its link stages instead)", dir.display()),
+            None => println!(
+                "\nno latency budget in {} (a box that owns the tick has its link stages instead)",
+                dir.display()
+            ),
         }
     }
     if let Some(p) = plot {
@@ -418,7 +421,15 @@ fn latency_report(
 fn print_stages(summaries: &[modalrt::rt::latency::RunSummary]) {
     println!(
         "{:<6} {:<18} {:>10} {:>9} {:>9} {:>9} {:>9} {:>10} {:>10}",
-        "proc", "stage", "count", "p50 µs", "p99 µs", "p99.9 µs", "p99.99 µs", "max µs", "> deadline"
+        "proc",
+        "stage",
+        "count",
+        "p50 µs",
+        "p99 µs",
+        "p99.9 µs",
+        "p99.99 µs",
+        "max µs",
+        "> deadline"
     );
     for s in summaries {
         for (name, x) in &s.stages {

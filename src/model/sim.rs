@@ -103,6 +103,17 @@ fn zoh(omega: f64, zeta: f64, t: f64) -> ModeZoh {
     }
 }
 
+/// What [`Simulator::advance`] prepares for the next [`Simulator::measure`].
+#[derive(Debug, Clone)]
+struct Prepared {
+    /// Whether `from_state` is the current state's (not after a reset).
+    ready: bool,
+    /// Whether `noise` holds the next sample's draws (not after a reset or reseed).
+    drawn: bool,
+    from_state: Vec<f64>,
+    noise: Vec<f64>,
+}
+
 /// The discrete-time rig. Inputs: actuators then stack; outputs: sensors then accelerometer.
 #[derive(Debug, Clone)]
 pub struct Simulator {
@@ -125,6 +136,12 @@ pub struct Simulator {
     rng: ChaCha8Rng,
     state: Vec<[f64; 2]>,
     force: Vec<f64>,
+    /// The input of the last [`Simulator::measure`], held over the period.
+    held: Vec<f64>,
+    /// The next sample's output from the state alone (Σ pᵢ x₁ᵢ + vᵢ x₂ᵢ per output) and its noise
+    /// draws, made by [`Simulator::advance`] so that `measure` — on the real-time path, before
+    /// the sample is published — only adds the feedthrough and quantises.
+    next: Prepared,
     delay: usize,
     delay_line: Vec<f64>,
     delay_pos: usize,
@@ -202,6 +219,13 @@ impl Simulator {
             rng: ChaCha8Rng::seed_from_u64(cfg.seed),
             state: vec![[0.0; 2]; n_modes],
             force: vec![0.0; n_modes],
+            held: vec![0.0; n_in],
+            next: Prepared {
+                ready: false,
+                drawn: false,
+                from_state: vec![0.0; n_out],
+                noise: vec![0.0; n_out],
+            },
             delay: cfg.delay_samples,
             delay_line: vec![0.0; cfg.delay_samples * n_out],
             delay_pos: 0,
@@ -236,6 +260,7 @@ impl Simulator {
         self.delay_line.iter_mut().for_each(|x| *x = 0.0);
         self.delay_pos = 0;
         self.rng = ChaCha8Rng::seed_from_u64(self.seed);
+        (self.next.ready, self.next.drawn) = (false, false);
         self.k = 0;
         self.clipped = 0;
     }
@@ -254,6 +279,7 @@ impl Simulator {
     pub fn reseed(&mut self, seed: u64) {
         self.seed = seed;
         self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.next.drawn = false;
     }
 
     /// One sample: applies `u` (held for one period) and writes the measured outputs into `y`.
@@ -279,26 +305,20 @@ impl Simulator {
             u.len() == self.n_in && y.len() == self.n_out,
             "simulator I/O length mismatch"
         );
-        let (n_in, n_modes) = (self.n_in, self.n_modes);
-        for (i, f) in self.force.iter_mut().enumerate() {
-            let row = &self.b[i * n_in..(i + 1) * n_in];
-            *f = row.iter().zip(u).map(|(b, u)| b * u).sum();
+        if !(self.next.ready && self.next.drawn) {
+            self.prepare();
         }
+        (self.next.ready, self.next.drawn) = (false, false);
+        self.held.copy_from_slice(u);
+        let n_in = self.n_in;
         for (o, yo) in y.iter_mut().enumerate() {
-            let p = &self.p[o * n_modes..(o + 1) * n_modes];
-            let v = &self.v[o * n_modes..(o + 1) * n_modes];
             let d = &self.d[o * n_in..(o + 1) * n_in];
-            let mut acc = 0.0;
-            for i in 0..n_modes {
-                acc += p[i] * self.state[i][0] + v[i] * self.state[i][1];
-            }
+            let mut acc = self.next.from_state[o];
             for (dd, uu) in d.iter().zip(u) {
                 acc += dd * uu;
             }
-            let sd = self.noise_std[o];
-            if sd > 0.0 {
-                let n: f64 = StandardNormal.sample(&mut self.rng);
-                acc += sd * n;
+            if self.noise_std[o] > 0.0 {
+                acc += self.next.noise[o];
             }
             if self.adc_lsb > 0.0 {
                 let q = (acc / self.adc_lsb).round() * self.adc_lsb;
@@ -325,11 +345,39 @@ impl Simulator {
     /// to the last [`Simulator::measure`] held (exact zero-order hold).
     #[inline]
     pub fn advance(&mut self) {
+        let n_in = self.n_in;
+        for (i, f) in self.force.iter_mut().enumerate() {
+            let row = &self.b[i * n_in..(i + 1) * n_in];
+            *f = row.iter().zip(&self.held).map(|(b, u)| b * u).sum();
+        }
         for ((x, m), f) in self.state.iter_mut().zip(&self.modes).zip(&self.force) {
             let x0 = m.phi[0][0] * x[0] + m.phi[0][1] * x[1] + m.gamma[0] * f;
             let x1 = m.phi[1][0] * x[0] + m.phi[1][1] * x[1] + m.gamma[1] * f;
             *x = [x0, x1];
         }
+        self.prepare();
+    }
+
+    /// The next sample's part that does not depend on its input: the state's output and,
+    /// once per sample, the noise draws (in output order: the sequence `measure` drew before).
+    fn prepare(&mut self) {
+        let draw = !self.next.drawn;
+        let n_modes = self.n_modes;
+        for o in 0..self.n_out {
+            let p = &self.p[o * n_modes..(o + 1) * n_modes];
+            let v = &self.v[o * n_modes..(o + 1) * n_modes];
+            let mut acc = 0.0;
+            for i in 0..n_modes {
+                acc += p[i] * self.state[i][0] + v[i] * self.state[i][1];
+            }
+            self.next.from_state[o] = acc;
+            let sd = self.noise_std[o];
+            if draw && sd > 0.0 {
+                let n: f64 = StandardNormal.sample(&mut self.rng);
+                self.next.noise[o] = sd * n;
+            }
+        }
+        (self.next.ready, self.next.drawn) = (true, true);
     }
 
     /// Exact discrete-time frequency response of the noise-free simulator at `f_hz`,

@@ -7,7 +7,9 @@
 //! the floors right before and right after it.
 //!
 //! `cargo build --release --workspace && target/release/bench-budget [--seconds 5] [--rounds 2]
-//!  [--modes spin,default] [--hogs 0|2] [--round-trips 200000] [--json]`
+//!  [--modes spin,default] [--hogs 0|2] [--round-trips 200000] [--json]
+//!  [--modalrt PATH,PATH…]` — with several `modalrt` builds (e.g. before and after a change),
+//!  every round runs each of them, interleaved with the floors; default: the one beside this.
 
 use modalrt::rig::service_binary;
 use modalrt::rt::latency::RunSummary;
@@ -95,22 +97,30 @@ fn main() {
         .split(',')
         .map(str::to_string)
         .collect();
-    let modalrt = service_binary("modalrt").expect("the modalrt binary");
+    let builds: Vec<PathBuf> = match arg(&args, "--modalrt") {
+        Some(list) => list.split(',').map(PathBuf::from).collect(),
+        None => vec![service_binary("modalrt").expect("the modalrt binary")],
+    };
+    let modalrt = builds[0].clone();
     let dir = std::env::temp_dir().join(format!("modalrt-budget-{}", std::process::id()));
     let _ = std::fs::create_dir_all(&dir);
     let mut _load = hogs(n_hogs);
     let mut floors = vec![floor(&modalrt, round_trips)];
     let mut runs = Vec::new();
+    let cells: Vec<(&PathBuf, &String)> = modes
+        .iter()
+        .flat_map(|m| builds.iter().map(move |b| (b, m)))
+        .collect();
     for r in 0..rounds {
-        for (j, mode) in modes.iter().enumerate() {
-            let (b, e2e) = rig(&modalrt, &dir, mode, seconds, r * modes.len() + j);
+        for (j, (build, mode)) in cells.iter().enumerate() {
+            let (b, e2e) = rig(build, &dir, mode, seconds, r * cells.len() + j);
             floors.push(floor(&modalrt, round_trips));
             let n = floors.len();
             let fl = (floors[n - 2].rtt.summary().p50_ns + floors[n - 1].rtt.summary().p50_ns)
                 as f64
                 / 2e3;
             runs.push(json!({
-                "round": r, "mode": mode, "e2e_p50_us": e2e,
+                "round": r, "mode": mode, "build": build.display().to_string(), "e2e_p50_us": e2e,
                 "round_trip_p50_us": b.round_trip.p50_us, "floor_p50_us": fl,
                 "ratio": b.round_trip.p50_us / fl, "budget": b,
             }));
@@ -121,12 +131,16 @@ fn main() {
         let _ = h.wait();
     }
     let _ = std::fs::remove_dir_all(&dir);
-    report(&args, &modes, &runs, &floors, (seconds, n_hogs));
+    let labels: Vec<(String, String)> = cells
+        .iter()
+        .map(|(b, m)| (b.display().to_string(), m.to_string()))
+        .collect();
+    report(&args, &labels, &runs, &floors, (seconds, n_hogs));
 }
 
 fn report(
     args: &[String],
-    modes: &[String],
+    cells: &[(String, String)],
     runs: &[Value],
     floors: &[pingpong::Floor],
     (seconds, n_hogs): (f64, usize),
@@ -135,17 +149,17 @@ fn report(
         .iter()
         .map(|f| f.rtt.summary().p50_ns as f64 / 1e3)
         .collect();
-    let per_mode: Vec<Value> = modes
+    let per_mode: Vec<Value> = cells
         .iter()
-        .map(|m| {
+        .map(|(b, m)| {
             let of = |k: &str| {
                 median(
                     runs.iter()
-                        .filter(|r| r["mode"] == m.as_str())
+                        .filter(|r| r["mode"] == m.as_str() && r["build"] == b.as_str())
                         .filter_map(|r| r[k].as_f64()),
                 )
             };
-            json!({"mode": m, "round_trip_p50_us": of("round_trip_p50_us"),
+            json!({"build": b, "mode": m, "round_trip_p50_us": of("round_trip_p50_us"),
                    "e2e_p50_us": of("e2e_p50_us"), "ratio": of("ratio")})
         })
         .collect();
@@ -161,8 +175,9 @@ fn report(
     println!("hogs: {n_hogs}; floors p50 [µs]: {floor_p50:.3?}");
     for run in runs {
         println!(
-            "\n## round {} — {}: round trip p50 {:.3} µs, floor (mean of its neighbours) {:.3} µs → {:.2}×; e2e p50 {:.2} µs",
+            "\n## round {} — {} {}: round trip p50 {:.3} µs, floor (mean of its neighbours) {:.3} µs → {:.2}×; e2e p50 {:.2} µs",
             run["round"],
+            run["build"].as_str().unwrap_or("?"),
             run["mode"].as_str().unwrap_or("?"),
             run["round_trip_p50_us"].as_f64().unwrap_or(f64::NAN),
             run["floor_p50_us"].as_f64().unwrap_or(f64::NAN),
@@ -178,7 +193,10 @@ fn report(
             }
         }
     }
-    println!("\nmedians: {}", Value::Array(per_mode));
+    println!("\nmedians:");
+    for m in &per_mode {
+        println!("{m}");
+    }
 }
 
 /// The parts of a [`Budget`] the table prints, read back from its JSON.

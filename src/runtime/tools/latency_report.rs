@@ -269,7 +269,12 @@ pub fn plot_budget(b: &Budget, out: &Path) -> Result<(), ReportError> {
         rows: vec!["p50".into(), "p90".into(), "p99".into(), "mean".into()],
         segments: stages
             .iter()
-            .map(|r| (r.stage.clone(), vec![r.p50_us, r.p90_us, r.p99_us, r.mean_us]))
+            .map(|r| {
+                (
+                    r.stage.clone(),
+                    vec![r.p50_us, r.p90_us, r.p99_us, r.mean_us],
+                )
+            })
             .collect(),
         reference: b.floor.map(|f| {
             let v = f.p50_ns as f64 / 1e3;

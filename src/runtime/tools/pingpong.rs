@@ -189,7 +189,7 @@ pub fn pong(rig: &str, limit: Duration, stopping: &dyn Fn() -> bool) -> Result<u
             }
             _ => {
                 idle = idle.wrapping_add(1);
-                if idle % 65_536 == 0 && (stopping() || now_ns() > end) {
+                if idle.is_multiple_of(65_536) && (stopping() || now_ns() > end) {
                     return Ok(answered);
                 }
                 std::hint::spin_loop();

@@ -20,6 +20,9 @@ use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 type SampleSub = Subscriber<ipc::Service, Sample, ()>;
+/// A sample still in shared memory: released (back to io's pool) only after the answer is
+/// sent, off the sample → command path.
+type Received = iceoryx2::sample::Sample<ipc::Service, Sample, ()>;
 
 /// The cycle's state.
 pub(super) struct Cycle<'a> {
@@ -116,6 +119,7 @@ impl Task for Cycle<'_> {
         };
         self.state.idle = 0;
         self.answer(&s, t_rx)?;
+        drop(s);
         Ok(Flow::Continue)
     }
 
@@ -211,9 +215,10 @@ impl Cycle<'_> {
 
     /// The next sample, waiting as configured; `None` to come round again (stop flag checks).
     #[inline]
-    fn next_sample(&mut self) -> Result<Option<(Sample, u64)>, super::LoopError> {
+    fn next_sample(&mut self) -> Result<Option<(Received, u64)>, super::LoopError> {
         let sub = &self.samples;
-        if let Some(s) = newest(sub)? {
+        let fresh_ns = self.period_ns / 2;
+        if let Some(s) = newest(sub, fresh_ns)? {
             return Ok(Some(s));
         }
         let Some(l) = self.listener.as_ref().filter(|_| !self.lockstep) else {
@@ -225,21 +230,25 @@ impl Cycle<'_> {
             let now = now_ns();
             if now < spin_from {
                 let _ = l.timed_wait(|_| {}, Duration::from_nanos(spin_from - now));
-                if let Some(s) = newest(sub)? {
+                if let Some(s) = newest(sub, fresh_ns)? {
                     return Ok(Some(s));
                 }
             }
             // a bounded spin: at most twice the window, then block again
             let until = now_ns() + 2 * spin_us * 1000;
             while now_ns() < until {
-                if let Some(s) = newest(sub)? {
+                if let Some(s) = newest(sub, fresh_ns)? {
                     return Ok(Some(s));
                 }
                 std::hint::spin_loop();
             }
         }
-        let _ = l.timed_wait(|_| {}, BLOCK);
-        newest(sub)
+        if l.timed_wait(|_| {}, BLOCK).is_err() {
+            // a broken event must not turn the wait into a spin: by default the loop runs
+            // above io's priority on io's CPU, and a spinning loop would hold off io's clock
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        newest(sub, fresh_ns)
     }
 
     #[inline]
@@ -257,16 +266,43 @@ impl Cycle<'_> {
     }
 }
 
+/// Asks for every cache line of a sample io has just written on its CPU at once, so that
+/// their transfers overlap (the kernel reads the sensors a few instructions later).
+#[inline(always)]
+fn prefetch(s: &Sample) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        let p = (s as *const Sample).cast::<i8>();
+        let mut off = 0;
+        while off < std::mem::size_of::<Sample>() {
+            // SAFETY: a prefetch never faults; `p + off` lies inside the sample.
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(p.add(off)) };
+            off += 64;
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = s;
+}
+
 /// The newest queued sample with its arrival time (older ones are skipped: the seq check
-/// counts them).
+/// counts them). A sample published less than `fresh_ns` before it arrived is answered at
+/// once: io publishes one per period, so nothing newer can be queued behind it (in a
+/// catch-up burst of io's, the next one is answered right after, late for io either way);
+/// only a stale one makes the loop look for newer ones, which costs one more `receive`.
 #[inline]
-fn newest(
-    sub: &Subscriber<ipc::Service, Sample, ()>,
-) -> Result<Option<(Sample, u64)>, super::LoopError> {
+fn newest(sub: &SampleSub, fresh_ns: u64) -> Result<Option<(Received, u64)>, super::LoopError> {
     let mut newest = None;
     loop {
         match sub.receive() {
-            Ok(Some(s)) => newest = Some((*s, now_ns())),
+            Ok(Some(s)) => {
+                prefetch(&s);
+                let t_rx = now_ns();
+                if t_rx.saturating_sub(s.t_pub_ns) < fresh_ns {
+                    return Ok(Some((s, t_rx)));
+                }
+                newest = Some((s, t_rx));
+            }
             Ok(None) => return Ok(newest),
             Err(e) => {
                 return Err(super::LoopError::Transport(format!(

@@ -266,6 +266,8 @@ struct Cycle<'a> {
     clock: TickSource,
     outputs: Outputs,
     dist: SignalStream,
+    /// The disturbance of the next tick (drawn after the last one, off the path).
+    stack: f64,
     live: Arc<Live>,
     probe: Probe,
     /// The round trip's budget, and io's stamps of the sample whose answer is awaited.
@@ -313,6 +315,7 @@ impl<'a> Cycle<'a> {
                 Watchdog::new(cfg.io.watchdog_misses, cfg.io.watchdog_ramp_samples),
             ),
             dist: SignalStream::new(cfg.io.disturbance, cfg.rate_hz),
+            stack: 0.0,
             live,
             probe: probes.probe,
             round_trip: (probes.budget, None),
@@ -345,7 +348,10 @@ impl Task for Cycle<'_> {
         // subscribers' segments mapped before tick 0
         let _ = self.ports.publisher.update_connections();
         match self.clocking {
-            Clocking::Ticked => self.clock.anchor(),
+            Clocking::Ticked => {
+                self.stack = self.dist.sample();
+                self.clock.anchor()
+            }
             Clocking::OwnsTick => {
                 self.boxed = boxed::BoxState::new(self.svc, self.opts, self.budget)
             }
@@ -429,7 +435,10 @@ impl Cycle<'_> {
         let Some(tick) = self.clock.wait(k, &mut poll, &mut idle, &stopping) else {
             return Ok(Flow::Done);
         };
-        poll(); // a sleeping clock does not poll while it waits
+        if answer.is_none() {
+            // a sleeping clock does not poll while it waits
+            take_answer(commands, k.checked_sub(1), live, &mut answer);
+        }
         self.hold_for_logger(k);
         let (mut flags, event) = self.outputs.tick(answer.as_ref().map(|a| &a.0));
         self.note(event, flags);
@@ -442,8 +451,7 @@ impl Cycle<'_> {
             let e2e = c.t_tx_ns.saturating_sub(self.prev_t_sample).max(1);
             (e2e, t_rx.saturating_sub(c.t_tx_ns).max(1))
         });
-        let stack = self.dist.sample();
-        let t_c0 = now_ns();
+        let stack = self.stack;
         self.backend.write(&self.outputs.values()[..na], stack)?;
         let written = now_ns();
         let acc = self.backend.read(&mut self.y[..ns])?;
@@ -458,13 +466,15 @@ impl Cycle<'_> {
             published,
         };
         self.account(answer.as_ref(), stamps);
+        // off the path until the next tick: the simulator's state update, the next disturbance
         self.backend.settle();
+        self.stack = self.dist.sample();
         let jitter = match self.clock {
             TickSource::Realtime { .. } => tick.at_ns.saturating_sub(tick.deadline_ns).max(1),
             _ => 0, // no deadline of io's own
         };
         self.probe.push(CycleTimes {
-            values: [jitter, e2e, transport, (read - t_c0).max(1)],
+            values: [jitter, e2e, transport, (read - written).max(1)],
         });
         self.prev_t_sample = tick.at_ns;
         self.k += 1;
@@ -588,7 +598,10 @@ fn take_answer(
 ) -> bool {
     while let Ok(Some(c)) = commands.receive() {
         if Some(c.seq) == expect && answer.is_none() {
-            *answer = Some((*c, now_ns()));
+            // received: stamped before the rest of the payload is read (the copy is io's
+            // work for the next tick, as the bare round trip reads only the seq)
+            let t_rx = now_ns();
+            *answer = Some((*c, t_rx));
         } else {
             live.late.fetch_add(1, Ordering::Relaxed);
         }

@@ -462,10 +462,19 @@ pub struct RigConfig {
     /// The thresholds of a run's verdict (`up`, `demo`).
     #[serde(default)]
     pub verdict: VerdictConfig,
+    /// Stamp every stage of the round trip for the latency budget ([`crate::rt::budget`]);
+    /// false: only the round trip itself (tick → command in io, two stamps io takes anyway),
+    /// which saves three clock reads on the path (≈ 80 ns here, bench/README.md).
+    #[serde(default = "yes")]
+    pub latency_budget: bool,
 }
 
 fn default_status_hz() -> f64 {
     10.0
+}
+
+fn yes() -> bool {
+    true
 }
 
 impl RigConfig {

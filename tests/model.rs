@@ -279,6 +279,14 @@ fn same_seed_gives_bit_identical_output() {
     let _ = run(&mut s, 123);
     s.reset();
     assert_eq!(run(&mut s, 5000), a);
+    // … and a reseed is the other seed's run: the next sample's noise, drawn ahead by
+    // `advance` (off io's real-time path), is drawn again from the new stream
+    s.reset();
+    let (zeros, mut y) = (vec![0.0; s.n_inputs()], vec![0.0; s.n_outputs()]);
+    s.measure(&zeros, &mut y); // from rest with no input the state stays at rest …
+    s.advance(); // … and the old stream's draws for the next sample are made
+    s.reseed(other.sim.seed);
+    assert_eq!(run(&mut s, 5000), c);
 }
 
 #[test]

@@ -329,6 +329,9 @@ pub fn run_latency(cmd: LatencyCmd) -> Result<(), Box<dyn std::error::Error>> {
             for p in plot.iter().chain(&budget_plot) {
                 modalrt::figure::check_path(p)?;
             }
+            if !dir.is_dir() {
+                return Err(format!("{}: no such directory", dir.display()).into());
+            }
             if with_floor {
                 let floor = measure_floor(round_trips)?;
                 write_floor(&dir, &floor)?;
@@ -431,7 +434,11 @@ fn print_stages(summaries: &[modalrt::rt::latency::RunSummary]) {
         "max µs",
         "> deadline"
     );
-    for s in summaries {
+    // the budget has a table of its own
+    for s in summaries
+        .iter()
+        .filter(|s| s.process != modalrt::rt::budget::PROCESS)
+    {
         for (name, x) in &s.stages {
             let over = if x.over_deadline > 0 {
                 x.over_deadline.to_string()

@@ -13,7 +13,9 @@
 //! **round trip** is tick → command received in io: what the bare iceoryx2 round trip
 //! (`modalrt latency floor`) is the floor of. `held` — received → applied at the next tick —
 //! is the designed one-sample delay (the rig applies the answer to sample k at tick k + 1), not
-//! part of the round trip.
+//! part of the round trip. A sleeping io (the default) does not poll between ticks: it sees
+//! the command at its next tick, so its round trip is one period and `held` ≈ 0; its e2e (tick
+//! → the loop's send, io's `e2e` stage) is the figure that moves.
 //!
 //! All processes read the same clock (one host), so the loop's stamps fall between io's. One
 //! exception is expected: the loop may receive the sample before io's `send` has returned, so
@@ -57,8 +59,8 @@ pub const MEANING: [&str; N] = [
     "published → the loop has it (transport, the loop's wake-up or poll)",
     "loop: received → kernel done (seq check, set swap, blend + PPF)",
     "loop: kernel → command built, just before send",
-    "loop's send → io has it (send, transport, io's poll)",
-    "io: received → applied at the next tick (the one-sample delay)",
+    "loop's send → io has it (send, transport, io's poll; a sleeping io: at its next tick)",
+    "io: received → applied at the next tick (the one-sample delay; ≈ 0 for a sleeping io)",
     "tick → command received in io",
 ];
 
@@ -136,6 +138,20 @@ impl Stamps {
     }
 }
 
+impl Stamps {
+    /// Only the round trip (tick → command received in io), for a rig that stamps no stage
+    /// in between (`latency_budget = false`); `None` if the command came before the tick.
+    pub fn round_trip_only(&self) -> Option<CycleTimes<N>> {
+        let (t0, t1) = (self.io.tick, self.cmd_rx);
+        if !(0 < t0 && t0 <= t1) {
+            return None;
+        }
+        let mut values = [0; N];
+        values[ROUND_TRIP] = (t1 - t0).max(1);
+        Some(CycleTimes { values })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -180,6 +196,20 @@ mod tests {
         assert_eq!(t.values[4], 1);
         assert_eq!(t.values[5], 760);
         assert_eq!(t.values[ROUND_TRIP], 1_900);
+    }
+
+    #[test]
+    fn without_the_stages_only_the_round_trip_is_recorded() {
+        let mut s = example();
+        s.io.written = 0;
+        s.io.read = 0;
+        s.lp.kernel = 0;
+        assert_eq!(s.times(), None);
+        let t = s.round_trip_only().expect("tick and arrival are io's");
+        assert_eq!(t.values[ROUND_TRIP], 1_900);
+        assert_eq!(t.values.iter().filter(|v| **v > 0).count(), 1);
+        s.cmd_rx = 999;
+        assert_eq!(s.round_trip_only(), None);
     }
 
     #[test]

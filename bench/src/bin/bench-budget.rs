@@ -2,9 +2,11 @@
 //! one run: floor, rig, floor, rig, …, floor. The floor is the bare iceoryx2 round trip
 //! (`modalrt latency floor`); the rig is `modalrt up` in real time — `spin` (io and the loop
 //! busy-poll, SCHED_OTHER, unpinned: the configuration whose round trip the floor bounds) or
-//! `default` (the shipped sleeping configuration) — and each rig run's budget is read back from
+//! `default` (the shipped sleeping configuration), or either with `_round_trip` (the rig file's
+//! `latency_budget = false`: the stages not stamped) — and each rig run's budget is read back from
 //! its latency directory with the report's own code. Each rig run is compared with the mean of
-//! the floors right before and right after it.
+//! the floors right before and right after it; where those two differ by more than 15 % the
+//! host changed speed during the run, and the run is shown but left out of the medians.
 //!
 //! `cargo build --release --workspace && target/release/bench-budget [--seconds 5] [--rounds 2]
 //!  [--modes spin,default] [--hogs 0|2] [--round-trips 200000] [--json]
@@ -23,12 +25,19 @@ use std::process::{Child, Command, Stdio};
 
 fn rig_file(dir: &Path, rig: &str, mode: &str) -> PathBuf {
     let beam = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/beam.toml");
+    let spin = (
+        "wait = { kind = \"spin\" }\nrt = { priority = 0 }",
+        "wait = { kind = \"spin\" }\nrt = { priority = 0 }",
+    );
     let (top, io, lp) = match mode {
-        "spin" => (
-            "placement = \"any\"",
-            "wait = { kind = \"spin\" }\nrt = { priority = 0 }",
-            "wait = { kind = \"spin\" }\nrt = { priority = 0 }",
+        "spin" => ("placement = \"any\"", spin.0, spin.1),
+        // the same without the budget's stage stamps (only the round trip)
+        "spin_round_trip" => (
+            "placement = \"any\"\nlatency_budget = false",
+            spin.0,
+            spin.1,
         ),
+        "default_round_trip" => ("latency_budget = false", "", ""),
         _ => ("", "", ""),
     };
     let text = format!(
@@ -50,8 +59,9 @@ fn floor(modalrt: &Path, round_trips: u64) -> pingpong::Floor {
     .expect("the floor")
 }
 
-/// One rig run; its budget and io's e2e p50 [µs].
-fn rig(modalrt: &Path, dir: &Path, mode: &str, seconds: f64, i: usize) -> (Budget, f64) {
+/// One rig run; its budget and io's e2e p50 [µs] (`None`: that build cannot run that mode,
+/// e.g. a build before `latency_budget` existed).
+fn rig(modalrt: &Path, dir: &Path, mode: &str, seconds: f64, i: usize) -> Option<(Budget, f64)> {
     let name = format!("budget{}-{i}", std::process::id());
     let cfg = rig_file(dir, &name, mode);
     let lat = dir.join(format!("lat{i}"));
@@ -65,14 +75,17 @@ fn rig(modalrt: &Path, dir: &Path, mode: &str, seconds: f64, i: usize) -> (Budge
         .stderr(Stdio::null())
         .status()
         .expect("modalrt up");
-    assert!(st.success() || st.code() == Some(0), "modalrt up failed");
-    let all = latency_report::summaries(&lat).expect("the run's summaries");
+    if !st.success() {
+        eprintln!("{}: modalrt up {mode} failed: left out", modalrt.display());
+        return None;
+    }
+    let all = latency_report::summaries(&lat).ok()?;
     let e2e = all
         .iter()
         .find(|s| s.process == "io")
         .and_then(|s: &RunSummary| s.stages.iter().find(|(n, _)| n == "e2e"))
         .map_or(f64::NAN, |(_, s)| s.p50_ns as f64 / 1e3);
-    (latency_report::budget(&all).expect("a budget"), e2e)
+    Some((latency_report::budget(&all)?, e2e))
 }
 
 fn hogs(n: usize) -> Vec<Child> {
@@ -113,16 +126,23 @@ fn main() {
         .collect();
     for r in 0..rounds {
         for (j, (build, mode)) in cells.iter().enumerate() {
-            let (b, e2e) = rig(build, &dir, mode, seconds, r * cells.len() + j);
+            let Some((b, e2e)) = rig(build, &dir, mode, seconds, r * cells.len() + j) else {
+                continue;
+            };
             floors.push(floor(&modalrt, round_trips));
             let n = floors.len();
-            let fl = (floors[n - 2].rtt.summary().p50_ns + floors[n - 1].rtt.summary().p50_ns)
-                as f64
-                / 2e3;
+            let (f0, f1) = (
+                floors[n - 2].rtt.summary().p50_ns as f64 / 1e3,
+                floors[n - 1].rtt.summary().p50_ns as f64 / 1e3,
+            );
+            let fl = (f0 + f1) / 2.0;
+            // the host's speed changes through the day: a run whose two floors differ by more
+            // than 15 % ran while it changed, and its ratio means nothing
+            let steady = (f0 - f1).abs() <= 0.15 * fl;
             runs.push(json!({
                 "round": r, "mode": mode, "build": build.display().to_string(), "e2e_p50_us": e2e,
                 "round_trip_p50_us": b.round_trip.p50_us, "floor_p50_us": fl,
-                "ratio": b.round_trip.p50_us / fl, "budget": b,
+                "ratio": b.round_trip.p50_us / fl, "steady": steady, "budget": b,
             }));
         }
     }
@@ -156,10 +176,16 @@ fn report(
                 median(
                     runs.iter()
                         .filter(|r| r["mode"] == m.as_str() && r["build"] == b.as_str())
+                        .filter(|r| r["steady"] == true)
                         .filter_map(|r| r[k].as_f64()),
                 )
             };
-            json!({"build": b, "mode": m, "round_trip_p50_us": of("round_trip_p50_us"),
+            let steady = runs
+                .iter()
+                .filter(|r| r["mode"] == m.as_str() && r["build"] == b.as_str())
+                .filter(|r| r["steady"] == true)
+                .count();
+            json!({"build": b, "mode": m, "steady_runs": steady, "round_trip_p50_us": of("round_trip_p50_us"),
                    "e2e_p50_us": of("e2e_p50_us"), "ratio": of("ratio")})
         })
         .collect();
@@ -175,13 +201,18 @@ fn report(
     println!("hogs: {n_hogs}; floors p50 [µs]: {floor_p50:.3?}");
     for run in runs {
         println!(
-            "\n## round {} — {} {}: round trip p50 {:.3} µs, floor (mean of its neighbours) {:.3} µs → {:.2}×; e2e p50 {:.2} µs",
+            "\n## round {} — {} {}: round trip p50 {:.3} µs, floor (mean of its neighbours) {:.3} µs → {:.2}×{}; e2e p50 {:.2} µs",
             run["round"],
             run["build"].as_str().unwrap_or("?"),
             run["mode"].as_str().unwrap_or("?"),
             run["round_trip_p50_us"].as_f64().unwrap_or(f64::NAN),
             run["floor_p50_us"].as_f64().unwrap_or(f64::NAN),
             run["ratio"].as_f64().unwrap_or(f64::NAN),
+            if run["steady"] == true {
+                ""
+            } else {
+                " (the floors around it differ by > 15 %: not counted)"
+            },
             run["e2e_p50_us"].as_f64().unwrap_or(f64::NAN),
         );
         if let Ok(b) = serde_json::from_value::<BudgetView>(run["budget"].clone()) {
@@ -193,7 +224,7 @@ fn report(
             }
         }
     }
-    println!("\nmedians:");
+    println!("\nmedians over the steady runs:");
     for m in &per_mode {
         println!("{m}");
     }

@@ -80,7 +80,12 @@ type Curve = (String, Vec<(f64, f64)>);
 
 fn curves(dir: &Path) -> Result<Vec<Curve>, ReportError> {
     let mut out = Vec::new();
-    for p in files(dir, ".hgrm")? {
+    let own_plot = format!("{}_", budget::PROCESS); // the budget has its stacked bars
+    for p in files(dir, ".hgrm")?.into_iter().filter(|p| {
+        !p.file_name()
+            .and_then(|n| n.to_str())
+            .is_some_and(|n| n.starts_with(&own_plot))
+    }) {
         let text = std::fs::read_to_string(&p).map_err(|e| read_err(&p, e))?;
         let mut pts: Vec<(f64, f64)> = Vec::new();
         for r in read_hgrm(&text) {
@@ -198,7 +203,9 @@ pub fn budget(summaries: &[RunSummary]) -> Option<Budget> {
     let mut stages = Vec::new();
     let mut sum = 0.0;
     for (i, name) in budget::STAGES.iter().enumerate().take(budget::ROUND_TRIP) {
-        let Some(s) = get(name) else { continue };
+        let Some(s) = get(name).filter(|s| s.count > 0) else {
+            continue; // not stamped (`latency_budget = false`)
+        };
         let part_of_it = i != budget::HELD;
         if part_of_it {
             sum += s.mean_ns / 1e3;
@@ -239,10 +246,14 @@ pub fn render_budget(b: &Budget) -> String {
         out.push_str(&row(r));
     }
     out.push_str(&row(&b.round_trip));
-    out.push_str(&format!(
-        "(the stage means sum to {:.3} µs; percentiles do not add up)\n",
-        b.sum_of_means_us
-    ));
+    if b.stages.is_empty() {
+        out.push_str("(the stages were not stamped: the rig file says latency_budget = false)\n");
+    } else {
+        out.push_str(&format!(
+            "(the stage means sum to {:.3} µs; percentiles do not add up)\n",
+            b.sum_of_means_us
+        ));
+    }
     match (&b.floor, b.ratio_p50) {
         (Some(f), Some(r)) => out.push_str(&format!(
             "bare iceoryx2 round trip (floor, {} round trips): p50 {:.3} µs, p99 {:.3} µs → round trip / floor at p50: {r:.2}×\n",

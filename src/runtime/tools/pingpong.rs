@@ -23,6 +23,11 @@ const LOST_AFTER_NS: u64 = 10_000_000;
 const CONNECT_NS: u64 = 10_000_000_000;
 /// The seq that tells the peer to exit.
 const QUIT: u64 = u64::MAX;
+/// More lost round trips than this: the peer is gone or not answering (a measurement, not a
+/// wait of 10 ms per round trip left).
+const MAX_LOST: u64 = 100;
+/// The peer exits when nothing arrived for this long (the measuring side was killed).
+const PEER_IDLE_NS: u64 = 2_000_000_000;
 
 /// Why the floor could not be measured.
 #[derive(Debug, thiserror::Error)]
@@ -39,6 +44,9 @@ pub enum PingError {
     /// Publishing failed.
     #[error("sending: {0}")]
     Send(String),
+    /// The peer stopped answering.
+    #[error("the round-trip peer stopped answering ({0} round trips lost)")]
+    Lost(u64),
 }
 
 /// What a measurement gave.
@@ -86,6 +94,9 @@ pub fn ping(
                 Some(ns) if k >= WARM_UP => rtt.record(ns),
                 None if k >= WARM_UP => lost += 1,
                 _ => {}
+            }
+            if lost > MAX_LOST {
+                return Err(PingError::Lost(lost));
             }
         }
         Ok(Floor {
@@ -163,12 +174,15 @@ fn reap(child: &mut Child) {
 }
 
 /// The peer: answers every sample on `rig` with a command of the same seq, busy-polling, until
-/// told to quit, `stopping()`, or `limit` has passed. Returns the samples answered.
+/// told to quit, `stopping()`, `limit` has passed, or nothing arrived for 2 s (10 s before the
+/// first sample). Returns the samples answered.
 pub fn pong(rig: &str, limit: Duration, stopping: &dyn Fn() -> bool) -> Result<u64, PingError> {
     let ep = Endpoints::new(rig, "modalrt-pong")?;
     let sub = Endpoints::subscriber(&ep.samples()?, 64)?;
     let publ = Endpoints::publisher(&ep.commands()?)?;
-    let end = now_ns().saturating_add(limit.as_nanos().min(u64::MAX as u128) as u64);
+    let start = now_ns();
+    let end = start.saturating_add(limit.as_nanos().min(u64::MAX as u128) as u64);
+    let mut last = start + CONNECT_NS - PEER_IDLE_NS; // the first sample may take 10 s
     let mut answered = 0u64;
     let mut idle = 0u32;
     loop {
@@ -186,11 +200,15 @@ pub fn pong(rig: &str, limit: Duration, stopping: &dyn Fn() -> bool) -> Result<u
                     .map_err(|e| PingError::Send(format!("{e:?}")))?;
                 answered += 1;
                 idle = 0;
+                last = t;
             }
             _ => {
                 idle = idle.wrapping_add(1);
-                if idle.is_multiple_of(65_536) && (stopping() || now_ns() > end) {
-                    return Ok(answered);
+                if idle.is_multiple_of(65_536) {
+                    let now = now_ns();
+                    if stopping() || now > end || now.saturating_sub(last) > PEER_IDLE_NS {
+                        return Ok(answered);
+                    }
                 }
                 std::hint::spin_loop();
             }

@@ -44,6 +44,8 @@ pub(super) struct Cycle<'a> {
     pub period_ns: u64,
     /// Arrival time of the last sample [ns].
     pub last_rx: u64,
+    /// Stamp the kernel for the latency budget (the rig file's `latency_budget`).
+    pub budget: bool,
     /// Between cycles.
     pub state: State,
 }
@@ -98,6 +100,7 @@ impl<'a> Cycle<'a> {
             publisher,
             period_ns: (1e9 / cfg.rate_hz) as u64,
             last_rx: now_ns(),
+            budget: cfg.latency_budget,
             state: State::default(),
         })
     }
@@ -154,7 +157,7 @@ impl Cycle<'_> {
         y[..ns].copy_from_slice(&s.sensors[..ns]);
         let exc_id = self.excitation.sample(s.seq, &mut exc);
         self.kernel.step(&y, &exc, &mut u, &mut my, &mut mu);
-        let t_kernel = now_ns();
+        let t_kernel = if self.budget { now_ns() } else { 0 };
         if self.kernel.nonfinite() != self.state.nonfinite {
             self.state.nonfinite = self.kernel.nonfinite();
             let mask = u64::from(self.kernel.disabled_mask());

@@ -452,10 +452,11 @@ impl Cycle<'_> {
             (e2e, t_rx.saturating_sub(c.t_tx_ns).max(1))
         });
         let stack = self.stack;
+        let full = self.svc.cfg.latency_budget;
         self.backend.write(&self.outputs.values()[..na], stack)?;
-        let written = now_ns();
+        let written = if full { now_ns() } else { 0 };
         let acc = self.backend.read(&mut self.y[..ns])?;
-        let read = now_ns();
+        let read = if full { now_ns() } else { 0 };
         let sample = self.sample(k, tick.at_ns, flags, acc, stack);
         let published = self.emit(&sample)?;
         let stamps = IoStamps {
@@ -474,7 +475,12 @@ impl Cycle<'_> {
             _ => 0, // no deadline of io's own
         };
         self.probe.push(CycleTimes {
-            values: [jitter, e2e, transport, (read - written).max(1)],
+            values: [
+                jitter,
+                e2e,
+                transport,
+                if full { (read - written).max(1) } else { 0 },
+            ],
         });
         self.prev_t_sample = tick.at_ns;
         self.k += 1;
@@ -559,7 +565,12 @@ impl Cycle<'_> {
                 cmd_rx: *cmd_rx,
                 applied: now.written,
             };
-            if let Some(t) = whole.times() {
+            let times = if now.written > 0 {
+                whole.times()
+            } else {
+                whole.round_trip_only() // `latency_budget = false`
+            };
+            if let Some(t) = times {
                 probe.push(t);
             }
         }

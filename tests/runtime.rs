@@ -568,3 +568,36 @@ fn the_latency_budget_accounts_for_every_round_trip_and_its_stages_add_up_to_it(
         assert!(svg.contains(s), "{s} not in the plot");
     }
 }
+
+#[test]
+fn without_the_stage_stamps_the_budget_is_the_round_trip_alone() {
+    let beam = DEFAULT_BEAM_TOML.to_string();
+    let r = Rig::with_beam("t", "rtonly", &beam, "latency_budget = false");
+    up(&r, &["--seconds", "0.5"]);
+    let v = latency(&["report", "--json"], &r.dir.path().join("lat"));
+    let b = &v["budget"];
+    assert_eq!(b["round_trips"], 4999, "{b}");
+    assert_eq!(b["stages"].as_array().unwrap().len(), 0, "{b}");
+    assert!(b["round_trip"]["p50_us"].as_f64().unwrap() > 0.0);
+    // io's own stage of the backend's read needs the stamps it no longer takes
+    let io = v["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["process"] == "io")
+        .unwrap();
+    let compute = io["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s[0] == "io_compute")
+        .unwrap();
+    assert_eq!(compute[1]["count"], 0);
+    let missing = Command::new(bin("modalrt"))
+        .args(["latency", "report", "--with-floor"])
+        .arg(r.dir.path().join("nowhere"))
+        .output()
+        .unwrap();
+    assert_eq!(missing.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("no such directory"));
+}

@@ -570,11 +570,7 @@ impl RigConfig {
     fn check_priorities(&self) -> Result<(), ConfigError> {
         let (io, lp) = (&self.io.rt, &self.control.rt);
         let apart = matches!((io.core, lp.core), (Some(a), Some(b)) if a != b);
-        if self.control.wait != LoopWait::Event
-            && io.priority > 0
-            && lp.priority > io.priority
-            && !apart
-        {
+        if self.control.wait != LoopWait::Event && lp.priority > io.priority && !apart {
             return Err(ConfigError::Invalid(format!(
                 "loop.rt.priority {} is above io.rt.priority {} while the loop spins ({:?}) and may share io's CPU: it would hold off io's clock; give the loop a priority below io's, the event wait, or a core of its own",
                 lp.priority, io.priority, self.control.wait

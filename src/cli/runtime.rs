@@ -112,8 +112,8 @@ pub enum LatencyCmd {
     /// Print (and plot) the percentiles io and the loop wrote on exit, and the round trip's
     /// latency budget (every stage from io's tick to the command back in io).
     Report {
-        /// Directory with *_summary.json and *.hgrm files (`modalrt up --latency-dir`;
-        /// default modalrt-run/<rig>).
+        /// Directory with *_summary.json and *.hgrm files (what `modalrt up` wrote: its
+        /// --latency-dir, else modalrt-run/<rig>).
         dir: PathBuf,
         /// Percentile plot of every stage (.svg or .png).
         #[arg(long)]
@@ -129,7 +129,7 @@ pub enum LatencyCmd {
         #[arg(long)]
         with_floor: bool,
         /// Round trips of --with-floor.
-        #[arg(long, default_value_t = 200_000, value_parser = clap::value_parser!(u64).range(1..=100_000_000))]
+        #[arg(long, requires = "with_floor", default_value_t = 200_000, value_parser = clap::value_parser!(u64).range(1..=100_000_000))]
         round_trips: u64,
     },
     /// Measure the transport floor: the bare iceoryx2 round trip (a Sample out, its Command
@@ -368,7 +368,8 @@ pub fn run_latency(cmd: LatencyCmd) -> Result<(), Box<dyn std::error::Error>> {
         LatencyCmd::Pong { rig, seconds } => {
             let stop = signals::termination_flag();
             let stopping = || stop.load(std::sync::atomic::Ordering::Relaxed);
-            pingpong::pong(&rig, Duration::from_secs_f64(seconds), &stopping)?;
+            let limit = Duration::from_secs_f64(seconds.min(86_400.0));
+            pingpong::pong(&rig, limit, &stopping)?;
             Ok(())
         }
     }
@@ -413,7 +414,9 @@ fn latency_report(
         modalrt::say!("wrote {}", p.display());
     }
     if let Some(p) = budget_plot {
-        let b = b.ok_or_else(|| format!("{}: no latency budget to plot", dir.display()))?;
+        let b = b
+            .filter(|b| !b.stages.is_empty())
+            .ok_or_else(|| format!("{}: no budget stages to plot (none recorded, or the rig file says latency_budget = false)", dir.display()))?;
         plot_budget(&b, p)?;
         modalrt::say!("wrote {}", p.display());
     }

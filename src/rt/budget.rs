@@ -18,9 +18,11 @@
 //! → the loop's send, io's `e2e` stage) is the figure that moves.
 //!
 //! All processes read the same clock (one host), so the loop's stamps fall between io's. One
-//! exception is expected: the loop may receive the sample before io's `send` has returned, so
-//! `sample_transport` can be ≤ 0; it is recorded as 1 ns. A record whose loop stamps are out of
-//! order or outside io's window (a peer not of this build, a clock step) is not recorded.
+//! exception is expected: the loop may receive the sample before io's `send` has returned;
+//! then `io_publish` ends at the loop's arrival and `sample_transport` is 0 (recorded as 1 ns:
+//! every stage is at least 1 ns, the only way the stages can sum to more than the round trip).
+//! A record whose loop stamps are out of order or outside io's window (a peer not of this
+//! build, a clock step) keeps only its round trip.
 
 use super::latency::CycleTimes;
 
@@ -52,8 +54,8 @@ pub const PROCESS: &str = "budget";
 
 /// What each stage holds, for reports (same order as [`STAGES`]).
 pub const MEANING: [&str; N] = [
-    "io: tick → backend written (wake-up, command check, outputs, disturbance)",
-    "io: backend write → read (the beam step / the I/O)",
+    "io: tick → backend written (wake-up, command check, outputs)",
+    "io: backend write → read (the beam's feedthrough and ADC / the I/O)",
     "io: read → sample built",
     "io: built → published (loan, copy, send)",
     "published → the loop has it (transport, the loop's wake-up or poll)",
@@ -121,13 +123,15 @@ impl Stamps {
             return None;
         }
         let d = |a: u64, b: u64| b.saturating_sub(a).max(1);
+        // the loop may have the sample before io's send returned: the overlap is io's send
+        let sent = io.published.min(lp.rx);
         Some(CycleTimes {
             values: [
                 d(io.tick, io.written),
                 d(io.written, io.read),
                 d(io.read, io.built),
-                d(io.built, io.published),
-                d(io.published, lp.rx),
+                d(io.built, sent),
+                d(sent, lp.rx),
                 d(lp.rx, lp.kernel),
                 d(lp.kernel, lp.tx),
                 d(lp.tx, self.cmd_rx),
@@ -193,9 +197,15 @@ mod tests {
         let mut s = example();
         s.lp.rx = 1_400; // the loop had the sample before io's send returned
         let t = s.times().expect("still in order");
-        assert_eq!(t.values[4], 1);
+        assert_eq!(
+            (t.values[3], t.values[4]),
+            (100, 1),
+            "the send ends at the arrival"
+        );
         assert_eq!(t.values[5], 760);
         assert_eq!(t.values[ROUND_TRIP], 1_900);
+        let sum: u64 = t.values[..HELD].iter().sum();
+        assert_eq!(sum, 1_901, "one 1 ns floor over");
     }
 
     #[test]

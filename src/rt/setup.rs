@@ -196,6 +196,22 @@ pub fn apply(s: &RtSettings) -> Vec<String> {
     warnings
 }
 
+/// Caps the real-time CPU time the process may use without a blocking system call
+/// (`RLIMIT_RTTIME`, soft and hard): a SCHED_FIFO thread that should block every cycle but
+/// spins instead is killed (SIGXCPU) after `us` µs instead of holding its CPU for ever.
+pub fn limit_rt_time(us: u64) -> std::io::Result<()> {
+    let lim = libc::rlimit {
+        rlim_cur: us as libc::rlim_t,
+        rlim_max: us as libc::rlim_t,
+    };
+    // SAFETY: setrlimit with a valid rlimit struct for this process.
+    if unsafe { libc::setrlimit(libc::RLIMIT_RTTIME, &lim) } == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
 /// Touches 256 KiB of stack so that its pages are resident before the cycle starts.
 #[inline(never)]
 pub fn prefault_stack() {

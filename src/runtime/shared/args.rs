@@ -197,17 +197,41 @@ pub fn parse<T: clap::Parser>() -> T {
     }
 }
 
-/// The first line of a clap error.
-pub fn one_line(text: &str) -> &str {
-    text.lines()
-        .find(|l| !l.trim().is_empty())
+/// The first line of a clap error (with the arguments it lists on the next lines, if it ends
+/// with a colon).
+pub fn one_line(text: &str) -> String {
+    let mut lines = text.lines().filter(|l| !l.trim().is_empty());
+    let first = lines
+        .next()
         .unwrap_or("error: invalid arguments")
-        .trim_end()
+        .trim_end();
+    if !first.ends_with(':') {
+        return first.to_string();
+    }
+    // "the following required arguments were not provided:" — and which, on the next lines
+    let which: Vec<&str> = lines
+        .take_while(|l| l.starts_with(' '))
+        .map(str::trim)
+        .collect();
+    format!("{first} {}", which.join(", "))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_clap_error_is_one_line_naming_what_it_lists() {
+        let missing = "error: the following required arguments were not provided:\n  --with-floor\n  <DIR>\n\nUsage: x\n";
+        assert_eq!(
+            one_line(missing),
+            "error: the following required arguments were not provided: --with-floor, <DIR>"
+        );
+        assert_eq!(
+            one_line("\nerror: unexpected argument '--x' found\n\n  tip: …\n"),
+            "error: unexpected argument '--x' found"
+        );
+    }
 
     #[test]
     fn refuses_nan_infinities_and_out_of_range() {

@@ -20,6 +20,14 @@ pub enum ReportError {
         /// Why.
         message: String,
     },
+    /// A file could not be written.
+    #[error("cannot write into {path}: {message}")]
+    Write {
+        /// The directory.
+        path: String,
+        /// Why.
+        message: String,
+    },
     /// No summaries in the directory.
     #[error("no *_summary.json in {0}")]
     Empty(String),
@@ -307,5 +315,8 @@ pub fn write_floor(dir: &Path, floor: &pingpong::Floor) -> Result<(), ReportErro
         cycles: floor.round_trips,
         watchdog_trips: 0,
     };
-    set.write(dir).map_err(|e| read_err(dir, e))
+    set.write(dir).map_err(|e| ReportError::Write {
+        path: dir.display().to_string(),
+        message: e.to_string(),
+    })
 }

@@ -59,6 +59,8 @@ pub(super) struct State {
     idle: u32,
     /// The kernel's count as last shared with the manager.
     nonfinite: u64,
+    /// Event wake-ups in a row that brought no sample.
+    empty_wakes: u32,
 }
 
 impl<'a> Cycle<'a> {
@@ -106,9 +108,27 @@ impl<'a> Cycle<'a> {
     }
 }
 
+/// The real-time CPU time the event-driven loop may use without blocking [µs]: a cycle takes
+/// microseconds and then blocks on io's event; a loop that spins instead (a bug) at its
+/// priority above io, on io's CPU, is killed after this — io's watchdog then ramps the
+/// actuators down and the supervisor restarts the loop — instead of holding off io for ever.
+pub const RT_TIME_LIMIT_US: u64 = 50_000;
+
 impl Task for Cycle<'_> {
     type Report = super::LoopReport;
     type Error = super::LoopError;
+
+    fn start(&mut self) -> Result<(), super::LoopError> {
+        let rt = &self.svc.cfg.control.rt;
+        if !self.lockstep
+            && rt.priority > 0
+            && self.wait == LoopWait::Event
+            && let Err(e) = crate::rt::setup::limit_rt_time(RT_TIME_LIMIT_US)
+        {
+            tracing::warn!("cannot cap the loop's real-time CPU time (RLIMIT_RTTIME): {e}");
+        }
+        Ok(())
+    }
 
     #[inline]
     fn step(&mut self, stopping: bool) -> Result<Flow, super::LoopError> {
@@ -146,7 +166,7 @@ impl Cycle<'_> {
         let (mut my, mut mu) = ([0.0f64; MAX_MODAL], [0.0f64; MAX_MODAL]);
         self.last_rx = t_rx;
         if let Some(prev) = self.state.last_seq
-            && s.seq > prev + 1
+            && s.seq > prev.saturating_add(1)
         {
             self.live
                 .gaps
@@ -246,12 +266,21 @@ impl Cycle<'_> {
                 std::hint::spin_loop();
             }
         }
-        if l.timed_wait(|_| {}, BLOCK).is_err() {
-            // a broken event must not turn the wait into a spin: by default the loop runs
-            // above io's priority on io's CPU, and a spinning loop would hold off io's clock
+        let woke = l.timed_wait(|_| {}, BLOCK).is_ok();
+        let got = newest(sub, fresh_ns)?;
+        // a broken event, or wake-ups without samples (a stray notifier), must not turn the
+        // wait into a spin: by default the loop runs above io on io's CPU and would hold off
+        // io's clock. One empty wake-up per sample is normal (its event, already taken).
+        self.state.empty_wakes = if got.is_some() {
+            0
+        } else {
+            self.state.empty_wakes + 1
+        };
+        if !woke || self.state.empty_wakes > 16 {
+            self.state.empty_wakes = 0;
             std::thread::sleep(Duration::from_millis(1));
         }
-        newest(sub, fresh_ns)
+        Ok(got)
     }
 
     #[inline]
@@ -290,9 +319,11 @@ fn prefetch(s: &Sample) {
 
 /// The newest queued sample with its arrival time (older ones are skipped: the seq check
 /// counts them). A sample published less than `fresh_ns` before it arrived is answered at
-/// once: io publishes one per period, so nothing newer can be queued behind it (in a
-/// catch-up burst of io's, the next one is answered right after, late for io either way);
-/// only a stale one makes the loop look for newer ones, which costs one more `receive`.
+/// once, without another `receive` (≈ 1 000 instructions) to look behind it: io publishes one
+/// per period, so normally nothing newer is queued. Where two are fresh at once — io catching
+/// up after a stall, or two frames of a box arriving together — both are answered in order,
+/// the older one late for io as it would be anyway. A stale one, or one stamped in the future
+/// (not io's clock), makes the loop look for newer ones.
 #[inline]
 fn newest(sub: &SampleSub, fresh_ns: u64) -> Result<Option<(Received, u64)>, super::LoopError> {
     let mut newest = None;
@@ -301,7 +332,7 @@ fn newest(sub: &SampleSub, fresh_ns: u64) -> Result<Option<(Received, u64)>, sup
             Ok(Some(s)) => {
                 prefetch(&s);
                 let t_rx = now_ns();
-                if t_rx.saturating_sub(s.t_pub_ns) < fresh_ns {
+                if s.t_pub_ns <= t_rx && t_rx - s.t_pub_ns < fresh_ns {
                     return Ok(Some((s, t_rx)));
                 }
                 newest = Some((s, t_rx));

@@ -385,7 +385,7 @@ impl Task for Cycle<'_> {
             late: live.late.load(Ordering::Relaxed),
             watchdog_trips: live.trips.load(Ordering::Relaxed),
             logger_holds: live.logger_holds.load(Ordering::Relaxed),
-            dropped: self.probe.dropped,
+            dropped: self.probe.dropped + self.round_trip.0.dropped,
         };
         write_end(self.opts.latency_dir.as_deref(), &report, live);
         if let (Some(r), Some(path)) = (&self.recorder, &self.opts.record) {
@@ -565,11 +565,8 @@ impl Cycle<'_> {
                 cmd_rx: *cmd_rx,
                 applied: now.written,
             };
-            let times = if now.written > 0 {
-                whole.times()
-            } else {
-                whole.round_trip_only() // `latency_budget = false`
-            };
+            // `latency_budget = false`, or a loop that does not stamp: the round trip alone
+            let times = whole.times().or_else(|| whole.round_trip_only());
             if let Some(t) = times {
                 probe.push(t);
             }
@@ -578,11 +575,15 @@ impl Cycle<'_> {
     }
 
     /// Publishes a sample, wakes the loop, keeps it for `--record`, counts it for status; when
-    /// `send` returned.
+    /// `send` returned (0 without the budget's stages).
     #[inline]
     fn emit(&mut self, sample: &Sample) -> Result<u64, IoError> {
         publish(&self.ports.publisher, *sample)?;
-        let published = now_ns();
+        let published = if self.svc.cfg.latency_budget {
+            now_ns()
+        } else {
+            0
+        };
         if let Some(n) = &self.ports.notifier {
             let _ = n.notify();
         }

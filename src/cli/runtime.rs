@@ -57,8 +57,9 @@ pub struct UpArgs {
     /// emulated box, port 0 takes a free port (two crio rigs side by side).
     #[arg(long, value_name = "IP:PORT")]
     crio_address: Option<String>,
-    /// Exit 1 unless the run's verdict is clean (the last line: misses against the machine's
-    /// floor, watchdog trips, log gaps, restarts; thresholds in the rig file's [verdict]).
+    /// Exit 1 unless the run's verdict is clean (the last line: misses and late ticks against
+    /// the machine's floor, watchdog trips, log gaps, restarts; thresholds in the rig file's
+    /// [verdict]).
     #[arg(long)]
     strict: bool,
     /// Measure the machine's floor this long after a real-time run, for the verdict (default:

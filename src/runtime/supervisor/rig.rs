@@ -373,6 +373,11 @@ impl RigRun {
             published: end.as_ref().and_then(|e| e["io_published"].as_u64()),
             misses: io["misses"].as_u64().unwrap_or(0),
             watchdog_trips: io["watchdog_trips"].as_u64().unwrap_or(0),
+            late_ticks: io["stages"]
+                .as_array()
+                .and_then(|a| a.iter().find(|s| s[0] == "tick_jitter"))
+                .and_then(|s| s[1]["over_deadline"].as_u64())
+                .unwrap_or(0),
             log,
             restarts: sup.restarts(),
             given_up: sup.given_up().to_vec(),

@@ -19,6 +19,9 @@ pub struct RunFacts {
     pub misses: u64,
     /// io's watchdog trips.
     pub watchdog_trips: u64,
+    /// io's ticks more than a period late (io itself held off: stopped, starved): timing
+    /// degraded even where every command was in time.
+    pub late_ticks: u64,
     /// The log's account, when there was a logger.
     pub log: Option<LogFacts>,
     /// Process restarts.
@@ -108,17 +111,28 @@ fn judge_misses(
             100.0 * miss
         ));
     } else if miss > t.miss_degraded {
-        // misses within the machine's own floor say more of the host than of the rig
-        let host = match &f.floor {
-            Some((floor, _)) if miss <= *floor => {
-                " (no more than this machine's own floor: its load)"
-            }
-            _ => "",
-        };
         meh.push(format!(
-            "the loop missed {:.2} % of its deadlines{host}",
-            100.0 * miss
+            "the loop missed {:.2} % of its deadlines{}",
+            100.0 * miss,
+            host_note(miss, f)
         ));
+    }
+    let late = f.late_ticks as f64 / f.published.unwrap_or(0).max(1) as f64;
+    if !f.lockstep && late > t.miss_degraded {
+        meh.push(format!(
+            "io ticked more than a period late {} times ({:.2} %){}",
+            f.late_ticks,
+            100.0 * late,
+            host_note(late, f)
+        ));
+    }
+}
+
+/// Misses or late ticks within the machine's own floor say more of the host than of the rig.
+fn host_note(rate: f64, f: &RunFacts) -> &'static str {
+    match &f.floor {
+        Some((floor, _)) if rate <= *floor => " (no more than this machine's own floor: its load)",
+        _ => "",
     }
 }
 
@@ -203,6 +217,29 @@ mod tests {
             log: Some(LogFacts::default()),
             ..Default::default()
         }
+    }
+
+    #[test]
+    fn io_held_off_is_degraded_even_when_every_command_was_in_time() {
+        let mut f = run(100_000, 0);
+        f.late_ticks = 9_000; // io SIGSTOPped 0.3 s three times, then caught up
+        let v = judge(&f, &VerdictConfig::default());
+        assert_eq!(v.grade, Grade::Degraded, "{}", v.line);
+        assert!(
+            v.line
+                .contains("io ticked more than a period late 9000 times (9.00 %)"),
+            "{}",
+            v.line
+        );
+        f.late_ticks = 10; // 1e-4: at the threshold, not above it
+        assert_eq!(judge(&f, &VerdictConfig::default()).grade, Grade::Clean);
+        f.late_ticks = 11;
+        f.floor = Some((1e-3, "measured".into()));
+        let v = judge(&f, &VerdictConfig::default());
+        assert!(v.line.contains("own floor"), "{}", v.line);
+        f.lockstep = true; // no clock to be late for
+        f.late_ticks = 9_000;
+        assert_eq!(judge(&f, &VerdictConfig::default()).grade, Grade::Clean);
     }
 
     #[test]

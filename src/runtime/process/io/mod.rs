@@ -214,6 +214,9 @@ fn spawn_status(
         collector.log_intervals(d);
     }
     let period = (1e9 / cfg.rate_hz) as u64;
+    if stages == STAGES {
+        collector.deadlines[0] = period; // a tick more than a period late: io was held off
+    }
     collector.deadlines[1] = period;
     if stages == LINK_STAGES {
         collector.deadlines[3] = period; // the box applies a reply only before its next tick

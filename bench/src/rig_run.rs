@@ -45,6 +45,19 @@ pub fn floor_for(seconds: f64) -> FloorStats {
     )
 }
 
+/// A 10 kHz rig file of the thesis beam with a seeded random stack disturbance, named `rig`,
+/// in `dir`: `top` after the rig's first lines, `io` in `[io]`, `lp` in `[loop]`.
+pub fn rig_file(dir: &Path, rig: &str, (top, io, lp): (&str, &str, &str)) -> std::path::PathBuf {
+    let beam = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/beam.toml");
+    let text = format!(
+        "rig = \"{rig}\"\nbeam = \"{}\"\nrate_hz = 10000.0\n{top}\n[io]\n{io}\ndisturbance = {{ kind = \"random\", rms = 0.2, f_min = 1.0, f_max = 1000.0, seed = 7 }}\n[loop]\n{lp}\n",
+        beam.display()
+    );
+    let p = dir.join(format!("{rig}.toml"));
+    std::fs::write(&p, text).expect("write the rig file");
+    p
+}
+
 /// The number after `key` on the command line, `default` if absent or unreadable, clamped.
 pub fn num_arg<T: std::str::FromStr + PartialOrd + Copy>(
     args: &[String],

@@ -24,7 +24,6 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 
 fn rig_file(dir: &Path, rig: &str, mode: &str) -> PathBuf {
-    let beam = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/beam.toml");
     let spin = (
         "wait = { kind = \"spin\" }\nrt = { priority = 0 }",
         "wait = { kind = \"spin\" }\nrt = { priority = 0 }",
@@ -40,13 +39,7 @@ fn rig_file(dir: &Path, rig: &str, mode: &str) -> PathBuf {
         "default_round_trip" => ("latency_budget = false", "", ""),
         _ => ("", "", ""),
     };
-    let text = format!(
-        "rig = \"{rig}\"\nbeam = \"{}\"\nrate_hz = 10000.0\n{top}\n[io]\n{io}\ndisturbance = {{ kind = \"random\", rms = 0.2, f_min = 1.0, f_max = 1000.0, seed = 7 }}\n[loop]\n{lp}\n",
-        beam.display()
-    );
-    let p = dir.join(format!("{rig}.toml"));
-    std::fs::write(&p, text).expect("write the rig file");
-    p
+    modalrt_bench::rig_run::rig_file(dir, rig, (top, io, lp))
 }
 
 fn floor(modalrt: &Path, round_trips: u64) -> pingpong::Floor {

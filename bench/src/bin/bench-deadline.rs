@@ -206,17 +206,7 @@ fn start_load(kind: &str, rig: &str, modalrt: &Path) -> Load {
 }
 
 fn rig_file(dir: &Path, rig: &str, s: &Strategy) -> PathBuf {
-    let beam = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/beam.toml");
-    let text = format!(
-        "rig = \"{rig}\"\nbeam = \"{}\"\nrate_hz = 10000.0\n{}\n[io]\n{}\ndisturbance = {{ kind = \"random\", rms = 0.2, f_min = 1.0, f_max = 1000.0, seed = 7 }}\n[loop]\n{}\n",
-        beam.display(),
-        s.top,
-        s.io,
-        s.lp
-    );
-    let p = dir.join(format!("{rig}.toml"));
-    std::fs::write(&p, text).expect("write the rig file");
-    p
+    modalrt_bench::rig_run::rig_file(dir, rig, (s.top, s.io, s.lp))
 }
 
 /// One rig run under a load, then the floor under the same load.

@@ -10,9 +10,11 @@ use std::path::{Path, PathBuf};
 
 /// Disturbance driven into the stack by the simulated backend (seeded where random).
 pub use crate::frf::excite::StreamSpec as Disturbance;
+pub use bridge::{BridgeConfig, check_endpoint};
 pub use designer::{DesignerConfig, IdentSignal};
 pub use verdict::VerdictConfig;
 
+mod bridge;
 mod designer;
 mod verdict;
 
@@ -278,6 +280,8 @@ pub struct SuperviseConfig {
     pub logger: RestartPolicy,
     /// The designer: `restart` (default) goes on from its state directory.
     pub designer: RestartPolicy,
+    /// The Zenoh bridge: `restart` (default); remote readers see one gap.
+    pub bridge: RestartPolicy,
     /// Restarts allowed per process in one run; one more stops the rig with an error.
     pub max_restarts: u32,
     /// Back-off before the first restart [ms]; doubles with each restart of the same process.
@@ -293,6 +297,7 @@ impl Default for SuperviseConfig {
             control: RestartPolicy::Restart,
             logger: RestartPolicy::Restart,
             designer: RestartPolicy::Restart,
+            bridge: RestartPolicy::Restart,
             max_restarts: 5,
             backoff_ms: 100,
             max_backoff_ms: 2000,
@@ -459,6 +464,9 @@ pub struct RigConfig {
     /// The designer process (`modalrt up` starts it when present).
     #[serde(default)]
     pub designer: Option<DesignerConfig>,
+    /// The Zenoh bridge to other machines (`modalrt up` starts it when present).
+    #[serde(default)]
+    pub bridge: Option<BridgeConfig>,
     /// The thresholds of a run's verdict (`up`, `demo`).
     #[serde(default)]
     pub verdict: VerdictConfig,
@@ -505,6 +513,11 @@ impl RigConfig {
             && let Some(s) = d.state_dir.as_ref().filter(|s| s.is_relative())
         {
             d.state_dir = Some(base.join(s));
+        }
+        if let Some(b) = c.bridge.as_mut()
+            && let Some(p) = b.credentials.as_ref().filter(|p| p.is_relative())
+        {
+            b.credentials = Some(base.join(p));
         }
         c.resolve_channels().map_err(|e| e.in_file(origin))?;
         c.resolve_placement(last_cpu());
@@ -735,6 +748,9 @@ impl RigConfig {
         if let Some(d) = &self.designer {
             d.validate(self.rate_hz, self.control.limits.max_actuator_limit_v)
                 .map_err(ConfigError::Invalid)?;
+        }
+        if let Some(b) = &self.bridge {
+            b.validate().map_err(ConfigError::Invalid)?;
         }
         Ok(())
     }

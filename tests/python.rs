@@ -28,21 +28,32 @@ fn the_layout_file_is_the_rust_types_layout() {
     );
 }
 
-/// The version in `"iceoryx2==X"` of pyproject.toml.
-fn pinned_iceoryx2() -> Option<String> {
+/// The version in `"<package>==X"` of pyproject.toml.
+fn pinned(package: &str) -> Option<String> {
     let text = std::fs::read_to_string(python_dir().join("pyproject.toml")).ok()?;
-    let at = text.find("\"iceoryx2==")? + "\"iceoryx2==".len();
+    let key = format!("\"{package}==");
+    let at = text.find(&key)? + key.len();
     Some(text[at..].split('"').next()?.to_string())
+}
+
+/// The version of crate `name` in Cargo.lock.
+fn locked(name: &str) -> String {
+    let lock =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.lock")).unwrap();
+    let key = format!("name = \"{name}\"\nversion = \"");
+    let at = lock.find(&key).unwrap() + key.len();
+    lock[at..].split('"').next().unwrap().to_string()
 }
 
 #[test]
 fn the_python_package_pins_the_iceoryx2_of_the_rust_build() {
-    let lock =
-        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.lock")).unwrap();
-    let key = "name = \"iceoryx2\"\nversion = \"";
-    let at = lock.find(key).unwrap() + key.len();
-    let rust = lock[at..].split('"').next().unwrap();
-    assert_eq!(pinned_iceoryx2().as_deref(), Some(rust));
+    assert_eq!(pinned("iceoryx2"), Some(locked("iceoryx2")));
+}
+
+#[test]
+fn the_python_package_pins_the_zenoh_of_the_rust_build() {
+    // the bridge's peers must speak the same Zenoh protocol
+    assert_eq!(pinned("eclipse-zenoh"), Some(locked("zenoh")));
 }
 
 /// `python3` with numpy, or why not.

@@ -5,6 +5,10 @@ service, so a rig that is not running is an error, not a silent wait — and yie
 :class:`Block` s of numpy arrays. iceoryx2 drops the oldest samples when a reader falls behind
 (the rig's services use safe overflow, 16 384 samples of buffer); every sample carries its seq,
 so each block lists the samples it missed as gaps: nothing is lost silently.
+
+``subscribe(rig, remote="tcp/<host>:<port>")`` reads the same blocks from another machine,
+through the rig's Zenoh bridge (docs/bridge.md; ``eclipse-zenoh``): a block the network lost
+is a gap of its samples, found from the seqs as here.
 """
 
 import ctypes
@@ -106,15 +110,20 @@ def _connect(rig, service, wait_s):
                            "takes 4 subscribers and the rig's own processes use up to 3") from None
 
 
-def subscribe(rig, service="samples", block=1000, wait_s=0.0, timeout_s=5.0):
+def subscribe(rig, service="samples", block=1000, wait_s=0.0, timeout_s=5.0, remote=None,
+              login=None):
     """An iterator of :class:`Block` s of ``block`` samples from the rig's ``service``
     (``"samples"`` or ``"commands"``), opened now: :class:`RigNotRunning` if the rig does not
     come up within ``wait_s`` seconds. Iterating raises :class:`TimeoutError` after
-    ``timeout_s`` seconds without a sample (None: waits for ever)."""
+    ``timeout_s`` seconds without a sample (None: waits for ever). ``remote``: the rig's
+    bridge, ``tcp/<host>:<port>``, instead of shared memory; ``login``: (user, password) for
+    a bridge that authenticates reads."""
     if service not in SERVICES:
         raise ValueError(f"service '{service}': one of {', '.join(SERVICES)}")
     if not 1 <= block <= 1_000_000:
         raise ValueError(f"block {block}: 1 … 1000000 samples")
+    if remote is not None:
+        return _remote_blocks(rig, service, block, timeout_s, remote, login)
     node, sub = _connect(rig, service, wait_s)
     return _blocks(node, sub, service, block, timeout_s, rig)
 
@@ -158,3 +167,64 @@ def _receive(sub, kind, block, timeout_s, rig):
         if n == block:
             yield Block(kind, buf, gaps, restarted)
             n, gaps, restarted = 0, [], False
+
+
+def _remote_blocks(rig, kind, block, timeout_s, remote, login):
+    """Blocks from the rig's bridge: each Zenoh message decoded (:func:`bridge.decode`) and
+    its records cut into blocks of ``block`` as a local subscriber's, gaps from the seqs."""
+    import zenoh
+
+    from . import bridge
+
+    user, password = login if login is not None else (None, None)
+    try:
+        z = bridge.session(remote, user, password)
+    except zenoh.ZError as e:
+        raise RigNotRunning(f"rig '{rig}': no bridge at {remote} ({e})") from None
+    sub = z.declare_subscriber(f"modalrt/{rig}/{kind}", zenoh.handlers.RingChannel(1000))
+    try:
+        yield from _chunk(_remote_records(sub, kind, timeout_s, rig), kind, block)
+    finally:
+        sub.undeclare()
+        z.close()
+
+
+def _remote_records(sub, kind, timeout_s, rig):
+    """Decoded record arrays as they arrive; a message that is not a block is skipped."""
+    from . import bridge
+
+    quiet_since = time.monotonic()
+    while True:
+        s = sub.try_recv()
+        if s is None:
+            if timeout_s is not None and time.monotonic() - quiet_since > timeout_s:
+                raise TimeoutError(f"rig '{rig}': no {kind} from the bridge for {timeout_s} s")
+            time.sleep(0.001)
+            continue
+        quiet_since = time.monotonic()
+        try:
+            _, recs = bridge.decode(s.payload.to_bytes(), bridge.KEYS[kind])
+        except bridge.WireError:
+            continue
+        yield recs
+
+
+def _chunk(arrays, kind, block):
+    """Blocks of ``block`` rows from a stream of record arrays, gaps and restarts from seq."""
+    buf = np.zeros(block, np.dtype(SERVICES[kind]))
+    n, last, gaps, restarted = 0, None, [], False
+    for recs in arrays:
+        for r in recs:
+            seq = int(r["seq"])
+            if last is not None and seq <= last:
+                if n:
+                    yield Block(kind, buf[:n], gaps, restarted)
+                    n, gaps = 0, []
+                restarted, last = True, None
+            if last is not None and seq > last + 1:
+                gaps.append((last + 1, seq - last - 1))
+            buf[n] = r
+            last, n = seq, n + 1
+            if n == block:
+                yield Block(kind, buf, gaps, restarted)
+                n, gaps, restarted = 0, [], False

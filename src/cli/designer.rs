@@ -4,6 +4,7 @@
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use modalrt::rig::IdentSignal;
+use modalrt::runtime::bridge::remote::RemoteDesigner;
 use modalrt::runtime::process::designer::client::{DesignerClient, Progress};
 use modalrt::runtime::process::designer::verify::{ModeResult, Verdict};
 use serde_json::{Value, json};
@@ -11,12 +12,14 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-/// Which rig.
+/// Which rig, and where.
 #[derive(Debug, Clone, Args)]
 pub struct RigArg {
     /// Rig name (services modalrt/<rig>/…).
     #[arg(long, default_value = "sim")]
     pub rig: String,
+    #[command(flatten)]
+    pub remote: super::remote::RemoteArgs,
 }
 
 /// The designer's commands.
@@ -182,8 +185,15 @@ impl Follow {
 }
 
 /// Sends one request with a progress bar; the designer's result.
-pub fn call(rig: &str, req: Value) -> Result<Value, Box<dyn std::error::Error>> {
-    let mut c = DesignerClient::new(rig)?;
+pub fn call(rig: &RigArg, req: Value) -> Result<Value, Box<dyn std::error::Error>> {
+    let mut c = match rig.remote.connect(&rig.rig)? {
+        Some(r) => {
+            let creds = rig.remote.signing()?;
+            let link = RemoteDesigner::new(r, creds, rig.remote.user.clone())?;
+            DesignerClient::over(&rig.rig, Box::new(link))
+        }
+        None => DesignerClient::new(&rig.rig)?,
+    };
     let what = format!("sending '{}'", req["op"].as_str().unwrap_or("?"));
     let mut f = Follow::new(&what);
     let r = c.call(&req, |p| f.on(p));
@@ -215,9 +225,10 @@ fn identify(a: DesignerIdentifyArgs) -> Result<(), Box<dyn std::error::Error>> {
     }
     let req = json!({"op": "identify", "seconds": seconds, "amplitude_v": amplitude,
                      "signal": signal});
-    let r = call(&rig.rig, req)?;
+    let r = call(&rig, req)?;
     let src = PathBuf::from(r["frd"].as_str().ok_or("the designer sent no FRD path")?);
-    let frd = modalrt::frf::read(&src)?;
+    let src = designer_file(&rig, &src)?;
+    let frd = modalrt::frf::read(src.path())?;
     modalrt::frf::write(&frd, &out)?;
     if let Some(p) = &plot {
         plot_identified(&frd, p)?;
@@ -252,7 +263,7 @@ fn apply(a: DesignerApplyArgs) -> Result<(), Box<dyn std::error::Error>> {
     let req = json!({"op": "apply", "frd": frd, "targets": target, "ppf": ppf,
                      "verify": !no_verify, "min_coherence": min_coherence,
                      "allow_low_coherence": ignore_coherence});
-    match call(&rig.rig, req) {
+    match call(&rig, req) {
         Ok(r) => {
             if json {
                 println!("{}", serde_json::to_string_pretty(&r)?);
@@ -260,7 +271,7 @@ fn apply(a: DesignerApplyArgs) -> Result<(), Box<dyn std::error::Error>> {
                 print_apply(&r);
             }
             match &plot {
-                Some(p) => plot_applied(&rig.rig, frd.as_deref(), &r, p),
+                Some(p) => plot_applied(&rig, frd.as_deref(), &r, p),
                 None => Ok(()),
             }
         }
@@ -274,7 +285,7 @@ fn apply(a: DesignerApplyArgs) -> Result<(), Box<dyn std::error::Error>> {
 
 fn status(a: DesignerStatusArgs) -> Result<(), Box<dyn std::error::Error>> {
     let DesignerStatusArgs { rig, json } = a;
-    let r = call(&rig.rig, json!({"op": "status"}))?;
+    let r = call(&rig, json!({"op": "status"}))?;
     if json {
         println!("{}", serde_json::to_string_pretty(&r)?);
     } else {
@@ -285,7 +296,7 @@ fn status(a: DesignerStatusArgs) -> Result<(), Box<dyn std::error::Error>> {
 
 fn rollback(a: DesignerRollbackArgs) -> Result<(), Box<dyn std::error::Error>> {
     let DesignerRollbackArgs { rig } = a;
-    let r = call(&rig.rig, json!({"op": "rollback"}))?;
+    let r = call(&rig, json!({"op": "rollback"}))?;
     println!(
         "restored {} as version {} (replacing version {})",
         r["restored"].as_str().unwrap_or("?"),
@@ -335,9 +346,46 @@ fn plot_identified(frd: &modalrt::frf::Frd, path: &std::path::Path) -> Result<()
     Ok(())
 }
 
+/// A file the designer wrote: here, or fetched from the rig's host through the bridge into a
+/// temporary file (removed when dropped).
+enum DesignerFile {
+    Here(PathBuf),
+    Fetched(tempfile::TempPath),
+}
+
+impl DesignerFile {
+    fn path(&self) -> &std::path::Path {
+        match self {
+            DesignerFile::Here(p) => p,
+            DesignerFile::Fetched(t) => t,
+        }
+    }
+}
+
+/// `path` as the designer named it, readable here.
+fn designer_file(
+    rig: &RigArg,
+    path: &std::path::Path,
+) -> Result<DesignerFile, Box<dyn std::error::Error>> {
+    let Some(r) = rig.remote.connect(&rig.rig)? else {
+        return Ok(DesignerFile::Here(path.to_path_buf()));
+    };
+    let name = path
+        .file_name()
+        .and_then(|n| n.to_str())
+        .ok_or("the designer named no file")?;
+    let bytes = r.fetch_file(name)?;
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("dat");
+    let tmp = tempfile::Builder::new()
+        .suffix(&format!(".{ext}"))
+        .tempfile()?;
+    std::fs::write(tmp.path(), bytes)?;
+    Ok(DesignerFile::Fetched(tmp.into_temp_path()))
+}
+
 /// `apply --plot`: the FRD the designer used and the set it published, from its state.
 fn plot_applied(
-    rig: &str,
+    rig: &RigArg,
     frd: Option<&std::path::Path>,
     r: &Value,
     path: &std::path::Path,
@@ -353,7 +401,8 @@ fn plot_applied(
         None => dir.join(st["last_frd"].as_str().ok_or("the designer has no FRD")?),
     };
     let version = r["version"].as_u64().ok_or("no version in the reply")?;
-    let set = modalrt::control::params::ParamSet::load(&dir.join(format!("set-v{version}.toml")))?;
+    let set_file = designer_file(rig, &dir.join(format!("set-v{version}.toml")))?;
+    let set = modalrt::control::params::ParamSet::load(set_file.path())?;
     let modes: Vec<ModeResult> = serde_json::from_value::<Verdict>(r["verdict"].clone())
         .map(|v| v.modes)
         .unwrap_or_default();
@@ -367,7 +416,11 @@ fn plot_applied(
             ),
         })
         .collect();
-    let frd = modalrt::frf::read(&frd_path)?;
+    let frd_file = match frd {
+        Some(_) => DesignerFile::Here(frd_path),
+        None => designer_file(rig, &frd_path)?,
+    };
+    let frd = modalrt::frf::read(frd_file.path())?;
     let fig = modalrt::design::plot::applied_figure(&frd, &set, &marks)?;
     modalrt::figure::write(&fig, path)?;
     modalrt::say!(

@@ -21,6 +21,28 @@ pub enum LogCmd {
     /// Draw channels over time (min/max envelope, gaps left open, parameter switches marked)
     /// and their power spectral densities, as .svg or .png.
     Plot(LogPlotArgs),
+    /// Record a rig on another machine through its bridge (the rig's `[bridge]`), into the
+    /// same log format as its own logger: lossless when the network is, gaps explicit when not.
+    Record(LogRecordArgs),
+}
+
+/// The options of `Record`.
+#[derive(Debug, clap::Args)]
+pub struct LogRecordArgs {
+    /// Rig name.
+    #[arg(long, default_value = "sim")]
+    pub rig: String,
+    /// Log directory (files log-00000.mrtlog, …).
+    #[arg(long)]
+    pub log_dir: PathBuf,
+    /// Stop after this many seconds (default: at Ctrl-C).
+    #[arg(long, value_parser = modalrt::runtime::shared::args::positive)]
+    pub seconds: Option<f64>,
+    /// When --log-dir holds another run's log: refuse, or log into <dir>.2, <dir>.3, …
+    #[arg(long, value_enum, default_value_t = modalrt::log::writer::UsedDir::Refuse)]
+    pub on_used_log_dir: modalrt::log::writer::UsedDir,
+    #[command(flatten)]
+    pub remote: super::remote::RemoteArgs,
 }
 
 /// The options of `Verify`.
@@ -110,7 +132,55 @@ pub fn run(cmd: LogCmd) -> Result<(), Box<dyn std::error::Error>> {
         LogCmd::Export(a) => export(a),
         LogCmd::Frd(a) => frd(a),
         LogCmd::Plot(a) => plot(a),
+        LogCmd::Record(a) => record(a),
     }
+}
+
+fn record(a: LogRecordArgs) -> Result<(), Box<dyn std::error::Error>> {
+    use modalrt::runtime::bridge::remote::RemoteFeed;
+    use modalrt::runtime::process::logger::{LoggerArgs, run_feed};
+    use modalrt::runtime::shared::args::RigArgs;
+    modalrt::runtime::shared::service::init_tracing();
+    let rig = a
+        .remote
+        .connect(&a.rig)?
+        .ok_or("log record records a rig on another machine: give --remote tcp/<host>:<port> (on the rig's own host, `modalrt up --log-dir` runs its logger)")?;
+    let info = rig.info()?;
+    let fs_hz = info["rate_hz"]
+        .as_f64()
+        .filter(|f| f.is_finite() && *f > 0.0 && *f <= 1e6);
+    let fs_hz =
+        fs_hz.ok_or_else(|| format!("the bridge at {} sent no valid rate_hz", rig.endpoint()))?;
+    let feed = RemoteFeed::new(&rig)?;
+    let mut opts = LoggerArgs::new(RigArgs::default(), a.log_dir.clone());
+    opts.on_used_log_dir = a.on_used_log_dir;
+    let run = modalrt::log::writer::RunInfo {
+        run_id: modalrt::log::RunId::new(),
+        rig: a.rig.clone(),
+        fs_hz,
+    };
+    // at Ctrl-C or --seconds: samples end first, their commands (a block behind) 0.3 s later
+    let signal = modalrt::rt::signals::termination_flag();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let (draining, flag) = (
+        std::sync::Arc::clone(&feed.draining),
+        std::sync::Arc::clone(&stop),
+    );
+    let end = a
+        .seconds
+        .map(|s| std::time::Instant::now() + std::time::Duration::from_secs_f64(s));
+    std::thread::spawn(move || {
+        use std::sync::atomic::Ordering::Relaxed;
+        while !signal.load(Relaxed) && end.is_none_or(|e| std::time::Instant::now() < e) {
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        draining.store(true, Relaxed);
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        flag.store(true, Relaxed);
+    });
+    let r = run_feed(Box::new(feed), &opts, run, &stop)?;
+    modalrt::say!("recorded {r} from rig '{}' at {}", a.rig, rig.endpoint());
+    Ok(())
 }
 
 fn verify(a: LogVerifyArgs) -> Result<(), Box<dyn std::error::Error>> {

@@ -7,6 +7,7 @@ mod design;
 mod designer;
 mod frd;
 mod logcmd;
+mod remote;
 mod runtime;
 
 use clap::{Parser, Subcommand};
@@ -49,6 +50,8 @@ enum Command {
         /// Refresh in place every half second until Ctrl-C.
         #[arg(long)]
         watch: bool,
+        #[command(flatten)]
+        remote: remote::RemoteArgs,
     },
     /// Parameter sets.
     #[command(subcommand)]
@@ -101,7 +104,12 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Design(a) => design::run_design(a),
         Command::Ppf(a) => design::run_ppf(a),
         Command::Up(a) => runtime::run_up(a),
-        Command::Status { rig, json, watch } => runtime::run_status(&rig, json, watch),
+        Command::Status {
+            rig,
+            json,
+            watch,
+            remote,
+        } => runtime::run_status(&rig, json, watch, &remote),
         Command::Params(c) => runtime::run_params(c),
         Command::Latency(c) => runtime::run_latency(c),
         Command::Log(c) => logcmd::run(c),

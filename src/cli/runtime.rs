@@ -8,7 +8,7 @@ use modalrt::log::writer::UsedDir;
 use modalrt::rig::RigConfig;
 use modalrt::rt::signals;
 use modalrt::runtime::ParamsClient;
-use modalrt::runtime::shared::status::{StatusReader, render, status_json};
+use modalrt::runtime::shared::status::{StatusBoard, StatusReader, render, status_json};
 use modalrt::runtime::supervisor::rig::RigRun;
 use modalrt::runtime::tools::latency_report::{
     budget, plot_budget, plot_percentiles, render_budget, summaries, write_floor,
@@ -92,6 +92,8 @@ pub enum ParamsCmd {
         /// the highest version the running loop has seen).
         #[arg(long, value_name = "N|next")]
         version: Option<String>,
+        #[command(flatten)]
+        remote: super::remote::RemoteArgs,
     },
 }
 
@@ -248,19 +250,77 @@ fn status_line(
     Some(t)
 }
 
-pub fn run_status(rig: &str, json: bool, watch: bool) -> Result<(), Box<dyn std::error::Error>> {
+/// Where status comes from: the rig's shared memory, or its bridge.
+enum StatusFeed {
+    Local(StatusReader),
+    Remote(
+        modalrt::runtime::bridge::remote::Blocks<Status>,
+        StatusBoard,
+    ),
+}
+
+impl StatusFeed {
+    fn open(
+        rig: &str,
+        remote: &super::remote::RemoteArgs,
+    ) -> Result<Self, Box<dyn std::error::Error>> {
+        Ok(match remote.connect(rig)? {
+            Some(r) => StatusFeed::Remote(r.subscribe()?, StatusBoard::default()),
+            None => StatusFeed::Local(StatusReader::new(rig, "modalrt-status-cli")?),
+        })
+    }
+
+    /// Gathers status for `wait`; the board.
+    fn gather(&mut self, wait: Duration) -> Result<&StatusBoard, Box<dyn std::error::Error>> {
+        let end = std::time::Instant::now() + wait;
+        match self {
+            StatusFeed::Local(reader) => {
+                while std::time::Instant::now() < end {
+                    reader.poll(|_| {})?;
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+                Ok(&reader.board)
+            }
+            StatusFeed::Remote(sub, board) => {
+                while let Some(v) =
+                    sub.next(end.saturating_duration_since(std::time::Instant::now()))
+                {
+                    v.into_iter().for_each(|s| {
+                        board.offer(s);
+                    });
+                }
+                Ok(board)
+            }
+        }
+    }
+}
+
+pub fn run_status(
+    rig: &str,
+    json: bool,
+    watch: bool,
+    remote: &super::remote::RemoteArgs,
+) -> Result<(), Box<dyn std::error::Error>> {
     let stop = signals::termination_flag();
-    let mut reader = StatusReader::new(rig, "modalrt-status-cli")?;
+    let mut feed = StatusFeed::open(rig, remote)?;
     let mut first = true;
     loop {
-        let end = std::time::Instant::now() + Duration::from_millis(if first { 400 } else { 500 });
-        while std::time::Instant::now() < end {
-            reader.poll(|_| {})?;
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let st = reader.board.all();
+        let wait = Duration::from_millis(if first { 400 } else { 500 });
+        let st = feed
+            .gather(if first && remote.remote.is_some() {
+                3 * wait
+            } else {
+                wait
+            })?
+            .all();
         if st.is_empty() && first {
-            return Err(format!("no status on modalrt/{rig}/status: is the rig running?").into());
+            let via = remote
+                .remote
+                .as_ref()
+                .map_or(String::new(), |e| format!(" through the bridge at {e}"));
+            return Err(
+                format!("no status on modalrt/{rig}/status{via}: is the rig running?").into(),
+            );
         }
         if json {
             let v: Vec<_> = st.iter().map(status_json).collect();
@@ -288,31 +348,63 @@ pub fn run_params(cmd: ParamsCmd) -> Result<(), Box<dyn std::error::Error>> {
         timeout,
         past_ok,
         version,
+        remote,
     } = cmd;
     if !(timeout.is_finite() && timeout > 0.0 && timeout <= 3600.0) {
         return Err(format!("--timeout {timeout} must be in (0, 3600] s").into());
     }
     let mut set = ParamSet::load(&file)?;
+    let far = remote.connect(&rig)?;
+    // the loop's status, here or through the bridge
+    let board = |wait_ms: u64| -> Result<StatusBoard, Box<dyn std::error::Error>> {
+        Ok(match &far {
+            Some(r) => r.status_board(Duration::from_millis(wait_ms.max(1000)))?,
+            None => StatusReader::collect(
+                &rig,
+                "modalrt-params-cli-now",
+                Duration::from_millis(wait_ms),
+            )?,
+        })
+    };
     if let Some(v) = version {
-        set.version = version_arg(&v, &rig)?;
+        set.version = match (v.as_str(), &far) {
+            ("next", Some(_)) => {
+                let b = board(300)?;
+                let l = b
+                    .get(Status::LOOP)
+                    .ok_or_else(|| format!("no loop of rig '{rig}' on status: is it running?"))?;
+                l.active_version.max(l.last_seen_version) + 1
+            }
+            _ => version_arg(&v, &rig)?,
+        };
     }
-    if activate_at > 0 && !past_ok {
-        let board =
-            StatusReader::collect(&rig, "modalrt-params-cli-now", Duration::from_millis(300))?;
-        if let Some(now) = board.get(Status::LOOP).map(|s| s.last_seq)
-            && activate_at <= now
-        {
-            return Err(format!(
-                "{}: --activate-at {activate_at} is in the past (the loop is at sample {now}); --past-ok to use it at once",
-                file.display()
+    if activate_at > 0
+        && !past_ok
+        && let Some(now) = board(300)?.get(Status::LOOP).map(|s| s.last_seq)
+        && activate_at <= now
+    {
+        return Err(format!(
+            "{}: --activate-at {activate_at} is in the past (the loop is at sample {now}); --past-ok to use it at once",
+            file.display()
+        )
+        .into());
+    }
+    let wait = Duration::from_secs_f64(timeout);
+    let ok = match &far {
+        Some(r) => {
+            let creds = remote.signing()?;
+            modalrt::runtime::bridge::remote::publish_params(
+                r,
+                &set,
+                activate_at,
+                &creds,
+                remote.user.as_deref(),
+                wait,
             )
-            .into());
         }
+        None => ParamsClient::new(&rig, "modalrt-params-cli")?.publish(&set, activate_at, wait),
     }
-    let mut client = ParamsClient::new(&rig, "modalrt-params-cli")?;
-    let ok = client
-        .publish(&set, activate_at, Duration::from_secs_f64(timeout))
-        .map_err(|e| format!("{}: {e}", file.display()))?;
+    .map_err(|e| format!("{}: {e}", file.display()))?;
     println!("loop accepted version {} ({})", ok.version, ok.message);
     Ok(())
 }

@@ -543,6 +543,8 @@ impl Status {
     pub const DESIGNER: u32 = 4;
     /// Source id of the supervisor (`modalrt up`).
     pub const SUPERVISOR: u32 = 5;
+    /// Source id of the Zenoh bridge (`modalrt-bridge`).
+    pub const BRIDGE: u32 = 6;
     /// Flag: watchdog active.
     pub const WATCHDOG: u32 = 1;
     /// Flag: lockstep.

@@ -19,6 +19,7 @@
 //! Above `design`, `log`, `ipc`, `control` and `rt`; the RT cycles use only `control`, `rt`
 //! and `ipc`.
 
+pub mod bridge;
 pub mod process;
 pub mod shared;
 pub mod supervisor;

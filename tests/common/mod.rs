@@ -54,6 +54,8 @@ pub fn bin(name: &str) -> std::path::PathBuf {
                 "modalrt-crio-emu",
                 "-p",
                 "modalrt-designer",
+                "-p",
+                "modalrt-bridge",
             ]);
             if release {
                 cmd.arg("--release");

@@ -98,9 +98,23 @@ pub fn run<T: Task>(plan: Plan<'_>, task: &mut T) -> Result<T::Report, T::Error>
             rt.clone()
         });
     }
+    let report = run_until(&plan.svc.stop, task, plan.side);
+    if let Ok(r) = &report {
+        tracing::info!("{r}");
+    }
+    report
+}
+
+/// The life of `task` without a [`Service`] (a client beside a remote rig): start, steps until
+/// done or `stop`, stop, the side thread ended, finish — the first error is the result.
+pub fn run_until<T: Task>(
+    stop: &AtomicBool,
+    task: &mut T,
+    side: Option<Side>,
+) -> Result<T::Report, T::Error> {
     let ran = task.start().and_then(|()| {
         loop {
-            let stopping = plan.svc.stopping();
+            let stopping = stop.load(Ordering::Relaxed);
             match task.step(stopping) {
                 Ok(Flow::Continue) if !stopping => {}
                 Ok(_) => break Ok(()),
@@ -109,13 +123,10 @@ pub fn run<T: Task>(plan: Plan<'_>, task: &mut T) -> Result<T::Report, T::Error>
         }
     });
     let stopped = task.stop();
-    if let Some(side) = plan.side {
+    if let Some(side) = side {
         side.end();
     }
     let report = task.finish();
-    if let Ok(r) = &report {
-        tracing::info!("{r}");
-    }
     ran.and(stopped).and(report)
 }
 

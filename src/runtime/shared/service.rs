@@ -93,7 +93,8 @@ pub fn init_tracing_as(process: &'static str) {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-            .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+            // Zenoh's own chatter (its id, its endpoints, gossip notes) only when it is an error
+            .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=error"));
         let _ = tracing_subscriber::fmt()
             .with_env_filter(filter)
             .with_writer(|| QuietStderr)

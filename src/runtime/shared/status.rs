@@ -154,6 +154,7 @@ pub fn source_name(s: u32) -> &'static str {
         Status::LOGGER => "logger",
         Status::DESIGNER => "designer",
         Status::SUPERVISOR => "up",
+        Status::BRIDGE => "bridge",
         _ => "?",
     }
 }
@@ -198,6 +199,10 @@ fn headline(s: &Status) -> String {
             s.cycles, s.misses, s.gaps, s.last_seq
         ),
         Status::DESIGNER => format!("designer last version {}", s.active_version),
+        Status::BRIDGE => format!(
+            "bridge   samples {:>10}  missed {:>6}  last seq {:>10}  writes refused {}",
+            s.cycles, s.gaps, s.last_seq, s.misses
+        ),
         Status::SUPERVISOR => format!(
             "up       processes running {}  restarts {}{}",
             s.cycles,

@@ -235,17 +235,24 @@ impl Supervisor {
     }
 
     /// Stops every process, last started first: SIGTERM, then SIGKILL after its grace; each
-    /// is reaped. Returns the names of those that did not exit successfully.
+    /// is reaped. Returns the rig's processes that did not exit successfully (an optional one
+    /// that did not is a warning).
     pub fn shutdown(&mut self) -> Vec<String> {
         let mut failed = Vec::new();
         for m in self.children.iter_mut().rev() {
             m.restart_at = None;
             if let Some(mut c) = m.child.take() {
                 terminate(&c);
-                match reap_by(&mut c, Instant::now() + m.spec.grace) {
-                    Ok(s) if s.success() => {}
-                    Ok(s) => failed.push(format!("{} ({})", m.spec.name, describe(&s))),
-                    Err(e) => failed.push(format!("{} ({e})", m.spec.name)),
+                let why = match reap_by(&mut c, Instant::now() + m.spec.grace) {
+                    Ok(s) if s.success() => continue,
+                    Ok(s) => format!("{} ({})", m.spec.name, describe(&s)),
+                    Err(e) => format!("{} ({e})", m.spec.name),
+                };
+                if m.tracker.is_optional() {
+                    // the rig's run does not depend on it (the designer, the bridge)
+                    tracing::warn!("{why} did not stop cleanly; the rig's run is not affected");
+                } else {
+                    failed.push(why);
                 }
             }
         }

@@ -58,6 +58,11 @@ impl RestartTracker {
         self
     }
 
+    /// Whether the process is optional to the rig.
+    pub fn is_optional(&self) -> bool {
+        self.optional
+    }
+
     /// `name` exited with `how` (e.g. "signal 9") while the rig was running.
     pub fn on_exit(&mut self, name: &str, how: &str) -> Decision {
         match self.decide(name, how) {

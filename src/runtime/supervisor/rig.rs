@@ -158,10 +158,12 @@ impl RigRun {
     /// page past a full tmpfs dies of SIGBUS, which says nothing of shared memory).
     fn check_shared_memory(&self) -> Result<(), SupervisorError> {
         use crate::ipc::services::{rig_publishers, shm_free, shm_needed};
-        let need = shm_needed(&rig_publishers(
-            self.log_dir.is_some(),
-            self.cfg.designer.is_some(),
-        ));
+        let mut publishers = rig_publishers(self.log_dir.is_some(), self.cfg.designer.is_some());
+        if self.cfg.bridge.is_some() {
+            use crate::ipc::ServiceKind as K;
+            publishers.extend([(K::Status, 1), (K::Params, 1), (K::DesignerRequests, 1)]);
+        }
+        let need = shm_needed(&publishers);
         let free = shm_free().map_err(|e| SupervisorError::Setup(format!("/dev/shm: {e}")))?;
         if free < need {
             let mib = |b: u64| b.div_ceil(1 << 20);
@@ -301,6 +303,23 @@ impl RigRun {
             state_dir: Some(designer::state_dir(&self.cfg, &self.run_dir)),
         };
         self.spec("modalrt-designer", &a).map(Some)
+    }
+
+    /// The Zenoh bridge, when the rig file has `[bridge]`.
+    fn bridge_spec(&self) -> Result<Option<ChildSpec>, SupervisorError> {
+        if self.cfg.bridge.is_none() {
+            return Ok(None);
+        }
+        let a = crate::runtime::bridge::service::BridgeArgs {
+            common: self.common(),
+            listen: None,
+            designer_state: self
+                .cfg
+                .designer
+                .is_some()
+                .then(|| designer::state_dir(&self.cfg, &self.run_dir)),
+        };
+        self.spec("modalrt-bridge", &a).map(Some)
     }
 
     fn io_spec(&self) -> Result<ChildSpec, SupervisorError> {
@@ -463,6 +482,7 @@ impl RigRun {
             control: self.loop_spec()?,
             io: self.io_spec()?,
             designer: self.designer_spec()?,
+            bridge: self.bridge_spec()?,
         };
         Ok(Specs { log, children })
     }
@@ -488,6 +508,10 @@ impl RigRun {
             // the loop never depends on the designer: its failures never stop the rig
             sup.start(spec, self.tracker(policy.designer).optional())?;
         }
+        if let Some(spec) = c.bridge {
+            // nothing of the rig depends on the bridge either: a remote reader sees one gap
+            sup.start(spec, self.tracker(policy.bridge).optional())?;
+        }
         tracing::info!(
             "rig '{}': io pid {}, loop pid {}{}{}{}",
             self.cfg.rig,
@@ -496,7 +520,10 @@ impl RigRun {
             sup.pid("modalrt-logger")
                 .map_or(String::new(), |p| format!(", logger pid {p}")),
             sup.pid("modalrt-designer")
-                .map_or(String::new(), |p| format!(", designer pid {p}")),
+                .map_or(String::new(), |p| format!(", designer pid {p}"))
+                + &sup
+                    .pid("modalrt-bridge")
+                    .map_or(String::new(), |p| format!(", bridge pid {p}")),
             if self.lockstep { " (lockstep)" } else { "" }
         );
         Ok(true)
@@ -510,6 +537,7 @@ struct Children {
     control: ChildSpec,
     io: ChildSpec,
     designer: Option<ChildSpec>,
+    bridge: Option<ChildSpec>,
 }
 
 /// A run's processes and its log (directory, run id).

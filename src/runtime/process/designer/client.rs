@@ -80,12 +80,63 @@ pub struct Progress {
     pub body: serde_json::Value,
 }
 
-/// A connection to a rig's designer.
-pub struct DesignerClient {
+/// How requests reach a designer and its replies come back: shared memory on the rig's host
+/// ([`LocalLink`]) or the rig's bridge ([`crate::runtime::bridge::remote::RemoteDesigner`]).
+pub trait DesignerLink {
+    /// Sends a request.
+    fn send(&mut self, r: &DesignerRequest) -> Result<(), ClientError>;
+    /// The replies that came since the last call (keeping connections up).
+    fn poll(&mut self, each: &mut dyn FnMut(&DesignerReply));
+    /// The supervisor's account if it gave up on the designer.
+    fn given_up(&mut self) -> Option<String>;
+}
+
+/// The designer on this host, over iceoryx2.
+pub struct LocalLink {
     rig: String,
     _ep: Endpoints,
     requests: Publisher<ipc::Service, DesignerRequest, ()>,
     replies: Subscriber<ipc::Service, DesignerReply, ()>,
+}
+
+impl LocalLink {
+    /// The link to rig `rig`'s designer.
+    pub fn new(rig: &str) -> Result<Self, IpcError> {
+        let node = format!("modalrt-designer-cli-{}", std::process::id());
+        let ep = Endpoints::new(rig, &node)?;
+        Ok(LocalLink {
+            rig: rig.to_string(),
+            requests: Endpoints::publisher(&ep.designer_requests()?)?,
+            replies: Endpoints::subscriber(&ep.designer_replies()?, 64)?,
+            _ep: ep,
+        })
+    }
+}
+
+impl DesignerLink for LocalLink {
+    fn send(&mut self, r: &DesignerRequest) -> Result<(), ClientError> {
+        self.requests
+            .send_copy(*r)
+            .map(|_| ())
+            .map_err(|e| ClientError::Request(format!("sending: {e:?}")))
+    }
+
+    fn poll(&mut self, each: &mut dyn FnMut(&DesignerReply)) {
+        let _ = self.requests.update_connections();
+        while let Ok(Some(r)) = self.replies.receive() {
+            each(&r);
+        }
+    }
+
+    fn given_up(&mut self) -> Option<String> {
+        designer_given_up(&self.rig)
+    }
+}
+
+/// A connection to a rig's designer.
+pub struct DesignerClient {
+    rig: String,
+    link: Box<dyn DesignerLink>,
     /// Wait for the first reply this long.
     pub answer: Duration,
     /// Fail after this much silence once the designer has answered.
@@ -93,18 +144,19 @@ pub struct DesignerClient {
 }
 
 impl DesignerClient {
-    /// A client of rig `rig`'s designer.
+    /// A client of rig `rig`'s designer on this host.
     pub fn new(rig: &str) -> Result<Self, IpcError> {
-        let node = format!("modalrt-designer-cli-{}", std::process::id());
-        let ep = Endpoints::new(rig, &node)?;
-        Ok(DesignerClient {
+        Ok(Self::over(rig, Box::new(LocalLink::new(rig)?)))
+    }
+
+    /// A client of rig `rig`'s designer over `link`.
+    pub fn over(rig: &str, link: Box<dyn DesignerLink>) -> Self {
+        DesignerClient {
             rig: rig.to_string(),
-            requests: Endpoints::publisher(&ep.designer_requests()?)?,
-            replies: Endpoints::subscriber(&ep.designer_replies()?, 64)?,
-            _ep: ep,
+            link,
             answer: Duration::from_secs(5),
             silence: Duration::from_secs(20),
-        })
+        }
     }
 
     /// Sends `request` (JSON) and waits for its result, calling `progress` on the way.
@@ -113,7 +165,7 @@ impl DesignerClient {
         request: &serde_json::Value,
         mut progress: impl FnMut(&Progress),
     ) -> Result<serde_json::Value, ClientError> {
-        if let Some(why) = designer_given_up(&self.rig) {
+        if let Some(why) = self.link.given_up() {
             return Err(ClientError::GivenUp {
                 rig: self.rig.clone(),
                 why,
@@ -122,15 +174,13 @@ impl DesignerClient {
         let id = fresh_id();
         let msg = DesignerRequest::new(id, &request.to_string())
             .map_err(|e| ClientError::Request(e.to_string()))?;
-        self.requests
-            .send_copy(msg)
-            .map_err(|e| ClientError::Request(format!("sending: {e:?}")))?;
+        self.link.send(&msg)?;
         let (start, mut heard) = (Instant::now(), None::<Instant>);
         loop {
-            let _ = self.requests.update_connections();
-            while let Ok(Some(r)) = self.replies.receive() {
-                if r.request != id {
-                    continue;
+            let mut end = None;
+            self.link.poll(&mut |r: &DesignerReply| {
+                if r.request != id || end.is_some() {
+                    return;
                 }
                 heard = Some(Instant::now());
                 let body: serde_json::Value = r
@@ -139,10 +189,10 @@ impl DesignerClient {
                     .and_then(|t| serde_json::from_str(t).ok())
                     .unwrap_or_default();
                 match r.state {
-                    DesignerReply::DONE => return Ok(body),
+                    DesignerReply::DONE => end = Some(Ok(body)),
                     DesignerReply::FAILED => {
                         let why = body["error"].as_str().unwrap_or("failed").to_string();
-                        return Err(ClientError::Failed(why));
+                        end = Some(Err(ClientError::Failed(why)));
                     }
                     _ => progress(&Progress {
                         done: r.done,
@@ -150,15 +200,18 @@ impl DesignerClient {
                         body,
                     }),
                 }
+            });
+            if let Some(e) = end {
+                return e;
             }
             self.check_time(start, heard)?;
             std::thread::sleep(Duration::from_millis(10));
         }
     }
 
-    fn check_time(&self, start: Instant, heard: Option<Instant>) -> Result<(), ClientError> {
+    fn check_time(&mut self, start: Instant, heard: Option<Instant>) -> Result<(), ClientError> {
         match heard {
-            None if start.elapsed() > self.answer => Err(match designer_given_up(&self.rig) {
+            None if start.elapsed() > self.answer => Err(match self.link.given_up() {
                 Some(why) => ClientError::GivenUp {
                     rig: self.rig.clone(),
                     why,

@@ -39,6 +39,8 @@ pub struct StatusEvents {
     faults: u64,
     restarts: Option<u64>,
     gave_up: bool,
+    /// Writes the bridge has refused (its count restarts with it).
+    bridge_refused: u64,
 }
 
 impl StatusEvents {
@@ -102,6 +104,19 @@ impl StatusEvents {
                     format!("up: {} restarts so far; {}", st.restarts, st.message()),
                 ))
             }
+            Status::BRIDGE => {
+                let before = std::mem::replace(&mut self.bridge_refused, st.misses);
+                (st.misses > before).then(|| {
+                    (
+                        st.last_seq,
+                        format!(
+                            "bridge: {} writes refused since it started; {}",
+                            st.misses,
+                            st.message()
+                        ),
+                    )
+                })
+            }
             _ => None,
         }
     }
@@ -155,5 +170,19 @@ mod tests {
             "up: 1 restarts so far; restarted modalrt-loop"
         );
         assert_eq!(e.on_status(&up), None);
+        let mut br = Status::new(Status::BRIDGE);
+        assert_eq!(e.on_status(&br), None);
+        br.misses = 1;
+        br.set_message("1 refused (last: unknown user 'eve')");
+        let (_, text) = e.on_status(&br).unwrap();
+        assert!(
+            text.contains("1 writes refused") && text.contains("eve"),
+            "{text}"
+        );
+        assert_eq!(e.on_status(&br), None, "once per refusal");
+        br.misses = 0;
+        assert_eq!(e.on_status(&br), None, "a restarted bridge counts from 0");
+        br.misses = 1;
+        assert!(e.on_status(&br).is_some(), "and its first refusal is one");
     }
 }

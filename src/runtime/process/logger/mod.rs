@@ -154,7 +154,24 @@ impl std::fmt::Display for LoggerReport {
     }
 }
 
-/// The logger's ports.
+/// Where the logger's records come from: the rig's shared memory ([`Ports`]) or, for a
+/// logger on another machine, the rig's bridge
+/// ([`crate::runtime::bridge::remote::RemoteFeed`]). Each call appends what has arrived (a
+/// bounded amount) to `out`.
+pub trait Feed {
+    /// Samples, in arrival order.
+    fn samples(&mut self, out: &mut Vec<Sample>);
+    /// Commands.
+    fn commands(&mut self, out: &mut Vec<Command>);
+    /// Published parameter sets.
+    fn params(&mut self, out: &mut Vec<ParamsMsg>);
+    /// Status of every process.
+    fn status(&mut self, out: &mut Vec<Status>);
+    /// The newest sample taken (io's lockstep back-pressure; nothing for a remote feed).
+    fn taken(&mut self, _seq: u64) {}
+}
+
+/// The logger's ports on the rig's host.
 struct Ports {
     samples: Subscriber<ipc::Service, Sample, ()>,
     commands: Subscriber<ipc::Service, Command, ()>,
@@ -175,6 +192,34 @@ impl Ports {
     }
 }
 
+impl Feed for Ports {
+    fn samples(&mut self, out: &mut Vec<Sample>) {
+        out.extend(
+            std::iter::from_fn(|| self.samples.receive().ok().flatten().map(|s| *s))
+                .take(STREAM_BUFFER),
+        );
+    }
+    fn commands(&mut self, out: &mut Vec<Command>) {
+        out.extend(
+            std::iter::from_fn(|| self.commands.receive().ok().flatten().map(|c| *c))
+                .take(STREAM_BUFFER),
+        );
+    }
+    fn params(&mut self, out: &mut Vec<ParamsMsg>) {
+        out.extend(
+            std::iter::from_fn(|| self.params.receive().ok().flatten().map(|m| *m)).take(16),
+        );
+    }
+    fn status(&mut self, out: &mut Vec<Status>) {
+        out.extend(
+            std::iter::from_fn(|| self.status.receive().ok().flatten().map(|m| *m)).take(256),
+        );
+    }
+    fn taken(&mut self, seq: u64) {
+        let _ = self.progress.send_copy(Logged { taken: seq });
+    }
+}
+
 /// Runs the logger until SIGINT/SIGTERM or an error; `start_params` (version, TOML) is the
 /// set the loop starts with, recorded as an event at the start of a new log so that the log's
 /// parameter history has it (a restarted logger does not repeat it).
@@ -185,20 +230,12 @@ pub fn run(
 ) -> Result<LoggerReport, LoggerError> {
     let ports = Ports::open(&svc.endpoints)?;
     let status = StatusPublisher::new(&svc.cfg.rig, "modalrt-logger-status", svc.cfg.status_hz)?;
-    let (w, last_on_disk) = open_log(svc, opts, start_params)?;
-    let mut task = Recorder {
-        ports,
-        status,
-        w,
-        join: Joiner::new(last_on_disk.map(|s| s + 1), JOIN_WINDOW),
-        events: StatusEvents::default(),
-        out: Vec::with_capacity(opts.chunk_rows as usize),
-        report: LoggerReport::default(),
-        last_flush: now_ns(),
-        taken: Logged::NONE,
-        chunk_rows: opts.chunk_rows as usize,
-        poll: std::time::Duration::from_millis(opts.poll_ms),
+    let run = RunInfo {
+        run_id: opts.run_id.unwrap_or_default(),
+        rig: svc.cfg.rig.clone(),
+        fs_hz: svc.cfg.rate_hz,
     };
+    let mut task = Recorder::new(Box::new(ports), Some(status), opts, run, start_params)?;
     let plan = Plan {
         svc,
         rt: None,
@@ -208,20 +245,29 @@ pub fn run(
     process::run(plan, &mut task)
 }
 
+/// A logger fed by `feed` (a rig on another machine, through its bridge) until `stop`: the
+/// same log as the rig's own logger, gaps explicit where the network lost blocks.
+pub fn run_feed(
+    feed: Box<dyn Feed>,
+    opts: &LoggerArgs,
+    run: RunInfo,
+    stop: &std::sync::atomic::AtomicBool,
+) -> Result<LoggerReport, LoggerError> {
+    let mut task = Recorder::new(feed, None, opts, run, None)?;
+    let r = process::runner::run_until(stop, &mut task, None)?;
+    tracing::info!("{r}");
+    Ok(r)
+}
+
 /// The log directory resolved and opened (appending after the last sample on disk, or a new
 /// log that starts with the start set's event).
 fn open_log(
-    svc: &Service,
     opts: &LoggerArgs,
+    run: RunInfo,
     start_params: Option<(u64, String)>,
 ) -> Result<(LogWriter, Option<u64>), LoggerError> {
-    let run_id = opts.run_id.unwrap_or_default();
-    let dir = resolve_dir(&opts.log_dir, run_id, opts.on_used_log_dir)?;
-    let run = RunInfo {
-        run_id,
-        rig: svc.cfg.rig.clone(),
-        fs_hz: svc.cfg.rate_hz,
-    };
+    let dir = resolve_dir(&opts.log_dir, run.run_id, opts.on_used_log_dir)?;
+    let run_id = run.run_id;
     let (mut w, last_on_disk) = LogWriter::open(&dir, run, opts.rotation())?;
     tracing::info!("run {run_id} logging into {}", dir.display());
     match (last_on_disk, start_params) {
@@ -236,8 +282,12 @@ fn open_log(
 
 /// The logger's work between polls.
 struct Recorder {
-    ports: Ports,
-    status: StatusPublisher,
+    feed: Box<dyn Feed>,
+    status: Option<StatusPublisher>,
+    samples: Vec<Sample>,
+    commands: Vec<Command>,
+    params: Vec<ParamsMsg>,
+    statuses: Vec<Status>,
     w: LogWriter,
     join: Joiner,
     events: StatusEvents,
@@ -250,6 +300,35 @@ struct Recorder {
     poll: std::time::Duration,
 }
 
+impl Recorder {
+    fn new(
+        feed: Box<dyn Feed>,
+        status: Option<StatusPublisher>,
+        opts: &LoggerArgs,
+        run: RunInfo,
+        start_params: Option<(u64, String)>,
+    ) -> Result<Recorder, LoggerError> {
+        let (w, last_on_disk) = open_log(opts, run, start_params)?;
+        Ok(Recorder {
+            feed,
+            status,
+            samples: Vec::with_capacity(STREAM_BUFFER),
+            commands: Vec::with_capacity(STREAM_BUFFER),
+            params: Vec::new(),
+            statuses: Vec::new(),
+            w,
+            join: Joiner::new(last_on_disk.map(|s| s + 1), JOIN_WINDOW),
+            events: StatusEvents::default(),
+            out: Vec::with_capacity(opts.chunk_rows as usize),
+            report: LoggerReport::default(),
+            last_flush: now_ns(),
+            taken: Logged::NONE,
+            chunk_rows: opts.chunk_rows as usize,
+            poll: std::time::Duration::from_millis(opts.poll_ms),
+        })
+    }
+}
+
 impl Task for Recorder {
     type Report = LoggerReport;
     type Error = LoggerError;
@@ -258,16 +337,18 @@ impl Task for Recorder {
     /// the others, from writing or from its status), the joined rows written in batches.
     fn step(&mut self, stopping: bool) -> Result<Flow, LoggerError> {
         self.take_samples()?;
-        let p = &self.ports;
-        for c in std::iter::from_fn(|| p.commands.receive().ok().flatten()).take(STREAM_BUFFER) {
-            self.join.push_command(*c);
+        self.feed.commands(&mut self.commands);
+        for c in self.commands.drain(..) {
+            self.join.push_command(c);
         }
         self.join.pop_ready(stopping, &mut self.out);
-        let _ = p.progress.send_copy(Logged { taken: self.taken });
-        while let Ok(Some(m)) = p.params.receive() {
+        self.feed.taken(self.taken);
+        self.feed.params(&mut self.params);
+        for m in std::mem::take(&mut self.params) {
             self.w.write_event(self.join.newest(), &params_event(&m))?;
         }
-        while let Ok(Some(st)) = p.status.receive() {
+        self.feed.status(&mut self.statuses);
+        for st in std::mem::take(&mut self.statuses) {
             if let Some((seq, text)) = self.events.on_status(&st) {
                 self.w.write_event(seq, &text)?;
             }
@@ -279,10 +360,11 @@ impl Task for Recorder {
             self.flush()?;
             self.last_flush = now_ns();
         }
-        if self.status.due() || stopping {
+        if let Some(status) = self.status.as_mut()
+            && (status.due() || stopping)
+        {
             self.report.bytes = self.w.total_bytes;
-            self.status
-                .publish(logger_status(&self.report, self.join.newest(), &self.w));
+            status.publish(logger_status(&self.report, self.join.newest(), &self.w));
         }
         if stopping {
             return Ok(Flow::Done);
@@ -304,17 +386,16 @@ impl Task for Recorder {
 impl Recorder {
     /// The samples queued, joined; a gap in their seqs written as a gap record.
     fn take_samples(&mut self) -> Result<(), LoggerError> {
-        for _ in 0..STREAM_BUFFER {
-            let Ok(Some(s)) = self.ports.samples.receive() else {
-                break;
-            };
-            let s = *s;
+        self.feed.samples(&mut self.samples);
+        let mut batch = std::mem::take(&mut self.samples);
+        for s in batch.drain(..) {
             self.taken = s.seq;
             if let Arrival::Gap { first, len } = self.join.push_sample(s, &mut self.out) {
                 self.flush()?;
                 self.gap(first, len, s.seq)?;
             }
         }
+        self.samples = batch;
         Ok(())
     }
 

@@ -211,9 +211,11 @@ fn remote_logger(ep: &str, dir: &Path, seconds: &str) -> std::process::Child {
         .unwrap()
 }
 
-/// Every row of `remote` equal to the rig's own row of the same seq, and its seqs accounted
-/// for: rows + gap samples = the span it covers. Its gap records.
-fn check_remote_log(remote: &Path, rig: &LogReader) -> Vec<(u64, u64)> {
+/// Every row of `remote` equal to the rig's own row of the same seq — or, where its command
+/// never came (its block was with a bridge that was killed), its sample part equal and no
+/// command claimed — and its seqs accounted for: rows + gap samples = the span it covers.
+/// Its gap records and its rows without a command.
+fn check_remote_log(remote: &Path, rig: &LogReader) -> (Vec<(u64, u64)>, u64) {
     let r = LogReader::open(remote).unwrap();
     let v = r.verify();
     let (first, last) = (v.first_seq.unwrap(), v.last_seq.unwrap());
@@ -226,16 +228,37 @@ fn check_remote_log(remote: &Path, rig: &LogReader) -> Vec<(u64, u64)> {
     assert_eq!((v.crc_errors, v.unaccounted_samples), (0, 0));
     let base = rig.rows().next().unwrap().seq;
     let rows: Vec<_> = rig.rows().collect();
+    let mut without = 0;
     for row in r.rows() {
         let own = rows[(row.seq - base) as usize];
-        assert_eq!(own.seq, row.seq);
+        if row.has_command {
+            assert_eq!(
+                own, row,
+                "seq {}: the remote row is the rig's, bit for bit",
+                row.seq
+            );
+            continue;
+        }
+        without += 1;
+        let sample = |x: &modalrt::log::Row| {
+            (
+                x.seq,
+                x.t_sample_ns,
+                x.flags,
+                x.act.clone(),
+                x.stack,
+                x.sensors.clone(),
+                x.acc,
+            )
+        };
+        assert_eq!(sample(own), sample(row), "seq {}: the sample part", row.seq);
         assert_eq!(
-            own, row,
-            "seq {}: the remote row is the rig's, bit for bit",
-            row.seq
+            (row.param_version, row.t_cmd_rx_ns),
+            (0, 0),
+            "no command, none claimed"
         );
     }
-    v.gaps
+    (v.gaps, without)
 }
 
 #[test]
@@ -435,13 +458,13 @@ fn a_rig_behind_a_network_hop_is_watched_logged_and_switched_through_its_bridge(
             r.seq
         );
     }
-    assert!(
-        check_remote_log(&clean, &rig).is_empty(),
-        "a clean link loses nothing"
-    );
+    let (gaps, without) = check_remote_log(&clean, &rig);
+    assert_eq!((gaps.len(), without), (0, 0), "a clean link loses nothing");
     check_remote_log(&lossy, &rig);
-    let gaps = check_remote_log(&killed, &rig);
+    let (gaps, without) = check_remote_log(&killed, &rig);
     assert_eq!(gaps.len(), 1, "one gap for the bridge's restart: {gaps:?}");
+    // at most the commands of the blocks the killed bridge held (≤ 1 s of them)
+    assert!(without <= 10_000, "{without} rows without their command");
     check_python(&py.stdout, &rig);
 }
 

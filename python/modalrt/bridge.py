@@ -74,6 +74,8 @@ def session(endpoint, user=None, password=None):
     c.insert_json5("connect/endpoints", f'["{endpoint}"]')
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("scouting/gossip/enabled", "false")
+    # no message longer than a block can be (1000 commands): a peer cannot make us hold more
+    c.insert_json5("transport/link/rx/max_message_size", str(1 << 20))
     if user is not None:
         c.insert_json5("transport/auth/usrpwd/user", f'"{user}"')
         c.insert_json5("transport/auth/usrpwd/password", f'"{password}"')

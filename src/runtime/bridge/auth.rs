@@ -152,6 +152,14 @@ impl Credentials {
             .map(|(u, s)| (u.as_str(), s.as_slice()))
     }
 
+    /// `user:secret` lines, nothing else: Zenoh's user/password dictionary.
+    pub fn dictionary(&self) -> String {
+        self.users
+            .iter()
+            .map(|(u, s)| format!("{u}:{}\n", String::from_utf8_lossy(s)))
+            .collect()
+    }
+
     /// How many users.
     pub fn len(&self) -> usize {
         self.users.len()

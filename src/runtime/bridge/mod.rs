@@ -71,6 +71,8 @@ pub enum Role<'a> {
     /// The bridge: listens on `listen`; `dictionary` (a credentials file) makes peers
     /// authenticate to connect at all.
     Bridge {
+        /// The rig (its keys are all a peer may touch).
+        rig: &'a str,
         /// Endpoints to listen on.
         listen: &'a [String],
         /// Zenoh's user/password dictionary, when reads are authenticated.
@@ -97,8 +99,13 @@ pub fn session_config(role: &Role<'_>) -> Result<zenoh::Config, ZenohError> {
     set("scouting/gossip/enabled", "false".into())?;
     set("adminspace/enabled", "false".into())?;
     match role {
-        Role::Bridge { listen, dictionary } => {
+        Role::Bridge {
+            rig,
+            listen,
+            dictionary,
+        } => {
             set("mode", "\"peer\"".into())?;
+            set("access_control", access_control(rig).to_string())?;
             set("listen/endpoints", json(&serde_json::json!(listen)))?;
             set("connect/endpoints", "[]".into())?;
             // a peer cannot make the bridge reassemble more than this
@@ -126,6 +133,27 @@ pub fn session_config(role: &Role<'_>) -> Result<zenoh::Config, ZenohError> {
         }
     }
     Ok(c)
+}
+
+/// What a remote peer may do through the bridge's session: subscribe and query under
+/// `modalrt/<rig>/`, and receive the bridge's puts and replies — nothing else. A peer cannot
+/// put (forge a block other clients would read), declare a queryable (answer another's query
+/// or write in the bridge's stead), or reply; Zenoh drops those at the bridge's ingress.
+pub fn access_control(rig: &str) -> serde_json::Value {
+    let keys = [format!("modalrt/{rig}/**")];
+    serde_json::json!({
+        "enabled": true,
+        "default_permission": "deny",
+        "rules": [
+            {"id": "peer_reads", "flows": ["ingress"], "permission": "allow",
+             "messages": ["declare_subscriber", "query"], "key_exprs": keys},
+            {"id": "bridge_sends", "flows": ["egress"], "permission": "allow",
+             "messages": ["put", "reply", "declare_queryable", "declare_subscriber"],
+             "key_exprs": keys},
+        ],
+        "subjects": [{"id": "anyone"}],
+        "policies": [{"id": "bridge", "rules": ["peer_reads", "bridge_sends"], "subjects": ["anyone"]}],
+    })
 }
 
 /// Opens a Zenoh session as `role`.

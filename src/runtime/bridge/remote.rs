@@ -10,12 +10,13 @@ use crate::ipc::Status;
 use crate::runtime::shared::status::StatusBoard;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
-use zenoh::handlers::{RingChannel, RingChannelHandler};
 use zenoh::sample::Sample as ZSample;
 
-/// Blocks a subscription holds before the oldest is dropped (10 s of samples at 10 kHz in
-/// blocks of 100): a reader slower than that loses blocks, counted.
-pub const SUBSCRIPTION_BLOCKS: usize = 1000;
+/// Blocks a subscription holds (5 s of samples at 10 kHz in blocks of 100); a reader slower
+/// than that loses the newest, counted from the seqs. A message longer than a block of its
+/// stream can be is dropped on arrival, so a hostile bridge can make a subscription hold at
+/// most this many blocks of at most [`wire::MAX_RECORDS`] records.
+pub const SUBSCRIPTION_BLOCKS: usize = 500;
 /// Largest designer file a client fetches [bytes].
 pub const MAX_FILE_BYTES: usize = 64 << 20;
 /// How long a write waits for the bridge's answer.
@@ -66,7 +67,10 @@ pub struct RemoteRig {
 
 /// A subscription to a streamed record type, decoding blocks and counting what was lost.
 pub struct Blocks<R: Record> {
-    sub: zenoh::pubsub::Subscriber<RingChannelHandler<ZSample>>,
+    _sub: zenoh::pubsub::Subscriber<()>,
+    rx: std::sync::mpsc::Receiver<ZSample>,
+    /// Messages dropped on arrival: too long for a block, or the queue full.
+    dropped: std::sync::Arc<std::sync::atomic::AtomicU64>,
     /// Lost blocks (and bridge restarts) seen.
     pub gaps: BlockGaps,
     /// Messages that were not blocks of `R` (dropped, counted).
@@ -79,12 +83,20 @@ pub struct Blocks<R: Record> {
 }
 
 impl<R: Record> Blocks<R> {
+    /// Messages dropped on arrival (longer than a block of `R`, or the queue full).
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
     /// The next block within `timeout` (`None`: none came); malformed messages are skipped.
     pub fn next(&mut self, timeout: Duration) -> Option<Vec<R>> {
         let end = Instant::now() + timeout;
         loop {
             let left = end.saturating_duration_since(Instant::now());
-            let s = self.sub.recv_timeout(left).ok().flatten()?;
+            let s = match left.is_zero() {
+                true => self.rx.try_recv().ok()?,
+                false => self.rx.recv_timeout(left).ok()?,
+            };
             match wire::decode::<R>(&s.payload().to_bytes()) {
                 Ok((h, records)) => {
                     self.gaps.offer(&h);
@@ -93,7 +105,13 @@ impl<R: Record> Blocks<R> {
                 }
                 Err(e) => {
                     self.malformed += 1;
-                    tracing::warn!("a message on {} that is not a block: {e}", s.key_expr());
+                    if self.malformed.is_power_of_two() {
+                        let n = self.malformed;
+                        tracing::warn!(
+                            "{n} messages on {} that are not blocks, the last: {e}",
+                            s.key_expr()
+                        );
+                    }
                 }
             }
         }
@@ -139,14 +157,24 @@ impl RemoteRig {
 
     /// Subscribes to a streamed record type.
     pub fn subscribe<R: Record>(&self) -> Result<Blocks<R>, RemoteError> {
+        let (tx, rx) = std::sync::mpsc::sync_channel(SUBSCRIPTION_BLOCKS);
+        let dropped = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let count = std::sync::Arc::clone(&dropped);
+        let longest = wire::HEADER_BYTES + wire::MAX_RECORDS * std::mem::size_of::<R>();
         let sub = self
             .session
             .declare_subscriber(wire::key(&self.rig, R::STREAM))
-            .with(RingChannel::new(SUBSCRIPTION_BLOCKS))
+            .callback(move |s: ZSample| {
+                if s.payload().len() > longest || tx.try_send(s).is_err() {
+                    count.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                }
+            })
             .wait()
             .map_err(|e| ZenohError::Declare(e.to_string()))?;
         Ok(Blocks {
-            sub,
+            _sub: sub,
+            rx,
+            dropped,
             gaps: BlockGaps::default(),
             malformed: 0,
             last: None,

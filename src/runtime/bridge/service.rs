@@ -167,6 +167,7 @@ impl NetPorts {
         dictionary: Option<&std::path::Path>,
     ) -> Result<NetPorts, ZenohError> {
         let role = Role::Bridge {
+            rig,
             listen: &cfg.listen,
             dictionary,
         };
@@ -211,10 +212,15 @@ pub fn run(
         Some(p) => Some(Credentials::load(p)?),
         None => None,
     };
-    let dictionary = cfg.credentials.as_deref().filter(|_| cfg.read_auth);
+    // Zenoh's own dictionary takes `user:password` lines only: a copy without comments, mode
+    // 600, for the session's life
+    let dictionary = match (&creds, cfg.read_auth) {
+        (Some(c), true) => Some(dictionary_file(c)?),
+        _ => None,
+    };
     let rig = svc.cfg.rig.clone();
     let rig_ports = RigPorts::open(&svc.endpoints)?;
-    let net = NetPorts::open(&rig, cfg, dictionary)?;
+    let net = NetPorts::open(&rig, cfg, dictionary.as_ref().map(|d| d.as_ref()))?;
     let status = StatusPublisher::new(&rig, "modalrt-bridge-status", svc.cfg.status_hz)?;
     let session = session_id();
     tracing::info!(
@@ -241,6 +247,8 @@ pub fn run(
         svc_cfg: svc.cfg.clone(),
         report: BridgeReport::default(),
         last_refusal: String::new(),
+        last_warning_ns: 0,
+        _dictionary: dictionary,
     };
     let plan = Plan {
         svc,
@@ -251,7 +259,24 @@ pub fn run(
     process::run(plan, &mut task)
 }
 
-/// A random bridge session number (a restarted bridge has another).
+/// The credentials as Zenoh's user/password dictionary, in a private temporary file.
+fn dictionary_file(c: &Credentials) -> Result<tempfile::TempPath, BridgeError> {
+    use std::io::Write;
+    let io = |source| super::auth::CredentialsError::Io {
+        path: "a temporary copy of the credentials".into(),
+        source,
+    };
+    let mut f = tempfile::Builder::new()
+        .prefix("modalrt-bridge-users")
+        .tempfile()
+        .map_err(io)?;
+    f.write_all(c.dictionary().as_bytes()).map_err(io)?;
+    f.flush().map_err(io)?;
+    Ok(f.into_temp_path())
+}
+
+/// A random bridge session number (a restarted bridge has another), below 2⁵³ so that every
+/// JSON reader holds it exactly.
 fn session_id() -> u64 {
     let mut b = [0u8; 8];
     // SAFETY: getrandom writes at most b.len() bytes into b.
@@ -261,7 +286,7 @@ fn session_id() -> u64 {
     } else {
         now_ns() ^ ((std::process::id() as u64) << 32)
     };
-    r | 1
+    (r & ((1 << 53) - 1)) | 1
 }
 
 /// One streamed payload type: its block and its seq bookkeeping.
@@ -323,7 +348,10 @@ struct Forwarder {
     svc_cfg: crate::rig::RigConfig,
     report: BridgeReport,
     last_refusal: String,
+    last_warning_ns: u64,
     designer_state: Option<std::path::PathBuf>,
+    /// Zenoh's dictionary (removed with the bridge).
+    _dictionary: Option<tempfile::TempPath>,
 }
 
 impl Task for Forwarder {
@@ -477,10 +505,15 @@ impl Forwarder {
                 serde_json::json!({"ok": true, "t_ns": t, "message": message})
             }
             Err(e) => {
+                // counted on status at its rate (the log's event with it), said on stderr at
+                // most once a second: a flood of junk grows neither without bound
                 self.report.refused += 1;
-                tracing::warn!("write refused: {e}");
+                let now = now_ns();
+                if now.saturating_sub(self.last_warning_ns) >= 1_000_000_000 {
+                    tracing::warn!("write refused ({} so far): {e}", self.report.refused);
+                    self.last_warning_ns = now;
+                }
                 self.last_refusal = e.clone();
-                self.status.hurry();
                 serde_json::json!({"ok": false, "error": e})
             }
         };

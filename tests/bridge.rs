@@ -13,6 +13,7 @@
 
 mod common;
 
+use common::LOCKSTEP_DESIGNER as DESIGNER;
 use common::{Reap, bin, wait_for};
 use modalrt::log::LogReader;
 use std::path::{Path, PathBuf};
@@ -562,18 +563,6 @@ sys.stdout.write((body + hmac.new(b"0123456789abcdef", body, hashlib.sha256).dig
         Err(Refused::BadSignature("bob".into()))
     );
 }
-
-/// The designer's settings of tests/designer.rs (lockstep: a long lease, a periodic stack).
-const DESIGNER: &str = "[io]
-disturbance = { kind = \"multisine\", rms = 0.2, f_min = 1.0, f_max = 1000.0, period_s = 3.2768 }
-
-[designer]
-identify_seconds = 20.0
-settle_s = 1.0
-quiet_s = 8.0
-verify_seconds = 6.6
-lease_ms = 1000.0
-";
 
 /// From this host only, through the bridge: identify through the far rig's running loop,
 /// then apply a mode-3 controller, verified on the rig: damped as the local test is.

@@ -8,7 +8,7 @@
 
 mod common;
 
-use common::{Reap, bin, kill9, rig_pid, wait_for};
+use common::{LOCKSTEP_DESIGNER as DESIGNER, Reap, bin, kill9, rig_pid, wait_for};
 use modalrt::frf::Frd;
 use modalrt::ipc::Endpoints;
 use modalrt::model::config::DEFAULT_BEAM_TOML;
@@ -19,18 +19,6 @@ use std::process::{Command, Output, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
-/// The designer's settings for lockstep tests: a long lease (lockstep runs ~10× real time), the
-/// stack a periodic multisine (leakage-free before/after).
-const DESIGNER: &str = "[io]
-disturbance = { kind = \"multisine\", rms = 0.2, f_min = 1.0, f_max = 1000.0, period_s = 3.2768 }
-
-[designer]
-identify_seconds = 20.0
-settle_s = 1.0
-quiet_s = 8.0
-verify_seconds = 6.6
-lease_ms = 1000.0
-";
 /// The lease of [`DESIGNER`] in samples.
 const LEASE: u64 = 10_000;
 

@@ -276,3 +276,17 @@ impl TestRig {
         up_lockstep(&self.config, self.dir.path(), extra)
     }
 }
+
+/// The designer's settings for lockstep tests (tests/designer.rs, tests/bridge.rs): a long
+/// lease (lockstep runs ~10× real time), the stack a periodic multisine (leakage-free
+/// before/after).
+pub const LOCKSTEP_DESIGNER: &str = "[io]
+disturbance = { kind = \"multisine\", rms = 0.2, f_min = 1.0, f_max = 1000.0, period_s = 3.2768 }
+
+[designer]
+identify_seconds = 20.0
+settle_s = 1.0
+quiet_s = 8.0
+verify_seconds = 6.6
+lease_ms = 1000.0
+";

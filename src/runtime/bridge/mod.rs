@@ -159,14 +159,22 @@ pub fn access_control(rig: &str) -> serde_json::Value {
 /// Opens a Zenoh session as `role`.
 pub fn open(role: &Role<'_>) -> Result<zenoh::Session, ZenohError> {
     use zenoh::Wait;
-    let endpoint = match role {
-        Role::Bridge { listen, .. } => listen.join(", "),
-        Role::Client { endpoint, .. } => endpoint.to_string(),
+    let (endpoint, hint) = match role {
+        Role::Bridge { listen, .. } => (listen.join(", "), ""),
+        Role::Client { endpoint, login } => (
+            endpoint.to_string(),
+            match login {
+                None => {
+                    " — is a bridge listening there? one that authenticates reads wants --credentials FILE --login"
+                }
+                Some(_) => " — is a bridge listening there, and are the user and secret its own?",
+            },
+        ),
     };
     let cfg = session_config(role)?;
     zenoh::open(cfg).wait().map_err(|e| ZenohError::Open {
         endpoint,
-        message: zenoh_message(&e),
+        message: zenoh_message(&e) + hint,
     })
 }
 

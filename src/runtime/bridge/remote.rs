@@ -189,8 +189,8 @@ impl RemoteRig {
         serde_json::from_str(&text).map_err(|e| self.protocol(format!("info is not JSON: {e}")))
     }
 
-    /// The status of every process, gathered for `wait` (one second is five rounds at the
-    /// default 10 Hz status... at least two).
+    /// The newest status of every process, gathered for `wait` (status comes at the rig's
+    /// `status_hz`, 10 Hz by default: a second holds every process's).
     pub fn status_board(&self, wait: Duration) -> Result<StatusBoard, RemoteError> {
         let mut sub = self.subscribe::<Status>()?;
         let mut board = StatusBoard::default();
@@ -378,7 +378,7 @@ pub fn publish_params(
     user: Option<&str>,
     timeout: Duration,
 ) -> Result<crate::runtime::shared::params_client::Accepted, PublishError> {
-    use crate::runtime::shared::params_client::{Accepted, verdict};
+    use crate::runtime::shared::params_client::answer;
     let msg = crate::ipc::ParamsMsg::from_params(set, activate_at)?;
     let mut status = rig.subscribe::<Status>().map_err(remote)?;
     let taken = rig.write(&msg, creds, user).map_err(remote)?;
@@ -387,25 +387,9 @@ pub fn publish_params(
         let Some(v) = status.next(end.saturating_duration_since(Instant::now())) else {
             break;
         };
-        for s in v
-            .iter()
-            .filter(|s| s.source == Status::LOOP && s.t_ns >= taken.t_ns)
-        {
-            match verdict(s, set.version, activate_at > 0) {
-                Some(Ok(())) => {
-                    return Ok(Accepted {
-                        version: set.version,
-                        message: s.message(),
-                    });
-                }
-                Some(Err(reason)) => {
-                    return Err(PublishError::Rejected {
-                        version: set.version,
-                        reason,
-                    });
-                }
-                None => {}
-            }
+        let now = |s: &Status| answer(s, taken.t_ns, set.version, activate_at > 0);
+        if let Some(a) = v.iter().find_map(now) {
+            return a;
         }
     }
     Err(PublishError::Timeout {
@@ -426,6 +410,10 @@ pub struct RemoteFeed {
     /// Set: no more samples are taken (their commands, a block behind, still are) — how a
     /// remote logger ends without rows whose command was still on its way.
     pub draining: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    /// The seq of the first command received: the log starts there (samples before it had
+    /// their commands sent before this feed's subscription took effect); none yet: samples
+    /// wait in their queue.
+    start: Option<u64>,
     samples: Blocks<crate::ipc::Sample>,
     commands: Blocks<crate::ipc::Command>,
     params: Blocks<crate::ipc::ParamsMsg>,
@@ -440,6 +428,7 @@ impl RemoteFeed {
     pub fn new(rig: &RemoteRig) -> Result<RemoteFeed, RemoteError> {
         Ok(RemoteFeed {
             draining: Default::default(),
+            start: None,
             samples: rig.subscribe()?,
             commands: rig.subscribe()?,
             params: rig.subscribe()?,
@@ -467,12 +456,28 @@ fn drain<R: Record>(b: &mut Blocks<R>, out: &mut Vec<R>, blocks: usize) {
 
 impl crate::runtime::process::logger::Feed for RemoteFeed {
     fn samples(&mut self, out: &mut Vec<crate::ipc::Sample>) {
+        let Some(start) = self.start else {
+            return;
+        };
         if !self.draining.load(std::sync::atomic::Ordering::Relaxed) {
+            let from = out.len();
             drain(&mut self.samples, out, FEED_BLOCKS);
+            let mut kept = from;
+            for i in from..out.len() {
+                if out[i].seq >= start {
+                    out[kept] = out[i];
+                    kept += 1;
+                }
+            }
+            out.truncate(kept);
         }
     }
     fn commands(&mut self, out: &mut Vec<crate::ipc::Command>) {
+        let from = out.len();
         drain(&mut self.commands, out, FEED_BLOCKS);
+        if self.start.is_none() {
+            self.start = out.get(from).map(|c| c.seq);
+        }
     }
     fn params(&mut self, out: &mut Vec<crate::ipc::ParamsMsg>) {
         drain(&mut self.params, out, 16);

@@ -236,8 +236,8 @@ pub fn run(
         info: info_json(svc, cfg, session, creds.is_some()),
         verifier: Verifier::new(creds),
         designer_state: designer_state.map(|p| p.to_path_buf()),
-        samples: Stream_::new(cfg.block, session),
-        commands: Stream_::new(cfg.block, session),
+        samples: Outgoing::new(cfg.block, session),
+        commands: Outgoing::new(cfg.block, session),
         singles: 0,
         session,
         flush_ns: cfg.flush_ms * 1_000_000,
@@ -290,16 +290,16 @@ fn session_id() -> u64 {
 }
 
 /// One streamed payload type: its block and its seq bookkeeping.
-struct Stream_<R: Record> {
+struct Outgoing<R: Record> {
     block: BlockBuilder<R>,
     last_seq: Option<u64>,
     missed: u64,
     since_ns: u64,
 }
 
-impl<R: Record> Stream_<R> {
+impl<R: Record> Outgoing<R> {
     fn new(block: usize, session: u64) -> Self {
-        Stream_ {
+        Outgoing {
             block: BlockBuilder::new(block, session),
             last_seq: None,
             missed: 0,
@@ -312,7 +312,7 @@ impl<R: Record> Stream_<R> {
         if let Some(l) = self.last_seq
             && seq > l + 1
         {
-            self.missed += seq - l - 1;
+            self.missed = self.missed.saturating_add(seq - l - 1);
         }
         self.last_seq = Some(seq);
         if self.block.is_empty() {
@@ -338,8 +338,8 @@ struct Forwarder {
     net: NetPorts,
     status: StatusPublisher,
     verifier: Verifier,
-    samples: Stream_<Sample>,
-    commands: Stream_<Command>,
+    samples: Outgoing<Sample>,
+    commands: Outgoing<Command>,
     /// Block numbers of the single-record streams.
     singles: u64,
     session: u64,

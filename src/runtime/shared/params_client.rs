@@ -94,23 +94,8 @@ impl ParamsClient {
         while now_ns() < end {
             let _ = self.publisher.update_connections();
             while let Ok(Some(s)) = self.status.receive() {
-                if s.source != Status::LOOP || s.t_ns < msg.t_pub_ns {
-                    continue;
-                }
-                match verdict(&s, set.version, activate_at > 0) {
-                    Some(Ok(())) => {
-                        return Ok(Accepted {
-                            version: set.version,
-                            message: s.message(),
-                        });
-                    }
-                    Some(Err(reason)) => {
-                        return Err(PublishError::Rejected {
-                            version: set.version,
-                            reason,
-                        });
-                    }
-                    None => {}
+                if let Some(answer) = answer(&s, msg.t_pub_ns, set.version, activate_at > 0) {
+                    return answer;
                 }
             }
             std::thread::sleep(Duration::from_millis(10));
@@ -120,6 +105,26 @@ impl ParamsClient {
             secs: timeout.as_secs_f64(),
         })
     }
+}
+
+/// The loop's answer about `version` in status `s`, if `s` is the loop's, from `since_ns` on
+/// (the rig's clock) and says one: accepted (with its message) or rejected (the reason).
+pub fn answer(
+    s: &Status,
+    since_ns: u64,
+    version: u64,
+    scheduled: bool,
+) -> Option<Result<Accepted, PublishError>> {
+    if s.source != Status::LOOP || s.t_ns < since_ns {
+        return None;
+    }
+    Some(match verdict(s, version, scheduled)? {
+        Ok(()) => Ok(Accepted {
+            version,
+            message: s.message(),
+        }),
+        Err(reason) => Err(PublishError::Rejected { version, reason }),
+    })
 }
 
 /// What one loop status says about `version`: accepted, rejected (the reason), or nothing yet.

@@ -33,9 +33,9 @@ enum Command {
     Design(design::DesignArgs),
     /// PPF coefficients of C(s) = −g ω_f²/(s² + 2ζ_f ω_f s + ω_f²) by Tustin.
     Ppf(design::PpfArgs),
-    /// Start a rig's processes under the supervisor (io, loop, and the logger and designer
-    /// when configured); a status line each second on a terminal, the run's verdict at the
-    /// end; Ctrl-C stops them cleanly.
+    /// Start a rig's processes under the supervisor (io, loop, and the logger, designer and
+    /// Zenoh bridge when configured); a status line each second on a terminal, the run's
+    /// verdict at the end; Ctrl-C stops them cleanly.
     Up(runtime::UpArgs),
     /// Live status of a running rig, per process what it counts: io's samples, deadline
     /// misses and watchdog trips, the loop's commands and versions, the logger's rows and gaps,

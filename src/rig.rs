@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 
 /// Disturbance driven into the stack by the simulated backend (seeded where random).
 pub use crate::frf::excite::StreamSpec as Disturbance;
-pub use bridge::{BridgeConfig, check_endpoint};
+pub use bridge::{BridgeConfig, MAX_BLOCK as BRIDGE_MAX_BLOCK, check_endpoint};
 pub use designer::{DesignerConfig, IdentSignal};
 pub use verdict::VerdictConfig;
 

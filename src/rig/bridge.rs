@@ -5,6 +5,9 @@
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
+/// Most samples (and commands) in one block (`runtime::bridge::wire::MAX_RECORDS`).
+pub const MAX_BLOCK: usize = 1000;
+
 /// The Zenoh bridge.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -43,7 +46,7 @@ impl BridgeConfig {
         for e in &self.listen {
             check_endpoint(e).map_err(|m| format!("bridge.listen: {m}"))?;
         }
-        if !(1..=crate::runtime::bridge::wire::MAX_RECORDS).contains(&self.block) {
+        if !(1..=MAX_BLOCK).contains(&self.block) {
             return Err(format!("bridge.block = {}: 1 … 1000", self.block));
         }
         if !(1..=1000).contains(&self.flush_ms) {

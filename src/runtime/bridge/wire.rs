@@ -11,7 +11,7 @@ pub const WIRE_VERSION: u16 = 1;
 /// Bytes of a block's header.
 pub const HEADER_BYTES: usize = 72;
 /// Most records in one block (a sender's `block` setting is at most this).
-pub const MAX_RECORDS: usize = 1000;
+pub const MAX_RECORDS: usize = crate::rig::BRIDGE_MAX_BLOCK;
 /// Largest record (a parameter set, ≈ 18 KB, with room).
 pub const MAX_RECORD_BYTES: usize = 32 * 1024;
 /// Longest type name in a header.

@@ -19,6 +19,14 @@ use modalrt::log::LogReader;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
+/// The two tests that run a real-time rig take turns: two rigs at 10 kHz, their bridges and
+/// clients on 2 vCPUs starve Zenoh's TX task on a loaded host (a CI run lost blocks so).
+static ONE_RIG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_rig() -> std::sync::MutexGuard<'static, ()> {
+    ONE_RIG.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn run(prog: &str, args: &[&str]) -> Result<String, String> {
     let out = Command::new(prog)
         .args(args)
@@ -264,6 +272,7 @@ fn check_remote_log(remote: &Path, rig: &LogReader) -> (Vec<(u64, u64)>, u64) {
 
 #[test]
 fn a_rig_behind_a_network_hop_is_watched_logged_and_switched_through_its_bridge() {
+    let _turn = one_rig();
     // SAFETY: geteuid has no preconditions
     if unsafe { libc::geteuid() } != 0 {
         common::skip("bridge", "network and mount namespaces need root");
@@ -460,7 +469,11 @@ fn a_rig_behind_a_network_hop_is_watched_logged_and_switched_through_its_bridge(
         );
     }
     let (gaps, without) = check_remote_log(&clean, &rig);
-    assert_eq!((gaps.len(), without), (0, 0), "a clean link loses nothing");
+    assert_eq!(
+        (gaps.len(), without),
+        (0, 0),
+        "a clean link loses nothing: gaps {gaps:?}"
+    );
     check_remote_log(&lossy, &rig);
     let (gaps, without) = check_remote_log(&killed, &rig);
     assert_eq!(gaps.len(), 1, "one gap for the bridge's restart: {gaps:?}");
@@ -568,6 +581,7 @@ sys.stdout.write((body + hmac.new(b"0123456789abcdef", body, hashlib.sha256).dig
 /// then apply a mode-3 controller, verified on the rig: damped as the local test is.
 #[test]
 fn a_rig_behind_a_network_hop_is_identified_and_damped_through_its_bridge() {
+    let _turn = one_rig();
     // SAFETY: geteuid has no preconditions
     if unsafe { libc::geteuid() } != 0 {
         return common::skip("bridge designer", "network and mount namespaces need root");

@@ -108,6 +108,14 @@ pub fn session_config(role: &Role<'_>) -> Result<zenoh::Config, ZenohError> {
             set("access_control", access_control(rig).to_string())?;
             set("listen/endpoints", json(&serde_json::json!(listen)))?;
             set("connect/endpoints", "[]".into())?;
+            // a loaded host may hold Zenoh's TX task for a while: a deeper queue (16 batches,
+            // ≈ 0.7 s of samples and commands) and up to 50 ms before a block is dropped — the
+            // forwarder blocks at most that long, far below its iceoryx2 buffer (1.6 s)
+            set("transport/link/tx/queue/size/data", "16".into())?;
+            set(
+                "transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+                "50000".into(),
+            )?;
             // a peer cannot make the bridge reassemble more than this
             set(
                 "transport/link/rx/max_message_size",

@@ -107,7 +107,8 @@ def _connect(rig, service, wait_s):
         return node, factory.subscriber_builder().create()
     except iox2.SubscriberCreateError as e:
         raise RuntimeError(f"rig '{rig}': cannot subscribe to {name} ({e!r}): each stream "
-                           "takes 4 subscribers and the rig's own processes use up to 3") from None
+                           "takes 8 subscribers (samples, commands) and the rig's own processes use up "
+                           "to 4: loop, logger, designer, bridge") from None
 
 
 def subscribe(rig, service="samples", block=1000, wait_s=0.0, timeout_s=5.0, remote=None,

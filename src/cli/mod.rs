@@ -1,6 +1,7 @@
 //! Command-line interface: argument types and dispatch.
 
 mod beam;
+mod console;
 mod crio;
 mod demo;
 mod design;
@@ -53,6 +54,10 @@ enum Command {
         #[command(flatten)]
         remote: remote::RemoteArgs,
     },
+    /// The lab console: a web page (served by this binary, nothing from the internet) with
+    /// live signals, spectra, processes, parameter sets, the designer and the log; actions
+    /// need the token it prints.
+    Console(console::ConsoleCmd),
     /// Parameter sets.
     #[command(subcommand)]
     Params(runtime::ParamsCmd),
@@ -110,6 +115,7 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             watch,
             remote,
         } => runtime::run_status(&rig, json, watch, &remote),
+        Command::Console(c) => console::run(c),
         Command::Params(c) => runtime::run_params(c),
         Command::Latency(c) => runtime::run_latency(c),
         Command::Log(c) => logcmd::run(c),

@@ -188,7 +188,7 @@ fn check_options(
 }
 
 /// The segment window, `seg` samples (periodic Hann or rectangular).
-fn window(w: Window, seg: usize) -> Vec<f64> {
+pub(crate) fn window(w: Window, seg: usize) -> Vec<f64> {
     match w {
         Window::Hann => (0..seg)
             .map(|t| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * t as f64 / seg as f64).cos())

@@ -8,6 +8,7 @@ pub mod estimate;
 pub mod excite;
 pub mod frd;
 pub mod identify;
+pub mod live;
 pub mod peaks;
 #[cfg(feature = "runtime")]
 pub mod plot;

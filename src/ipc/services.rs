@@ -61,13 +61,13 @@ pub struct PubSubSpec {
 pub fn spec(kind: ServiceKind) -> PubSubSpec {
     use std::mem::size_of;
     let (history, buffer, publishers, subscribers, payload) = match kind {
-        ServiceKind::Samples => (1, STREAM_BUFFER, 2, 4, size_of::<Sample>()),
-        ServiceKind::Commands => (1, STREAM_BUFFER, 2, 4, size_of::<Command>()),
-        ServiceKind::Params => (1, 4, 4, 4, size_of::<ParamsMsg>()),
+        ServiceKind::Samples => (1, STREAM_BUFFER, 2, 8, size_of::<Sample>()),
+        ServiceKind::Commands => (1, STREAM_BUFFER, 2, 8, size_of::<Command>()),
+        ServiceKind::Params => (1, 4, 4, 8, size_of::<ParamsMsg>()),
         ServiceKind::Excite => (1, 16, 4, 4, size_of::<Excite>()),
         ServiceKind::DesignerRequests => (1, 16, 8, 4, size_of::<DesignerRequest>()),
         ServiceKind::DesignerReplies => (4, 64, 4, 8, size_of::<DesignerReply>()),
-        ServiceKind::Status => (4, 64, 8, 8, size_of::<Status>()),
+        ServiceKind::Status => (4, 64, 8, 16, size_of::<Status>()),
         ServiceKind::Logged => (0, 16, 4, 4, size_of::<Logged>()),
         ServiceKind::SampleEvent => (0, 0, 0, 0, 0),
     };

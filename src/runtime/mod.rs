@@ -20,6 +20,7 @@
 //! and `ipc`.
 
 pub mod bridge;
+pub mod console;
 pub mod process;
 pub mod shared;
 pub mod supervisor;

@@ -154,7 +154,7 @@ impl std::fmt::Display for LoggerReport {
     }
 }
 
-/// Where the logger's records come from: the rig's shared memory ([`Ports`]) or, for a
+/// Where the logger's records come from: the rig's shared memory ([`RigFeed`]) or, for a
 /// logger on another machine, the rig's bridge
 /// ([`crate::runtime::bridge::remote::RemoteFeed`]). Each call appends what has arrived (a
 /// bounded amount) to `out`.
@@ -171,28 +171,28 @@ pub trait Feed {
     fn taken(&mut self, _seq: u64) {}
 }
 
-/// The logger's ports on the rig's host.
-struct Ports {
+/// The rig's records on this host, read like the logger reads them (a subscriber io and the
+/// loop never wait for): what the logger and the console read.
+pub struct RigFeed {
     samples: Subscriber<ipc::Service, Sample, ()>,
     commands: Subscriber<ipc::Service, Command, ()>,
     params: Subscriber<ipc::Service, ParamsMsg, ()>,
     status: Subscriber<ipc::Service, Status, ()>,
-    progress: Publisher<ipc::Service, Logged, ()>,
 }
 
-impl Ports {
-    fn open(ep: &Endpoints) -> Result<Ports, IpcError> {
-        Ok(Ports {
+impl RigFeed {
+    /// Subscribes through `ep` (buffers of [`STREAM_BUFFER`] samples and commands).
+    pub fn open(ep: &Endpoints) -> Result<RigFeed, IpcError> {
+        Ok(RigFeed {
             samples: Endpoints::subscriber(&ep.samples()?, STREAM_BUFFER)?,
             commands: Endpoints::subscriber(&ep.commands()?, STREAM_BUFFER)?,
             params: Endpoints::subscriber(&ep.params()?, 4)?,
             status: Endpoints::subscriber(&ep.status()?, 64)?,
-            progress: Endpoints::publisher(&ep.logged()?)?,
         })
     }
 }
 
-impl Feed for Ports {
+impl Feed for RigFeed {
     fn samples(&mut self, out: &mut Vec<Sample>) {
         out.extend(
             std::iter::from_fn(|| self.samples.receive().ok().flatten().map(|s| *s))
@@ -214,6 +214,37 @@ impl Feed for Ports {
         out.extend(
             std::iter::from_fn(|| self.status.receive().ok().flatten().map(|m| *m)).take(256),
         );
+    }
+}
+
+/// The logger's ports on the rig's host: the feed, and its progress for io's lockstep
+/// back-pressure.
+struct Ports {
+    feed: RigFeed,
+    progress: Publisher<ipc::Service, Logged, ()>,
+}
+
+impl Ports {
+    fn open(ep: &Endpoints) -> Result<Ports, IpcError> {
+        Ok(Ports {
+            feed: RigFeed::open(ep)?,
+            progress: Endpoints::publisher(&ep.logged()?)?,
+        })
+    }
+}
+
+impl Feed for Ports {
+    fn samples(&mut self, out: &mut Vec<Sample>) {
+        self.feed.samples(out)
+    }
+    fn commands(&mut self, out: &mut Vec<Command>) {
+        self.feed.commands(out)
+    }
+    fn params(&mut self, out: &mut Vec<ParamsMsg>) {
+        self.feed.params(out)
+    }
+    fn status(&mut self, out: &mut Vec<Status>) {
+        self.feed.status(out)
     }
     fn taken(&mut self, seq: u64) {
         let _ = self.progress.send_copy(Logged { taken: seq });

@@ -440,7 +440,11 @@ fn the_console_shows_the_rig_and_changes_it_only_with_its_token() {
     }
 
     let (gap, held) = held_console_gap(&mut page, &con);
+    // 20 s in view: the gap shaded, the line broken there
+    page.eval("modalrt.span = 20").unwrap();
+    std::thread::sleep(Duration::from_millis(300));
     screenshots(&mut page, "1-running");
+    page.eval("modalrt.span = 2").unwrap();
     at("the gap checked");
     let v0 = loop_version(&r.name);
     refusals(&browser, &url, &ro_url, &r);

@@ -23,6 +23,10 @@ const SCRIPT: &str = include_str!("assets/app.js");
 const STYLE: &str = include_str!("assets/app.css");
 /// Largest action body [bytes] (a parameter set's text is at most 16 KiB).
 pub const MAX_BODY: usize = 64 * 1024;
+/// Pages connected at once at most.
+pub const MAX_PAGES: usize = 16;
+/// Largest message a page may send [bytes] (pages send nothing the console reads).
+const MAX_PAGE_MESSAGE: usize = 1024;
 
 /// The server's state.
 #[derive(Clone)]
@@ -32,6 +36,7 @@ pub struct App {
     read_only: bool,
     addr: SocketAddr,
     jobs: Jobs,
+    pages: Arc<std::sync::atomic::AtomicUsize>,
 }
 
 impl App {
@@ -49,6 +54,7 @@ impl App {
             read_only,
             addr,
             jobs,
+            pages: Arc::default(),
         }
     }
 
@@ -210,7 +216,22 @@ async fn ws(State(app): State<App>, h: HeaderMap, up: WebSocketUpgrade) -> Respo
     if let Err(e) = app.same_origin(&h) {
         return refused(StatusCode::FORBIDDEN, "a WebSocket", &e);
     }
-    up.on_upgrade(move |s| page(s, app))
+    use std::sync::atomic::Ordering::AcqRel;
+    if app.pages.fetch_add(1, AcqRel) >= MAX_PAGES {
+        app.pages.fetch_sub(1, AcqRel);
+        return refused(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "a WebSocket",
+            &format!("{MAX_PAGES} pages are open already"),
+        );
+    }
+    up.max_message_size(MAX_PAGE_MESSAGE)
+        .max_frame_size(MAX_PAGE_MESSAGE)
+        .on_upgrade(move |s| async move {
+            let count = app.pages.clone();
+            page(s, app).await;
+            count.fetch_sub(1, AcqRel);
+        })
 }
 
 /// One page: who it talks to, the backlog, then everything the feed sends (a page too slow

@@ -18,6 +18,8 @@ pub const SPECTRA_FMAX: f64 = 2_000.0;
 pub const HIST_BIN_US: f64 = 2.0;
 /// Bins of the latency histogram.
 pub const HIST_BINS: usize = 100;
+/// Gaps and version marks kept at most (whatever the window holds).
+pub const MAX_EVENTS: usize = 1000;
 
 /// The console's view settings.
 #[derive(Debug, Clone, Copy)]
@@ -219,7 +221,9 @@ impl View {
             self.fresh.0 = self.fresh.0.min(self.points.len());
         }
         for (q, i) in [(&mut self.gaps, 1), (&mut self.marks, 2)] {
-            while q.len() > 1 && q.front().is_some_and(|g| g.0 + g.1.min(keep) < oldest) {
+            while q.len() > MAX_EVENTS
+                || (q.len() > 1 && q.front().is_some_and(|g| g.0 + g.1.min(keep) < oldest))
+            {
                 q.pop_front();
                 let f = if i == 1 {
                     &mut self.fresh.1

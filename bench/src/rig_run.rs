@@ -23,6 +23,16 @@ pub fn cycles_and_misses(summary: &Value) -> (u64, u64) {
     )
 }
 
+/// What a round of a rig-against-rig comparison reports of io, from its summary in `lat`:
+/// cycles, misses, tick jitter p99 and e2e p50 [µs].
+pub fn io_round(lat: &Path) -> Value {
+    let summary = io_summary(lat);
+    let (cycles, misses) = cycles_and_misses(&summary);
+    json!({"cycles": cycles, "misses": misses,
+           "tick_jitter_p99_us": us(&stage(&summary, "tick_jitter")["p99_ns"]),
+           "e2e_p50_us": us(&stage(&summary, "e2e")["p50_ns"])})
+}
+
 /// The stage `name` of a summary (null if absent).
 pub fn stage(summary: &Value, name: &str) -> Value {
     summary["stages"]

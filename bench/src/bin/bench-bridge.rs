@@ -13,7 +13,7 @@ use modalrt::rig::service_binary;
 use modalrt::runtime::bridge::auth::Credentials;
 use modalrt::runtime::bridge::remote::{RemoteRig, publish_params};
 use modalrt_bench::machine;
-use modalrt_bench::rig_run::{arg, cpu_over, cycles_and_misses, io_summary, num_arg, stage, us};
+use modalrt_bench::rig_run::{arg, cpu_over, num_arg};
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -126,11 +126,10 @@ fn round(modalrt: &Path, dir: &Path, bridge: bool, seconds: f64, n_pub: usize, i
         extra["publish"] = publishes(&r, &dir.join("p.toml"), n_pub);
     }
     let _ = child.wait();
-    let summary = io_summary(&lat);
-    let (cycles, misses) = cycles_and_misses(&summary);
-    json!({"bridge": bridge, "cycles": cycles, "misses": misses,
-           "tick_jitter_p99_us": us(&stage(&summary, "tick_jitter")["p99_ns"]),
-           "e2e_p50_us": us(&stage(&summary, "e2e")["p50_ns"]), "with": extra})
+    let mut r = modalrt_bench::rig_run::io_round(&lat);
+    r["bridge"] = json!(bridge);
+    r["with"] = extra;
+    r
 }
 
 fn main() {

@@ -9,9 +9,7 @@
 
 use modalrt::rig::service_binary;
 use modalrt_bench::machine;
-use modalrt_bench::rig_run::{
-    arg, cpu_ticks, cycles_and_misses, floor_for, io_summary, num_arg, stage, us,
-};
+use modalrt_bench::rig_run::{arg, cpu_ticks, floor_for, num_arg};
 use serde_json::{Value, json};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::path::Path;
@@ -143,11 +141,10 @@ fn round(modalrt: &Path, dir: &Path, with: bool, seconds: f64, i: usize) -> Valu
         }
     }
     let _ = child.wait();
-    let summary = io_summary(&lat);
-    let (cycles, misses) = cycles_and_misses(&summary);
-    json!({"console": with, "cycles": cycles, "misses": misses,
-           "tick_jitter_p99_us": us(&stage(&summary, "tick_jitter")["p99_ns"]),
-           "e2e_p50_us": us(&stage(&summary, "e2e")["p50_ns"]), "with": extra})
+    let mut r = modalrt_bench::rig_run::io_round(&lat);
+    r["console"] = json!(with);
+    r["with"] = extra;
+    r
 }
 
 fn main() {

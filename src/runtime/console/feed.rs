@@ -55,49 +55,45 @@ fn open(args: &ConsoleArgs) -> Result<Box<dyn Feed>, String> {
                     .map_err(|e| e.to_string())?;
             let f =
                 crate::runtime::bridge::remote::RemoteFeed::new(&rig).map_err(|e| e.to_string())?;
-            Ok(Box::new(Remoted { _rig: rig, feed: f }))
+            Ok(Box::new(Owned {
+                _owner: rig,
+                feed: f,
+            }))
         }
         None => {
             let node = format!("modalrt-console-{}", std::process::id());
             let ep = Endpoints::new(&args.rig, &node).map_err(|e| e.to_string())?;
-            let f = RigFeed::open(&ep).map_err(|e| e.to_string())?;
-            Ok(Box::new(Local { _ep: ep, feed: f }))
+            let f = RigFeed::open(&ep, false).map_err(|e| e.to_string())?;
+            Ok(Box::new(Owned {
+                _owner: ep,
+                feed: f,
+            }))
         }
     }
 }
 
-/// The rig on this host (the node lives as long as its ports).
-struct Local {
-    _ep: Endpoints,
-    feed: RigFeed,
+/// A feed and what must outlive it (the iceoryx2 node of its ports, the Zenoh session of its
+/// subscriptions).
+struct Owned<K, F> {
+    // dropped first: the ports before their node
+    feed: F,
+    _owner: K,
 }
 
-/// The rig behind its bridge (the session lives as long as its subscriptions).
-struct Remoted {
-    _rig: crate::runtime::bridge::remote::RemoteRig,
-    feed: crate::runtime::bridge::remote::RemoteFeed,
+impl<K, F: Feed> Feed for Owned<K, F> {
+    fn samples(&mut self, out: &mut Vec<Sample>) {
+        self.feed.samples(out)
+    }
+    fn commands(&mut self, out: &mut Vec<Command>) {
+        self.feed.commands(out)
+    }
+    fn params(&mut self, out: &mut Vec<ParamsMsg>) {
+        self.feed.params(out)
+    }
+    fn status(&mut self, out: &mut Vec<Status>) {
+        self.feed.status(out)
+    }
 }
-
-macro_rules! delegate {
-    ($t:ty) => {
-        impl Feed for $t {
-            fn samples(&mut self, out: &mut Vec<Sample>) {
-                self.feed.samples(out)
-            }
-            fn commands(&mut self, out: &mut Vec<Command>) {
-                self.feed.commands(out)
-            }
-            fn params(&mut self, out: &mut Vec<ParamsMsg>) {
-                self.feed.params(out)
-            }
-            fn status(&mut self, out: &mut Vec<Status>) {
-                self.feed.status(out)
-            }
-        }
-    };
-}
-delegate!(Local);
-delegate!(Remoted);
 
 /// What the feed keeps besides the view.
 #[derive(Default)]

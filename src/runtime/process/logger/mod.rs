@@ -172,22 +172,28 @@ pub trait Feed {
 }
 
 /// The rig's records on this host, read like the logger reads them (a subscriber io and the
-/// loop never wait for): what the logger and the console read.
+/// loop never wait for): what the logger and the console read. The logger's also tells io
+/// the newest sample it took (lockstep back-pressure); a watcher's does not.
 pub struct RigFeed {
     samples: Subscriber<ipc::Service, Sample, ()>,
     commands: Subscriber<ipc::Service, Command, ()>,
     params: Subscriber<ipc::Service, ParamsMsg, ()>,
     status: Subscriber<ipc::Service, Status, ()>,
+    progress: Option<Publisher<ipc::Service, Logged, ()>>,
 }
 
 impl RigFeed {
-    /// Subscribes through `ep` (buffers of [`STREAM_BUFFER`] samples and commands).
-    pub fn open(ep: &Endpoints) -> Result<RigFeed, IpcError> {
+    /// Subscribes through `ep` (buffers of [`STREAM_BUFFER`] samples and commands); `logger`:
+    /// also publishes what it took.
+    pub fn open(ep: &Endpoints, logger: bool) -> Result<RigFeed, IpcError> {
         Ok(RigFeed {
             samples: Endpoints::subscriber(&ep.samples()?, STREAM_BUFFER)?,
             commands: Endpoints::subscriber(&ep.commands()?, STREAM_BUFFER)?,
             params: Endpoints::subscriber(&ep.params()?, 4)?,
             status: Endpoints::subscriber(&ep.status()?, 64)?,
+            progress: logger
+                .then(|| Endpoints::publisher(&ep.logged()?))
+                .transpose()?,
         })
     }
 }
@@ -215,39 +221,10 @@ impl Feed for RigFeed {
             std::iter::from_fn(|| self.status.receive().ok().flatten().map(|m| *m)).take(256),
         );
     }
-}
-
-/// The logger's ports on the rig's host: the feed, and its progress for io's lockstep
-/// back-pressure.
-struct Ports {
-    feed: RigFeed,
-    progress: Publisher<ipc::Service, Logged, ()>,
-}
-
-impl Ports {
-    fn open(ep: &Endpoints) -> Result<Ports, IpcError> {
-        Ok(Ports {
-            feed: RigFeed::open(ep)?,
-            progress: Endpoints::publisher(&ep.logged()?)?,
-        })
-    }
-}
-
-impl Feed for Ports {
-    fn samples(&mut self, out: &mut Vec<Sample>) {
-        self.feed.samples(out)
-    }
-    fn commands(&mut self, out: &mut Vec<Command>) {
-        self.feed.commands(out)
-    }
-    fn params(&mut self, out: &mut Vec<ParamsMsg>) {
-        self.feed.params(out)
-    }
-    fn status(&mut self, out: &mut Vec<Status>) {
-        self.feed.status(out)
-    }
     fn taken(&mut self, seq: u64) {
-        let _ = self.progress.send_copy(Logged { taken: seq });
+        if let Some(p) = &self.progress {
+            let _ = p.send_copy(Logged { taken: seq });
+        }
     }
 }
 
@@ -259,7 +236,7 @@ pub fn run(
     opts: &LoggerArgs,
     start_params: Option<(u64, String)>,
 ) -> Result<LoggerReport, LoggerError> {
-    let ports = Ports::open(&svc.endpoints)?;
+    let ports = RigFeed::open(&svc.endpoints, true)?;
     let status = StatusPublisher::new(&svc.cfg.rig, "modalrt-logger-status", svc.cfg.status_hz)?;
     let run = RunInfo {
         run_id: opts.run_id.unwrap_or_default(),

@@ -474,11 +474,12 @@ fn the_console_shows_the_rig_and_changes_it_only_with_its_token() {
     println!("screenshots in {}", shots_dir().display());
 }
 
-/// `GET /api/state` of a console.
+/// `GET /api/state` of a console (waiting up to 30 s: a console full of idle connections
+/// takes the next one when the first of them is closed).
 fn state(url: &str) -> Value {
     let host = url.trim_start_matches("http://").split('/').next().unwrap();
     let mut s = std::net::TcpStream::connect(host).unwrap();
-    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
     write!(
         s,
         "GET /api/state HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n"
@@ -551,4 +552,105 @@ fn a_console_through_the_bridge_reads_a_rig_it_cannot_see() {
     assert!(mean > 0.9, "stack → acc coherence {mean} in 20 … 900 Hz");
     let (status, err) = common::stop_with_stderr(up);
     assert!(status.success(), "{err}");
+}
+
+/// A WebSocket handshake by hand on `s` (not read).
+fn ws_handshake(s: &mut std::net::TcpStream, host: &str) {
+    write!(
+        s,
+        "GET /ws HTTP/1.1\r\nHost: {host}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n"
+    )
+    .unwrap();
+}
+
+/// What a hostile local client does to the console (no rig needed: the console of a rig that
+/// is not running serves an empty page): page slots are given back whatever the handshake's
+/// fate, half-open requests are closed after the idle time and never starve a normal one,
+/// a version out of range and a non-action are refused, the assets check Host too, and a
+/// request cannot forge a line on stderr.
+#[test]
+fn a_hostile_client_cannot_starve_or_fool_the_console() {
+    let rig = format!("conh{}", std::process::id());
+    let (_con, url) = console(&rig, &[]);
+    let host = url
+        .trim_start_matches("http://")
+        .split('/')
+        .next()
+        .unwrap()
+        .to_string();
+    let token = url.split("token=").nth(1).unwrap().to_string();
+    // 20 handshakes reset before their answer: the 16 page slots all come back
+    for _ in 0..20 {
+        let mut s = std::net::TcpStream::connect(&host).unwrap();
+        ws_handshake(&mut s, &host);
+        // SO_LINGER 0: the close is a reset
+        let l = libc::linger {
+            l_onoff: 1,
+            l_linger: 0,
+        };
+        use std::os::fd::AsRawFd;
+        // SAFETY: setsockopt on our own socket with a linger struct of its size
+        let r = unsafe {
+            libc::setsockopt(
+                s.as_raw_fd(),
+                libc::SOL_SOCKET,
+                libc::SO_LINGER,
+                (&l as *const libc::linger).cast(),
+                std::mem::size_of::<libc::linger>() as libc::socklen_t,
+            )
+        };
+        assert_eq!(r, 0);
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    let mut s = std::net::TcpStream::connect(&host).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    ws_handshake(&mut s, &host);
+    let mut head = [0u8; 12];
+    s.read_exact(&mut head).unwrap();
+    assert_eq!(&head, b"HTTP/1.1 101", "a page after 20 reset handshakes");
+    drop(s);
+    // 80 requests that never finish their headers: closed after the idle time (15 s), and a
+    // normal request is served then at the latest (64 connections at most)
+    let half: Vec<_> = (0..80)
+        .map(|_| {
+            let mut s = std::net::TcpStream::connect(&host).unwrap();
+            write!(s, "GET / HTTP/1.1\r\nHost: {host}\r\nX-a: ").unwrap();
+            s
+        })
+        .collect();
+    let t = std::time::Instant::now();
+    assert!(
+        state(&url).is_object(),
+        "the console serves after half-open requests"
+    );
+    println!(
+        "a request beside 80 half-open ones: {:.1} s",
+        t.elapsed().as_secs_f64()
+    );
+    for mut s in half {
+        s.set_read_timeout(Some(Duration::from_secs(40))).unwrap();
+        let mut b = [0u8; 64];
+        // closed by the console (EOF or reset), never left open
+        assert!(!matches!(s.read(&mut b), Err(e) if e.kind() == std::io::ErrorKind::WouldBlock));
+    }
+    let r = common::TestRig::new("conh", "set", "");
+    let set = std::fs::read_to_string(common::mode3_params(r.path())).unwrap();
+    let body = serde_json::json!({"text": set, "version": 9_007_199_254_740_993u64}).to_string();
+    let (code, said) = post(&url, "/api/publish", &[("X-Modalrt-Token", &token)], &body);
+    assert_eq!(code, 400, "{said}");
+    assert!(said.contains("2^53"), "{said}");
+    // a request cannot write a line of its own on stderr: the op is quoted and escaped
+    let (code, _) = post(&url, "/api/foo%0Aconsole:%20publish%20done", &[], "{}");
+    assert_eq!(code, 400);
+    let (code, said) = post(&url, "/api/status", &[], "{}");
+    assert_eq!(code, 404, "{said}");
+    let mut s = std::net::TcpStream::connect(&host).unwrap();
+    write!(
+        s,
+        "GET /app.js HTTP/1.1\r\nHost: evil.example\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut out = String::new();
+    let _ = s.read_to_string(&mut out);
+    assert!(out.starts_with("HTTP/1.1 403"), "{out}");
 }

@@ -81,9 +81,14 @@ class Live(unittest.TestCase):
                 for k in ("samples", "commands")}
         got = {k: [] for k in subs}
         got["samples"].append(next(subs["samples"]))
-        # loop, logger and designer take three of the stream's four subscribers, we the fourth
+        # loop, logger and designer take three of the stream's eight subscribers, we the
+        # fourth: four more are taken, a ninth is refused
+        extra = [live.subscribe(name, service="samples") for _ in range(4)]
         with self.assertRaisesRegex(RuntimeError, "cannot subscribe to modalrt/.*/samples"):
             live.subscribe(name, service="samples")
+        for s in extra:
+            s.close()
+        del extra
         while any(sum(len(b) + b.missed for b in got[k]) < n for k in subs):
             for k, s in subs.items():
                 got[k].append(next(s))

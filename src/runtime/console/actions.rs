@@ -5,7 +5,7 @@
 //! seconds, so the designer panel stays current.
 
 use super::{ConsoleArgs, Hub, Remote};
-use crate::control::params::ParamSet;
+use crate::control::params::{MAX_VERSION, ParamSet};
 use crate::ipc::Status;
 use crate::rig::IdentSignal;
 use crate::runtime::bridge::remote::{RemoteDesigner, RemoteRig, publish_params};
@@ -66,6 +66,9 @@ fn number(v: &Value, key: &str, max: f64) -> Result<Option<f64>, String> {
 impl Job {
     /// The action `op` with its JSON body, checked as the CLI checks its options.
     pub fn parse(op: &str, body: &Value) -> Result<Job, String> {
+        if !(body.is_object() || body.is_null()) {
+            return Err(format!("{op}: the body must be a JSON object"));
+        }
         match op {
             "publish" => {
                 let text = body["text"].as_str().ok_or("publish: no set text")?;
@@ -76,9 +79,13 @@ impl Job {
                 let version = match &body["version"] {
                     Value::Null => None,
                     Value::String(s) if s == "next" => Some(0),
-                    v => Some(v.as_u64().filter(|n| *n > 0).ok_or_else(|| {
-                        format!("publish: version {v} must be a positive integer or \"next\"")
-                    })?),
+                    v => Some(
+                        v.as_u64()
+                            .filter(|n| (1..=MAX_VERSION).contains(n))
+                            .ok_or_else(|| {
+                                format!("publish: version {v}: a number 1 … 2^53, or \"next\"")
+                            })?,
+                    ),
                 };
                 Ok(Job::Publish {
                     text: text.to_string(),
@@ -88,9 +95,11 @@ impl Job {
             "identify" => Ok(Job::Identify {
                 seconds: number(body, "seconds", 3600.0)?,
                 amplitude: number(body, "amplitude", 100.0)?,
-                signal: match body["signal"].as_str() {
-                    None | Some("") => None,
-                    Some(s) => Some(s.parse().map_err(|e| format!("signal: {e}"))?),
+                signal: match &body["signal"] {
+                    Value::Null => None,
+                    Value::String(s) if s.is_empty() => None,
+                    Value::String(s) => Some(s.parse().map_err(|e| format!("signal: {e}"))?),
+                    v => return Err(format!("identify: signal {v} must be a string")),
                 },
             }),
             "apply" => {
@@ -105,7 +114,11 @@ impl Job {
                     .collect::<Option<Vec<_>>>()
                     .filter(|v| !v.is_empty() && v.len() <= crate::ipc::MAX_MODAL)
                     .ok_or("apply: targets must be 1 … 64 modes, 1-based, at least one")?;
-                let ppf = body["ppf"].as_str().unwrap_or("auto");
+                let ppf = match &body["ppf"] {
+                    Value::Null => "auto",
+                    Value::String(s) => s.as_str(),
+                    v => return Err(format!("apply: ppf {v} must be a string")),
+                };
                 if ppf.len() > 200 || !ppf.chars().all(|c| c.is_ascii_graphic()) {
                     return Err("apply: ppf must be a short ASCII specification".into());
                 }
@@ -347,7 +360,10 @@ fn next_from(hub: &Hub) -> Result<u64, String> {
     let p = hub.latest("params").ok_or("no status from the loop yet")?;
     let (a, s) = (p["active"].as_u64(), p["last_seen"].as_u64());
     match (a, s) {
-        (Some(a), Some(s)) => Ok(a.max(s) + 1),
+        (Some(a), Some(s)) if a.max(s) < MAX_VERSION => Ok(a.max(s) + 1),
+        (Some(_), Some(s)) => Err(format!(
+            "no version left above {s} (the loop saw it): publish an explicit one"
+        )),
         _ => Err(format!("no loop on status (source {})", Status::LOOP)),
     }
 }
@@ -395,6 +411,9 @@ mod tests {
         assert!(Job::parse("publish", &json!({"text": "not toml ["})).is_err());
         assert!(Job::parse("publish", &json!({"text": "x".repeat(MAX_SET_BYTES + 1)})).is_err());
         assert!(Job::parse("reboot", &json!({})).is_err());
+        assert!(Job::parse("rollback", &json!([1, 2])).is_err());
+        assert!(Job::parse("identify", &json!({"signal": 5})).is_err());
+        assert!(Job::parse("apply", &json!({"targets": [3], "ppf": 123})).is_err());
         assert!(!Job::Status.changes_rig() && Job::Rollback.changes_rig());
     }
 }

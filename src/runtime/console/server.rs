@@ -106,17 +106,14 @@ pub async fn serve(listener: tokio::net::TcpListener, app: App) -> std::io::Resu
     let hub = app.hub.clone();
     let router = Router::new()
         .route("/", get(index))
-        .route(
-            "/app.js",
-            get(|| async { asset("text/javascript", SCRIPT) }),
-        )
-        .route("/app.css", get(|| async { asset("text/css", STYLE) }))
+        .route("/app.js", get(script))
+        .route("/app.css", get(style))
         .route("/ws", get(ws))
         .route("/api/state", get(state))
         .route("/api/{op}", post(action))
         .layer(axum::extract::DefaultBodyLimit::max(MAX_BODY))
         .with_state(app);
-    axum::serve(listener, router)
+    axum::serve(Bounded::new(listener), router)
         .with_graceful_shutdown(async move {
             while !hub.stopping() {
                 tokio::time::sleep(std::time::Duration::from_millis(100)).await;
@@ -125,7 +122,123 @@ pub async fn serve(listener: tokio::net::TcpListener, app: App) -> std::io::Resu
         .await
 }
 
-fn asset(kind: &'static str, body: &'static str) -> Response {
+/// Connections open at once at most (pages hold one each).
+pub const MAX_CONNECTIONS: usize = 64;
+/// A connection the console has written nothing to for this long is closed: a request that
+/// never completes (half-open headers, a body that never comes), an idle keep-alive, a page
+/// that stopped reading. Pages get a message every 100 ms.
+pub const IDLE: std::time::Duration = std::time::Duration::from_secs(15);
+
+/// The listener: at most [`MAX_CONNECTIONS`] (the rest wait in the kernel's backlog), each
+/// closed after [`IDLE`] without a byte written to it.
+struct Bounded {
+    inner: tokio::net::TcpListener,
+    slots: Arc<tokio::sync::Semaphore>,
+}
+
+impl Bounded {
+    fn new(inner: tokio::net::TcpListener) -> Bounded {
+        Bounded {
+            inner,
+            slots: Arc::new(tokio::sync::Semaphore::new(MAX_CONNECTIONS)),
+        }
+    }
+}
+
+impl axum::serve::Listener for Bounded {
+    type Io = Guarded;
+    type Addr = SocketAddr;
+
+    async fn accept(&mut self) -> (Guarded, SocketAddr) {
+        loop {
+            let Ok(permit) = self.slots.clone().acquire_owned().await else {
+                continue;
+            };
+            match self.inner.accept().await {
+                Ok((io, addr)) => {
+                    let idle = Box::pin(tokio::time::sleep(IDLE));
+                    return (
+                        Guarded {
+                            io,
+                            idle,
+                            _permit: permit,
+                        },
+                        addr,
+                    );
+                }
+                // out of descriptors or the like: wait instead of spinning
+                Err(_) => tokio::time::sleep(std::time::Duration::from_millis(50)).await,
+            }
+        }
+    }
+
+    fn local_addr(&self) -> std::io::Result<SocketAddr> {
+        self.inner.local_addr()
+    }
+}
+
+/// A connection with its slot and its idle deadline (reset by every byte written).
+struct Guarded {
+    io: tokio::net::TcpStream,
+    idle: std::pin::Pin<Box<tokio::time::Sleep>>,
+    _permit: tokio::sync::OwnedSemaphorePermit,
+}
+
+impl tokio::io::AsyncRead for Guarded {
+    fn poll_read(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &mut tokio::io::ReadBuf<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        if self.idle.as_mut().poll(cx).is_ready() {
+            let e = std::io::Error::new(std::io::ErrorKind::TimedOut, "idle connection");
+            return std::task::Poll::Ready(Err(e));
+        }
+        std::pin::Pin::new(&mut self.io).poll_read(cx, buf)
+    }
+}
+
+impl tokio::io::AsyncWrite for Guarded {
+    fn poll_write(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &[u8],
+    ) -> std::task::Poll<std::io::Result<usize>> {
+        let r = std::pin::Pin::new(&mut self.io).poll_write(cx, buf);
+        if matches!(r, std::task::Poll::Ready(Ok(n)) if n > 0) {
+            let at = tokio::time::Instant::now() + IDLE;
+            self.idle.as_mut().reset(at);
+        }
+        r
+    }
+
+    fn poll_flush(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.io).poll_flush(cx)
+    }
+
+    fn poll_shutdown(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.io).poll_shutdown(cx)
+    }
+}
+
+async fn script(State(app): State<App>, h: HeaderMap) -> Response {
+    asset(&app, &h, "text/javascript", SCRIPT)
+}
+
+async fn style(State(app): State<App>, h: HeaderMap) -> Response {
+    asset(&app, &h, "text/css", STYLE)
+}
+
+fn asset(app: &App, h: &HeaderMap, kind: &'static str, body: &'static str) -> Response {
+    if let Err(e) = app.same_origin(h) {
+        return refused(StatusCode::FORBIDDEN, "an asset", &e);
+    }
     (
         [
             (header::CONTENT_TYPE, kind),
@@ -138,8 +251,49 @@ fn asset(kind: &'static str, body: &'static str) -> Response {
 }
 
 fn refused(code: StatusCode, what: &str, why: &str) -> Response {
-    eprintln!("console: refused {what}: {why}");
+    REFUSALS.note(&format!("console: refused {what}: {why}"));
     (code, axum::Json(json!({"error": why}))).into_response()
+}
+
+/// Refusals on stderr: at most [`RefusalLog::PER_SECOND`] lines a second, the rest counted
+/// and said with the next line (a flood cannot fill a disk).
+struct RefusalLog(std::sync::Mutex<(u64, u32, u64)>);
+
+static REFUSALS: RefusalLog = RefusalLog(std::sync::Mutex::new((0, 0, 0)));
+
+impl RefusalLog {
+    const PER_SECOND: u32 = 10;
+
+    fn note(&self, line: &str) {
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs());
+        let mut g = super::lock(&self.0);
+        let (second, lines, dropped) = &mut *g;
+        if *second != now {
+            (*second, *lines) = (now, 0);
+        }
+        if *lines >= Self::PER_SECOND {
+            *dropped += 1;
+            return;
+        }
+        *lines += 1;
+        // control characters escaped: a request cannot forge a line
+        let clean: String = line
+            .chars()
+            .map(|c| {
+                if c.is_control() {
+                    c.escape_default().collect()
+                } else {
+                    c.to_string()
+                }
+            })
+            .collect();
+        match std::mem::take(dropped) {
+            0 => eprintln!("{clean}"),
+            n => eprintln!("{clean} ({n} more refusals not shown)"),
+        }
+    }
 }
 
 async fn index(State(app): State<App>, h: HeaderMap) -> Response {
@@ -183,7 +337,7 @@ async fn action(
     h: HeaderMap,
     body: Bytes,
 ) -> Response {
-    let what = format!("action '{op}'");
+    let what = format!("action {op:?}");
     if let Err(e) = app.same_origin(&h) {
         return refused(StatusCode::FORBIDDEN, &what, &e);
     }
@@ -193,12 +347,17 @@ async fn action(
         Err(e) => return refused(StatusCode::BAD_REQUEST, &what, &format!("body: {e}")),
     };
     let job = match Job::parse(&op, &body) {
-        Ok(j) => j,
+        Ok(j) if j.changes_rig() => j,
+        Ok(_) => {
+            return refused(
+                StatusCode::NOT_FOUND,
+                &what,
+                "not an action (the console asks the designer itself)",
+            );
+        }
         Err(e) => return refused(StatusCode::BAD_REQUEST, &what, &e),
     };
-    if job.changes_rig()
-        && let Err(e) = app.authorised(&h)
-    {
+    if let Err(e) = app.authorised(&h) {
         app.hub.send(
             "refused",
             &json!({"type": "refused", "op": op, "error": e}),

@@ -150,7 +150,13 @@ pub fn next_version(rig: &str) -> Result<u64, String> {
     let l = board
         .get(Status::LOOP)
         .ok_or_else(|| format!("no loop of rig '{rig}' on status: is it running?"))?;
-    Ok(l.active_version.max(l.last_seen_version) + 1)
+    let top = l.active_version.max(l.last_seen_version);
+    if top >= crate::control::params::MAX_VERSION {
+        return Err(format!(
+            "rig '{rig}': no version left above {top}: publish an explicit one"
+        ));
+    }
+    Ok(top + 1)
 }
 
 #[cfg(test)]

@@ -166,7 +166,10 @@ impl Manager {
         {
             (p.actuators, p.sensors, p.report) = (t.actuators, t.sensors, t.report);
         }
-        v.last_seen = v.last_seen.max(p.version);
+        // a version no set may carry (refused below) does not move `next` out of range
+        if p.version <= crate::control::params::MAX_VERSION {
+            v.last_seen = v.last_seen.max(p.version);
+        }
         let ch = self.cfg.channels();
         match Prepared::from_params(
             &p,

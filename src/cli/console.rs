@@ -51,7 +51,7 @@ pub fn run(c: ConsoleCmd) -> Result<(), Box<dyn std::error::Error>> {
         None => None,
         Some(e) => Some(Remote {
             endpoint: e.clone(),
-            login: login(&c.remote)?,
+            login: c.remote.login()?,
             signing: match c.remote.credentials()? {
                 Some(_) => Some((c.remote.signing()?, c.remote.user.clone())),
                 None => None,
@@ -91,18 +91,4 @@ pub fn run(c: ConsoleCmd) -> Result<(), Box<dyn std::error::Error>> {
         let _ = out.flush();
     })?;
     Ok(())
-}
-
-fn login(
-    r: &super::remote::RemoteArgs,
-) -> Result<Option<(String, String)>, Box<dyn std::error::Error>> {
-    if !r.login {
-        return Ok(None);
-    }
-    let c = r.signing()?;
-    let l = match &r.user {
-        Some(u) => c.user(u),
-        None => c.first(),
-    };
-    Ok(l.map(|(u, s)| (u.to_string(), String::from_utf8_lossy(s).into_owned())))
 }

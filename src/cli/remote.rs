@@ -57,22 +57,27 @@ impl RemoteArgs {
         Ok(c)
     }
 
-    /// The session to rig `rig`'s bridge, when --remote is given.
-    pub fn connect(&self, rig: &str) -> Result<Option<RemoteRig>, Box<dyn std::error::Error>> {
-        let Some(e) = &self.remote else {
-            return Ok(None);
-        };
+    /// The Zenoh user and password of --login (--user's line of --credentials, or its first).
+    pub fn login(&self) -> Result<Option<(String, String)>, Box<dyn std::error::Error>> {
         let creds = if self.login {
             self.credentials()?
         } else {
             None
         };
-        let login = match (&creds, &self.user) {
+        Ok(match (&creds, &self.user) {
             (Some(c), Some(u)) => c.user(u),
             (Some(c), None) => c.first(),
             _ => None,
         }
-        .map(|(u, s)| (u.to_string(), String::from_utf8_lossy(s).into_owned()));
+        .map(|(u, s)| (u.to_string(), String::from_utf8_lossy(s).into_owned())))
+    }
+
+    /// The session to rig `rig`'s bridge, when --remote is given.
+    pub fn connect(&self, rig: &str) -> Result<Option<RemoteRig>, Box<dyn std::error::Error>> {
+        let Some(e) = &self.remote else {
+            return Ok(None);
+        };
+        let login = self.login()?;
         let login = login.as_ref().map(|(u, s)| (u.as_str(), s.as_str()));
         Ok(Some(RemoteRig::connect(e, rig, login)?))
     }

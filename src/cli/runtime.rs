@@ -373,7 +373,10 @@ pub fn run_params(cmd: ParamsCmd) -> Result<(), Box<dyn std::error::Error>> {
                 let l = b
                     .get(Status::LOOP)
                     .ok_or_else(|| format!("no loop of rig '{rig}' on status: is it running?"))?;
-                l.active_version.max(l.last_seen_version) + 1
+                modalrt::runtime::shared::params_client::next_above(
+                    l.active_version,
+                    l.last_seen_version,
+                )?
             }
             _ => version_arg(&v, &rig)?,
         };

@@ -8,9 +8,9 @@ use super::{ConsoleArgs, Hub, Remote};
 use crate::control::params::{MAX_VERSION, ParamSet};
 use crate::ipc::Status;
 use crate::rig::IdentSignal;
-use crate::runtime::bridge::remote::{RemoteDesigner, RemoteRig, publish_params};
+use crate::runtime::bridge::remote::{RemoteDesigner, publish_params};
 use crate::runtime::process::designer::client::DesignerClient;
-use crate::runtime::shared::params_client::{ParamsClient, next_version};
+use crate::runtime::shared::params_client::{ParamsClient, next_above, next_version};
 use serde_json::{Value, json};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -263,11 +263,6 @@ fn report(hub: &Hub, job: &Job, r: Result<Value, String>) {
     hub.send("action", &m, true);
 }
 
-fn remote_rig(r: &Remote, rig: &str) -> Result<RemoteRig, String> {
-    let login = r.login.as_ref().map(|(u, p)| (u.as_str(), p.as_str()));
-    RemoteRig::connect(&r.endpoint, rig, login).map_err(|e| e.to_string())
-}
-
 fn signing(
     r: &Remote,
 ) -> Result<(crate::runtime::bridge::auth::Credentials, Option<String>), String> {
@@ -293,7 +288,7 @@ fn designer(args: &ConsoleArgs, hub: &Hub, job: &Job) -> Result<Value, String> {
     let mut client = match &args.remote {
         Some(r) => {
             let (creds, user) = signing(r)?;
-            let link = RemoteDesigner::new(remote_rig(r, &args.rig)?, creds, user)
+            let link = RemoteDesigner::new(r.connect(&args.rig)?, creds, user)
                 .map_err(|e| e.to_string())?;
             DesignerClient::over(&args.rig, Box::new(link))
         }
@@ -336,7 +331,7 @@ fn publish(
         Some(r) => {
             let (creds, user) = signing(r)?;
             publish_params(
-                &remote_rig(r, &args.rig)?,
+                &r.connect(&args.rig)?,
                 &set,
                 0,
                 &creds,
@@ -360,10 +355,7 @@ fn next_from(hub: &Hub) -> Result<u64, String> {
     let p = hub.latest("params").ok_or("no status from the loop yet")?;
     let (a, s) = (p["active"].as_u64(), p["last_seen"].as_u64());
     match (a, s) {
-        (Some(a), Some(s)) if a.max(s) < MAX_VERSION => Ok(a.max(s) + 1),
-        (Some(_), Some(s)) => Err(format!(
-            "no version left above {s} (the loop saw it): publish an explicit one"
-        )),
+        (Some(a), Some(s)) => next_above(a, s),
         _ => Err(format!("no loop on status (source {})", Status::LOOP)),
     }
 }

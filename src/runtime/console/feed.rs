@@ -49,10 +49,7 @@ pub fn spawn(
 fn open(args: &ConsoleArgs) -> Result<Box<dyn Feed>, String> {
     match &args.remote {
         Some(r) => {
-            let login = r.login.as_ref().map(|(u, p)| (u.as_str(), p.as_str()));
-            let rig =
-                crate::runtime::bridge::remote::RemoteRig::connect(&r.endpoint, &args.rig, login)
-                    .map_err(|e| e.to_string())?;
+            let rig = r.connect(&args.rig)?;
             let f =
                 crate::runtime::bridge::remote::RemoteFeed::new(&rig).map_err(|e| e.to_string())?;
             Ok(Box::new(Owned {

@@ -30,6 +30,15 @@ pub struct Remote {
     pub signing: Option<(Credentials, Option<String>)>,
 }
 
+impl Remote {
+    /// A session to rig `rig`'s bridge.
+    pub fn connect(&self, rig: &str) -> Result<crate::runtime::bridge::remote::RemoteRig, String> {
+        let login = self.login.as_ref().map(|(u, p)| (u.as_str(), p.as_str()));
+        crate::runtime::bridge::remote::RemoteRig::connect(&self.endpoint, rig, login)
+            .map_err(|e| e.to_string())
+    }
+}
+
 /// What `modalrt console` runs.
 #[derive(Clone)]
 pub struct ConsoleArgs {

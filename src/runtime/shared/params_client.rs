@@ -150,10 +150,16 @@ pub fn next_version(rig: &str) -> Result<u64, String> {
     let l = board
         .get(Status::LOOP)
         .ok_or_else(|| format!("no loop of rig '{rig}' on status: is it running?"))?;
-    let top = l.active_version.max(l.last_seen_version);
+    next_above(l.active_version, l.last_seen_version).map_err(|e| format!("rig '{rig}': {e}"))
+}
+
+/// One above the loop's active and highest seen version — what `--version next` takes,
+/// here, through the bridge or from the console — unless that is past the largest version.
+pub fn next_above(active: u64, last_seen: u64) -> Result<u64, String> {
+    let top = active.max(last_seen);
     if top >= crate::control::params::MAX_VERSION {
         return Err(format!(
-            "rig '{rig}': no version left above {top}: publish an explicit one"
+            "no version left above {top}: publish an explicit one"
         ));
     }
     Ok(top + 1)

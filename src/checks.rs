@@ -117,7 +117,7 @@ pub fn param_set(data: &[u8]) {
 }
 
 /// Log files: the header decodes or is refused; an accepted header re-encodes to its bytes;
-/// the chunks scan to the end with work linear in the size: chunk magics are at least 4 bytes
+/// a replay of what they hold never panics and accounts for its rows; the chunks scan to the end with work linear in the size: chunk magics are at least 4 bytes
 /// apart and each costs one 32-byte header check, every other byte is searched or hashed once,
 /// so at most 10 bytes are examined per byte of the file.
 pub fn log_file(data: &[u8]) {
@@ -128,10 +128,22 @@ pub fn log_file(data: &[u8]) {
     let mut scan = Scan::new(body);
     let mut v = Verifier::default();
     let mut items = 0u64;
+    let mut replay =
+        crate::log::replay::Replayer::new(crate::log::replay::Mode::Audit, 0, u64::MAX)
+            .expect("an audit needs no set");
     while let Some(item) = scan.next_item().expect("reading memory cannot fail") {
         v.push(&item);
+        replay.push(&item, &mut |_| {});
         items += 1;
     }
+    // the replay of whatever the chunks hold accounts for every row it computed
+    let r = replay.finish(scan.damaged, scan.truncated_bytes);
+    assert_eq!(r.replayed, r.bit_equal + r.differing, "{r:?}");
+    assert_eq!(
+        r.replayed + r.without_command + r.unreplayable,
+        r.rows,
+        "{r:?}"
+    );
     assert!(
         items <= body.len() as u64 / 32 + 1,
         "{items} items from {} bytes",

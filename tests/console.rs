@@ -471,6 +471,18 @@ fn the_console_shows_the_rig_and_changes_it_only_with_its_token() {
     );
     let n = check_points(&held, &log, gap);
     assert!(n > 1000, "{n} points compared with the log");
+    // the replay of this real-time run (the designer's excitation, its switch, the console's
+    // SIGSTOP): every command the loop sent recomputed bit for bit
+    let files = modalrt::log::LogFiles::open(&log_dir).unwrap();
+    let mode = modalrt::log::replay::Mode::Audit;
+    let rep = modalrt::log::replay::replay(&files, mode, (0, u64::MAX), &mut |_| {}).unwrap();
+    assert!(rep.all_equal() && rep.replayed > 100_000, "{rep:?}");
+    assert_eq!(rep.unreplayable, 0, "{:?}", rep.unreplayable_spans);
+    assert!(
+        rep.versions.iter().any(|v| v.0 == version),
+        "{:?}",
+        rep.versions
+    );
     println!("screenshots in {}", shots_dir().display());
 }
 

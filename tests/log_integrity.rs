@@ -29,6 +29,11 @@ fn row(seq: u64, n_act: usize) -> Row {
         acc: -1.0,
         modal_y: vec![],
         modal_u: vec![],
+        commands: true,
+        loop_cycle: seq,
+        cmd: vec![0.25; n_act],
+        exc: vec![0.0; n_act],
+        kernel: None,
     }
 }
 
@@ -182,6 +187,7 @@ fn crafted(dir: &Path, body: &[u8]) -> std::path::PathBuf {
         rig: "x".into(),
         fs_hz: 1e4,
         file_index: 0,
+        version: format::VERSION,
     };
     let p = dir.join("log-00000.mrtlog");
     let mut b = h.encode();
@@ -302,7 +308,8 @@ fn exports_of_mixed_layouts_stay_aligned_and_gaps_of_any_length_are_whole() {
         Some(Layout {
             n_act: 4,
             n_sens: 4,
-            n_modal: 0
+            n_modal: 0,
+            commands: true
         })
     );
     let csv = t.path().join("m.csv");

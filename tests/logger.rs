@@ -356,6 +356,12 @@ fn rows(n: u64, start: u64) -> Vec<Row> {
                 } else {
                     vec![0.2 / (x + 1.0), x * 1e-5]
                 },
+                commands: true,
+                // the loop counts the commands it sent (every 7th sample unanswered)
+                loop_cycle: (k - k / 7).saturating_sub(1),
+                cmd: vec![x / 7.0, -x, 0.0, 1e-310],
+                exc: vec![0.0, (x * 0.1).cos(), 0.0, -0.0],
+                kernel: None,
             }
         })
         .collect()
@@ -477,7 +483,21 @@ fn csv_export_round_trips_every_value_exactly() {
                 None => assert!(got.is_nan(), "no modal channel yet: NaN"),
             }
         }
-        assert_eq!(f[f.len() - 1], if r.has_command { "1" } else { "0" });
+        assert_eq!(f[f.len() - 2], if r.has_command { "1" } else { "0" });
+        assert_eq!(f[f.len() - 1].parse::<u64>().unwrap(), r.loop_cycle);
+        let cmd = header.iter().position(|h| *h == "cmd1").unwrap();
+        for i in 0..4 {
+            let (got, want) = (f[cmd + i].parse::<f64>().unwrap(), r.cmd[i]);
+            assert_eq!(got.to_bits(), want.to_bits(), "row {} cmd{}", r.seq, i + 1);
+            let got = f[cmd + 4 + i].parse::<f64>().unwrap();
+            assert_eq!(
+                got.to_bits(),
+                r.exc[i].to_bits(),
+                "row {} exc{}",
+                r.seq,
+                i + 1
+            );
+        }
     }
     // .npy: raw little-endian doubles behind a NumPy v1 header
     let npy = dir.path().join("npy");

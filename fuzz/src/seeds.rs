@@ -153,6 +153,11 @@ fn logs(root: &Path) {
             acc: 1.0,
             modal_y: if k < 3 { vec![] } else { vec![0.3] },
             modal_u: if k < 3 { vec![] } else { vec![-0.3] },
+            commands: true,
+            loop_cycle: k,
+            cmd: vec![0.2 * k as f64; 4],
+            exc: vec![0.0; 4],
+            kernel: None,
         })
         .collect();
     w.write_rows(&rows).expect("rows");

@@ -21,13 +21,14 @@ from collections.abc import Mapping
 import numpy as np
 
 FILE_MAGIC = b"MRTLOG01"
-VERSION = 2
+VERSION = 3
+OLDEST_VERSION = 2
 FILE_HEADER_LEN = 88
 CHUNK_MAGIC = b"CHNK"
 CHUNK_HEADER_LEN = 32
 MAX_CHUNK_PAYLOAD = 8 << 20
 MAX_EVENT_LEN = 64 << 10
-KIND_SAMPLES, KIND_GAP, KIND_EVENT = 1, 2, 3
+KIND_SAMPLES, KIND_GAP, KIND_EVENT, KIND_KERNEL = 1, 2, 3, 4
 U64_MAX = (1 << 64) - 1
 INTEGER_TAIL = ("param_version", "t_cmd_rx_ns", "t_cmd_tx_ns", "flags", "has_command")
 
@@ -36,8 +37,11 @@ class LogError(Exception):
     """A log that cannot be read (the message names the file)."""
 
 
-def columns(n_act, n_sens, n_modal):
-    """The export's column names for a row layout."""
+def columns(n_act, n_sens, n_modal, commands=False):
+    """The export's column names for a row layout (``commands``: format version 3, whose rows
+    hold the loop's commands ``cmd…``, their excitation ``exc…`` and ``loop_cycle``)."""
+    cmd = ([f"cmd{i}" for i in range(1, n_act + 1)] + [f"exc{i}" for i in range(1, n_act + 1)]
+           if commands else [])
     return (
         ["seq", "t_sample_ns"]
         + [f"act{i}" for i in range(1, n_act + 1)]
@@ -46,17 +50,24 @@ def columns(n_act, n_sens, n_modal):
         + ["acc"]
         + [f"modal_y{i}" for i in range(1, n_modal + 1)]
         + [f"modal_u{i}" for i in range(1, n_modal + 1)]
+        + cmd
         + list(INTEGER_TAIL)
+        + (["loop_cycle"] if commands else [])
     )
 
 
-def row_dtype(n_act, n_sens, n_modal):
+def row_dtype(n_act, n_sens, n_modal, commands=False):
     """The numpy dtype of one stored row: seq u64, t_sample_ns u64, flags u32, has_command u32,
-    param_version u64, t_cmd_rx_ns u64, t_cmd_tx_ns u64, then the f64 signals."""
+    param_version u64, t_cmd_rx_ns u64, t_cmd_tx_ns u64, then the f64 signals; version 3 rows
+    then loop_cycle u64, cmd f64 × n_act, exc f64 × n_act."""
     head = [("seq", "<u8"), ("t_sample_ns", "<u8"), ("flags", "<u4"), ("has_command", "<u4"),
             ("param_version", "<u8"), ("t_cmd_rx_ns", "<u8"), ("t_cmd_tx_ns", "<u8")]
     signals = columns(n_act, n_sens, n_modal)[2:-len(INTEGER_TAIL)]
-    return np.dtype(head + [(n, "<f8") for n in signals])
+    tail = []
+    if commands:
+        tail = ([("loop_cycle", "<u8")] + [(f"cmd{i}", "<f8") for i in range(1, n_act + 1)]
+                + [(f"exc{i}", "<f8") for i in range(1, n_act + 1)])
+    return np.dtype(head + [(n, "<f8") for n in signals] + tail)
 
 
 def _list_files(path):
@@ -84,8 +95,9 @@ def _header(path, b):
             return None
         raise LogError(f"{path}: not a modalrt log (bad file magic)")
     version = struct.unpack_from("<I", b, 8)[0]
-    if version != VERSION:
-        raise LogError(f"{path}: format version {version}; this reader reads version {VERSION}")
+    if not OLDEST_VERSION <= version <= VERSION:
+        raise LogError(f"{path}: format version {version}; this reader reads versions "
+                       f"{OLDEST_VERSION} to {VERSION}")
     if len(b) < FILE_HEADER_LEN:
         return None
     if zlib.crc32(b[:84]) != struct.unpack_from("<I", b, 84)[0]:
@@ -104,7 +116,7 @@ def _header(path, b):
     except UnicodeDecodeError:
         raise LogError(f"{path}: damaged file header (rig)") from None
     return {"created_ns": created_ns, "run_id": bytes(b[24:40]).hex(), "rig": rig,
-            "fs_hz": fs_hz, "file_index": index}
+            "fs_hz": fs_hz, "file_index": index, "version": version}
 
 
 _HEADER = np.dtype([("magic", "S4"), ("kind", "u1"), ("n_act", "u1"), ("n_sens", "u1"),
@@ -150,8 +162,8 @@ class _Scan:
     ``src/log/scan.rs``): yields (kind, first_seq, count, layout, payload offset, length), and
     for a run of gap chunks one ("gaps", firsts, counts, None, 0, 0) with arrays."""
 
-    def __init__(self, data):
-        self.data, self.pos = data, FILE_HEADER_LEN
+    def __init__(self, data, version=VERSION):
+        self.data, self.pos, self.commands = data, FILE_HEADER_LEN, version >= 3
         self.damaged, self.truncated_bytes, self._in_damage = 0, 0, False
 
     def _mark_damage(self):
@@ -191,7 +203,7 @@ class _Scan:
                     continue
                 self.truncated_bytes += n - self.pos
                 return
-            layout = (n_act, n_sens, n_modal)
+            layout = (n_act, n_sens, n_modal, self.commands)
             ok = (zlib.crc32(memoryview(data)[start:end]) == pcrc
                   and _sizes_fit(kind, plen, count, layout))
             self.pos = end
@@ -208,6 +220,8 @@ def _sizes_fit(kind, plen, count, layout):
         return count > 0 and count * row_dtype(*layout).itemsize == plen
     if kind == KIND_GAP:
         return plen == 0
+    if kind == KIND_KERNEL:  # version 3: where a replay resumes (read by modalrt.replay)
+        return layout[3] and count == 1 and plen >= 64 and (plen - 64) % 16 == 0
     return kind == KIND_EVENT and plen <= MAX_EVENT_LEN
 
 
@@ -311,19 +325,31 @@ class Log(Mapping):
         return {
             "run_id": self.run_id, "rig": self.rig, "fs_hz": self.fs_hz,
             "samples": self.n_samples, "first_seq": self.first_seq, "last_seq": self.last_seq,
-            "channels": None if widest is None else dict(zip(("n_act", "n_sens", "n_modal"), widest)),
+            "channels": None if widest is None else dict(
+                zip(("n_act", "n_sens", "n_modal", "commands"), widest)),
             "gap_records": len(self.gaps),
             "gap_samples": int(self.gaps[:, 1].sum(dtype=np.uint64)) if len(self.gaps) else 0,
             "crc_errors": self.crc_errors,
             "unaccounted_samples": sum(n for _, n in self.unaccounted),
             "rows_without_command": self._without_command,
-            "events": len(self.events), "files": len(self.files),
+            "events": len(self.events), "kernel_states": self._kernel_states,
+            "files": len(self.files),
             "missing_files": self.missing_files, "truncated_bytes": self.truncated_bytes,
             "out_of_order_count": len(self.out_of_order),
             "ended": self.ended, "end_of_run": self.end_of_run,
             "clean_end": self.ended and self.end_of_run is not None,
             "missing_at_end": self._missing_at_end(),
+            "missing_at_start": self._missing_at_start(),
         }
+
+    def _missing_at_start(self):
+        """Samples io published before the first one the log accounts for (io's seqs are
+        consecutive from its last + 1 − what it published; a lower bound where a box skipped)."""
+        e = self.end_of_run or {}
+        s, n = e.get("io_last_seq"), e.get("io_published")
+        if s is None or n is None or self.first_seq is None:
+            return 0
+        return max(0, self.first_seq - max(0, s + 1 - n))
 
     def _missing_at_end(self):
         """Samples io published after the last one the log accounts for."""
@@ -370,8 +396,8 @@ def read_log(path, columns=None):
     opened, missing, headerless = _open_files(path)
     r = _Reader(columns)
     r.truncated = headerless
-    for _, _, data in opened:
-        r.file(data)
+    for _, h, data in opened:
+        r.file(data, h["version"])
         if isinstance(data, mmap.mmap):
             data.close()  # its pages leave this process's memory
     h = opened[0][1] if opened else {}
@@ -384,7 +410,7 @@ def read_log(path, columns=None):
         "unaccounted": r.acc.unaccounted, "out_of_order": r.acc.out_of_order,
         "first_seq": r.acc.first_seq, "last_seq": r.acc.last_seq, "crc_errors": r.crc_errors,
         "truncated_bytes": r.truncated, "_layout": r.widest, "_rows": r.n_rows,
-        "_without_command": r.without_command,
+        "_without_command": r.without_command, "_kernel_states": r.kernel_states,
     }
     return Log(r.columns(path), meta)
 
@@ -399,10 +425,10 @@ class _Reader:
         self.gap_arrays, self.gap_singles = [], []
         self.end = None  # (ended, {"io_published", "io_last_seq"} or None)
         self.widest, self.crc_errors, self.truncated = None, 0, 0
-        self.n_rows, self.without_command = 0, 0
+        self.n_rows, self.without_command, self.kernel_states = 0, 0, 0
 
-    def file(self, data):
-        scan = _Scan(data)
+    def file(self, data, version=VERSION):
+        scan = _Scan(data, version)
         for kind, first, count, layout, start, plen in scan:
             if kind == "gaps":
                 self._flush_singles()
@@ -413,6 +439,8 @@ class _Reader:
             elif kind == KIND_GAP:
                 self.gap_singles.append((first, count))
                 self.acc.gap(first, count)
+            elif kind == KIND_KERNEL:
+                self.kernel_states += 1
             else:
                 text = bytes(data[start:start + plen]).decode("utf-8", "replace")
                 self.events.append((first, text))

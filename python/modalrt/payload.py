@@ -69,13 +69,16 @@ class Sample(_Payload):
 class Command(_Payload):
     """The loop's answer to one sample (``…/commands``)."""
 
-    TYPE_NAME = "modalrt::Command_v3"
+    TYPE_NAME = "modalrt::Command_v4"
     _fields_ = [
         ("layout", _u32), ("n_actuators", _u32), ("n_modal", _u32), ("flags", _u32),
         ("seq", _u64), ("t_rx_ns", _u64), ("t_tx_ns", _u64),
         ("actuators", _f64 * MAX_CHANNELS), ("modal_y", _f64 * MAX_MODAL),
         ("modal_u", _f64 * MAX_MODAL), ("param_version", _u64),
         ("excitation", _f64 * MAX_CHANNELS), ("excitation_id", _u64), ("t_kernel_ns", _u64),
+        ("cycle", _u64), ("kernel_enable", _f64), ("kernel_target", _f64),
+        ("kernel_ramp_step", _f64), ("kernel_disabled", _u64),
+        ("kernel_filters", _f64 * (2 * MAX_MODAL)), ("kernel_limit_v", _f64),
     ]
 
 

@@ -58,13 +58,13 @@ class Blocks(unittest.TestCase):
                 bridge.decode(data)
         with self.assertRaises(bridge.WireError, msg="a command block where samples are due"):
             cmd = payload.Command()
-            bridge.decode(block(2, "modalrt::Command_v3", [bytes(cmd)]), 1)
+            bridge.decode(block(2, "modalrt::Command_v4", [bytes(cmd)]), 1)
 
     def test_the_header_dtype_is_the_documented_72_bytes(self):
         self.assertEqual(bridge.HEADER.itemsize, 72)
         self.assertEqual(bridge.HEADER.fields["count"][1], 12)
         self.assertEqual(bridge.HEADER.fields["type_name"][1], 40)
-        self.assertEqual(np.dtype(payload.Command).itemsize, 320)
+        self.assertEqual(np.dtype(payload.Command).itemsize, 496)
 
 
 if __name__ == "__main__":

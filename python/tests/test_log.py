@@ -127,7 +127,8 @@ class RealRun(Exported):
             fh.write(bytes([b[0] ^ 0x10]))
         log, verify = self.assert_same_as_modalrt(d, self.tmp)
         self.assertEqual(log.crc_errors, 1)
-        lost = sum(n for _, n in log.unaccounted)
+        # a damaged first chunk leaves the log's head unknown: missing at its start
+        lost = sum(n for _, n in log.unaccounted) + log.summary()["missing_at_start"]
         self.assertEqual(log.n_samples + lost, 20_000)
         self.assertGreater(lost, 0)
 

@@ -21,6 +21,11 @@ pub enum LogCmd {
     /// Draw channels over time (min/max envelope, gaps left open, parameter switches marked)
     /// and their power spectral densities, as .svg or .png.
     Plot(LogPlotArgs),
+    /// Replay the log through the loop's own kernel: audit every command bit for bit
+    /// against the sets the log recorded (exit 1 on a difference), or, with --params, what
+    /// another set would have commanded on the same samples (--out), and its closed loop
+    /// re-simulated (--model) or predicted (--frd).
+    Replay(super::replay::LogReplayArgs),
     /// Record a rig on another machine through its bridge (the rig's `[bridge]`), into the
     /// same log format as its own logger: lossless when the network is, gaps explicit when not.
     Record(LogRecordArgs),
@@ -133,6 +138,7 @@ pub fn run(cmd: LogCmd) -> Result<(), Box<dyn std::error::Error>> {
         LogCmd::Frd(a) => frd(a),
         LogCmd::Plot(a) => plot(a),
         LogCmd::Record(a) => record(a),
+        LogCmd::Replay(a) => super::replay::run(a),
     }
 }
 
@@ -384,11 +390,18 @@ fn print_verify(path: &std::path::Path, v: &modalrt::log::Verify) {
     for i in &v.missing_files {
         println!("  missing file: {}", modalrt::log::writer::file_name(*i));
     }
+    if v.missing_at_start > 0 {
+        println!(
+            "  INCOMPLETE: the first {} samples io published are missing from the log",
+            v.missing_at_start
+        );
+    }
     match (v.ended, &v.end_of_run, v.missing_at_end) {
-        (true, Some(e), 0) => println!(
+        (true, Some(e), 0) if v.missing_at_start == 0 => println!(
             "  end of run: io published {} samples; the log accounts for every one",
             e.io_published
         ),
+        (true, Some(_), 0) => {}
         (true, Some(e), n) => println!(
             "  INCOMPLETE: io published {} samples up to seq {}; the last {n} are missing from the log",
             e.io_published,

@@ -9,6 +9,7 @@ mod designer;
 mod frd;
 mod logcmd;
 mod remote;
+mod replay;
 mod runtime;
 
 use clap::{Parser, Subcommand};

@@ -99,6 +99,39 @@ impl Prepared {
     }
 }
 
+/// Everything [`Kernel::step`] reads besides the set's coefficients and its inputs: with the
+/// same [`Prepared`] set, a kernel [`Kernel::resume`]d from a state taken with
+/// [`Kernel::state`] computes bit for bit what the original computes from there on. The loop
+/// sends the state each cycle starts from with the command; the log keeps it where the
+/// replay needs it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KernelState {
+    /// The enable factor in [0, 1].
+    pub enable: f64,
+    /// What the enable factor ramps to (0 or 1).
+    pub target: f64,
+    /// The enable factor's change per cycle.
+    pub ramp_step: f64,
+    /// Channels switched off by a non-finite output (bit i: channel i).
+    pub disabled: u32,
+    /// Each channel's filter state (s₁, s₂).
+    pub filters: [[f64; 2]; MAX_MODAL],
+}
+
+impl KernelState {
+    /// A state whose every number is finite and in range (a state from a file or a peer is
+    /// checked before a kernel resumes from it).
+    pub fn is_valid(&self) -> bool {
+        let unit = |x: f64| (0.0..=1.0).contains(&x);
+        unit(self.enable)
+            && unit(self.target)
+            && self.ramp_step > 0.0
+            && self.ramp_step <= 1.0
+            && self.disabled >> MAX_MODAL == 0
+            && self.filters.iter().flatten().all(|x| x.is_finite())
+    }
+}
+
 /// The modal controller with its enable ramp.
 #[derive(Debug, Clone)]
 pub struct Kernel {
@@ -124,6 +157,37 @@ impl Kernel {
             } else {
                 1.0 / ramp_cycles as f64
             },
+        }
+    }
+
+    /// A kernel running `p` from `state` (see [`KernelState`]); channels beyond `p`'s are
+    /// ignored. The non-finite count starts at zero.
+    pub fn resume(p: Prepared, state: &KernelState) -> Self {
+        let mut k = Kernel::new(p, 1);
+        (k.enable, k.target, k.ramp_step) = (state.enable, state.target, state.ramp_step);
+        for (i, ch) in k.active.channels[..k.active.n_channels]
+            .iter_mut()
+            .enumerate()
+        {
+            ch.filter.set_state(state.filters[i]);
+            k.disabled[i] = state.disabled & (1 << i) != 0;
+        }
+        k
+    }
+
+    /// The state the next [`Kernel::step`] starts from.
+    #[inline]
+    pub fn state(&self) -> KernelState {
+        let mut filters = [[0.0; 2]; MAX_MODAL];
+        for (f, ch) in filters.iter_mut().zip(&self.active.channels) {
+            *f = ch.filter.state();
+        }
+        KernelState {
+            enable: self.enable,
+            target: self.target,
+            ramp_step: self.ramp_step,
+            disabled: self.disabled_mask(),
+            filters,
         }
     }
 
@@ -233,5 +297,102 @@ impl Kernel {
                 self.nonfinite += 1;
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::params::{ModalChannel, ParamLimits, ParamSet};
+
+    fn set() -> Prepared {
+        let ch = |name: &str, tu: [f64; 2], b: [f64; 3]| ModalChannel {
+            name: name.into(),
+            target_hz: 100.0,
+            tu: tu.to_vec(),
+            ty: vec![0.6, 0.8],
+            b,
+            a: [1.0, -1.9, 0.95],
+        };
+        let p = ParamSet {
+            format: 1,
+            version: 3,
+            rate_hz: 10_000.0,
+            n_actuators: 2,
+            n_sensors: 2,
+            actuators: vec![],
+            sensors: vec![],
+            actuator_limit_v: 0.5,
+            channels: vec![
+                ch("a", [1.0, 0.0], [1e-3, 2e-3, 1e-3]),
+                ch("b", [0.0, 1.0], [2e-3, 0.0, -2e-3]),
+            ],
+            report: None,
+        };
+        Prepared::from_params(&p, 2, 2, 10_000.0, &ParamLimits::widest(), None, 0).unwrap()
+    }
+
+    fn run(k: &mut Kernel, from: u64, n: u64) -> Vec<[f64; MAX_CHANNELS]> {
+        (from..from + n)
+            .map(|i| {
+                let t = i as f64;
+                let mut y = [0.0; MAX_CHANNELS];
+                y[..2].copy_from_slice(&[(t * 0.37).sin() * 40.0, (t * 0.11).cos() * 120.0]);
+                let mut exc = [0.0; MAX_CHANNELS];
+                exc[1] = if i % 7 == 0 { 0.2 } else { 0.0 };
+                let (mut u, mut my, mut mu) =
+                    ([0.0; MAX_CHANNELS], [0.0; MAX_MODAL], [0.0; MAX_MODAL]);
+                k.step(&y, &exc, &mut u, &mut my, &mut mu);
+                u
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_kernel_resumed_from_a_state_mid_ramp_computes_the_same_bits() {
+        let mut a = Kernel::new(set(), 50);
+        a.set_enabled(true);
+        run(&mut a, 0, 20); // mid-ramp: enable 0.4
+        let st = a.state();
+        assert_eq!(
+            st.enable.to_bits(),
+            (0..20)
+                .fold(0.0f64, |e, _| (e + 0.02f64).min(1.0))
+                .to_bits()
+        );
+        assert!(st.is_valid() && st.filters[0] != [0.0; 2] && st.filters[2] == [0.0; 2]);
+        let mut b = Kernel::resume(set(), &st);
+        let (ua, ub) = (run(&mut a, 20, 500), run(&mut b, 20, 500));
+        assert!(
+            ua.iter()
+                .zip(&ub)
+                .all(|(x, y)| x.map(f64::to_bits) == y.map(f64::to_bits))
+        );
+        assert!(
+            ua.iter().any(|u| u[0].abs() == 0.5),
+            "saturation reached and reproduced"
+        );
+        let mut off = st;
+        off.disabled = 0b10;
+        let mut c = Kernel::resume(set(), &off);
+        let uc = run(&mut c, 20, 14);
+        // channel b drives actuator 2 only: off, actuator 2 carries the excitation alone
+        for (i, u) in (20..).zip(&uc) {
+            assert_eq!(u[1], if i % 7 == 0 { 0.2 } else { 0.0 }, "cycle {i}");
+            assert_eq!(u[0].to_bits(), ua[(i - 20) as usize][0].to_bits());
+        }
+        assert_eq!(c.state().disabled, 0b10, "a switched-off channel stays off");
+        let bad = KernelState {
+            enable: f64::NAN,
+            ..st
+        };
+        assert!(!bad.is_valid());
+        assert!(
+            !KernelState {
+                ramp_step: 0.0,
+                ..st
+            }
+            .is_valid()
+        );
     }
 }

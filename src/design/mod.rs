@@ -18,6 +18,7 @@ mod ppf_spec;
 pub use ppf_spec::parse_ppf;
 pub mod predict;
 pub mod shapes;
+pub mod whatif;
 
 use crate::control::params::{ModalChannel, PARAMS_FORMAT, ParamSet};
 use crate::frf::peaks::{PeakOptions, find_peaks};

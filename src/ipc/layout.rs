@@ -154,6 +154,13 @@ pub fn types() -> Vec<TypeLayout> {
             excitation: f64,
             excitation_id: u64,
             t_kernel_ns: u64,
+            cycle: u64,
+            kernel_enable: f64,
+            kernel_target: f64,
+            kernel_ramp_step: f64,
+            kernel_disabled: u64,
+            kernel_filters: f64,
+            kernel_limit_v: f64,
         }),
         layout!(Status {
             layout: u32,

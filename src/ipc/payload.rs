@@ -2,6 +2,7 @@
 //! type name (which carries the layout version), a sequence number and CLOCK_MONOTONIC
 //! timestamps, so a reader always knows what it holds and what it missed.
 
+use crate::control::kernel::KernelState;
 pub use crate::control::kernel::{MAX_CHANNELS, MAX_MODAL};
 use crate::control::params::{ModalChannel, PARAMS_FORMAT, ParamSet};
 use crate::rt::latency::Summary;
@@ -78,7 +79,7 @@ impl Sample {
 
 /// The loop's answer to one sample.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("modalrt::Command_v3")]
+#[type_name("modalrt::Command_v4")]
 #[repr(C)]
 pub struct Command {
     /// [`LAYOUT_VERSION`].
@@ -111,6 +112,22 @@ pub struct Command {
     /// CLOCK_MONOTONIC [ns] when the kernel had computed it (the loop's share of the latency
     /// budget, [`crate::rt::budget`]).
     pub t_kernel_ns: u64,
+    /// Commands this loop process sent before this one (0: its first; a restarted loop
+    /// counts from 0 again).
+    pub cycle: u64,
+    /// The state the kernel computed this command from ([`crate::control::kernel::KernelState`]):
+    /// its enable factor, …
+    pub kernel_enable: f64,
+    /// … the factor's target, …
+    pub kernel_target: f64,
+    /// … its change per cycle, …
+    pub kernel_ramp_step: f64,
+    /// … the channels switched off (bit i: channel i), …
+    pub kernel_disabled: u64,
+    /// … and each channel's filter state (s₁, s₂ of channel i at 2i, 2i + 1).
+    pub kernel_filters: [f64; 2 * MAX_MODAL],
+    /// The active set's per-actuator saturation [V] (the open loop's too).
+    pub kernel_limit_v: f64,
 }
 
 impl Command {
@@ -131,6 +148,39 @@ impl Command {
             excitation: [0.0; MAX_CHANNELS],
             excitation_id: 0,
             t_kernel_ns: 0,
+            cycle: 0,
+            kernel_enable: 0.0,
+            kernel_target: 0.0,
+            kernel_ramp_step: 0.0,
+            kernel_disabled: 0,
+            kernel_filters: [0.0; 2 * MAX_MODAL],
+            kernel_limit_v: 0.0,
+        }
+    }
+
+    /// Stores the kernel state this command was computed from.
+    #[inline]
+    pub fn set_kernel_state(&mut self, s: &KernelState) {
+        (self.kernel_enable, self.kernel_target) = (s.enable, s.target);
+        self.kernel_ramp_step = s.ramp_step;
+        self.kernel_disabled = u64::from(s.disabled);
+        for (o, f) in self.kernel_filters.chunks_exact_mut(2).zip(&s.filters) {
+            o.copy_from_slice(f);
+        }
+    }
+
+    /// The kernel state this command was computed from.
+    pub fn kernel_state(&self) -> KernelState {
+        let mut filters = [[0.0; 2]; MAX_MODAL];
+        for (f, o) in filters.iter_mut().zip(self.kernel_filters.chunks_exact(2)) {
+            f.copy_from_slice(o);
+        }
+        KernelState {
+            enable: self.kernel_enable,
+            target: self.kernel_target,
+            ramp_step: self.kernel_ramp_step,
+            disabled: self.kernel_disabled as u32,
+            filters,
         }
     }
 }

@@ -44,6 +44,10 @@ pub fn signal_values(r: &Row, l: Layout) -> Vec<f64> {
     v.push(r.acc);
     pad(&mut v, &r.modal_y, l.n_modal);
     pad(&mut v, &r.modal_u, l.n_modal);
+    if l.commands {
+        pad(&mut v, &r.cmd, l.n_act);
+        pad(&mut v, &r.exc, l.n_act);
+    }
     v
 }
 
@@ -51,19 +55,24 @@ pub fn signal_values(r: &Row, l: Layout) -> Vec<f64> {
 pub fn row_values(r: &Row, l: Layout) -> Vec<f64> {
     let mut v = vec![r.seq as f64, r.t_sample_ns as f64];
     v.extend(signal_values(r, l));
-    v.extend(integer_tail(r).map(|x| x as f64));
+    v.extend(integer_tail(r, l).into_iter().map(|x| x as f64));
     v
 }
 
-/// param_version, t_cmd_rx_ns, t_cmd_tx_ns, flags, has_command.
-pub(super) fn integer_tail(r: &Row) -> [u64; 5] {
-    [
+/// param_version, t_cmd_rx_ns, t_cmd_tx_ns, flags, has_command (and loop_cycle when `l` has
+/// commands).
+pub(super) fn integer_tail(r: &Row, l: Layout) -> Vec<u64> {
+    let mut v = vec![
         r.param_version,
         r.t_cmd_rx_ns,
         r.t_cmd_tx_ns,
         r.flags as u64,
         u64::from(r.has_command),
-    ]
+    ];
+    if l.commands {
+        v.push(r.loop_cycle);
+    }
+    v
 }
 
 /// Called with (rows written, rows in all) after each chunk of an export.
@@ -110,7 +119,7 @@ pub fn csv(log: &LogFiles, out: &Path, progress: OnRows) -> Result<u64, ExportEr
             for x in signal_values(r, layout) {
                 write!(f, ",{x}")?;
             }
-            for x in integer_tail(r) {
+            for x in integer_tail(r, layout) {
                 write!(f, ",{x}")?;
             }
             writeln!(f)
@@ -144,7 +153,7 @@ pub fn npy(log: &LogFiles, dir: &Path, progress: OnRows) -> Result<u64, ExportEr
         return Ok(0);
     };
     let cols = layout.columns();
-    let nf = cols.len() - 7; // the f64 signal columns
+    let nf = layout.n_signals(); // the f64 columns
     let mut outs = Vec::with_capacity(cols.len());
     for (c, name) in cols.iter().enumerate() {
         let path = dir.join(format!("{name}.npy"));
@@ -161,7 +170,7 @@ pub fn npy(log: &LogFiles, dir: &Path, progress: OnRows) -> Result<u64, ExportEr
         for (i, x) in signal_values(r, layout).into_iter().enumerate() {
             put(2 + i, x.to_le_bytes())?;
         }
-        for (i, x) in integer_tail(r).into_iter().enumerate() {
+        for (i, x) in integer_tail(r, layout).into_iter().enumerate() {
             put(2 + nf + i, x.to_le_bytes())?;
         }
         Ok(())

@@ -1,8 +1,8 @@
-//! The on-disk format (version 2), little-endian throughout.
+//! The on-disk format (version 3; version 2 is still read), little-endian throughout.
 //!
 //! ```text
 //! file   = header chunk*
-//! header = "MRTLOG01" (8) | version u32 = 2 | header_len u32 = 88 | created_ns u64
+//! header = "MRTLOG01" (8) | version u32 = 3 | header_len u32 = 88 | created_ns u64
 //!          | run_id [u8; 16] | rig [u8; 32] | fs_hz f64 | file_index u32 | crc32 u32
 //! chunk  = "CHNK" (4) | kind u8 | n_act u8 | n_sens u8 | n_modal u8 | payload_len u32
 //!          | first_seq u64 | count u32 | header_crc u32 | payload_crc u32 | payload
@@ -16,15 +16,28 @@
 //! header: reading is linear in the file size whatever the damage. A payload is at most
 //! [`MAX_CHUNK_PAYLOAD`] bytes. Kinds: 1 = samples (`count` rows, see [`Row`]), 2 = gap
 //! (`count` samples starting at `first_seq` were never received; no payload), 3 = event (UTF-8
-//! text, `first_seq` = the sample it refers to). A sample row is, in order: seq u64,
-//! t_sample_ns u64, flags u32, has_command u32, param_version u64, t_cmd_rx_ns u64,
-//! t_cmd_tx_ns u64, then f64: act[n_act], stack, sensor[n_sens], acc, modal_y[n_modal],
-//! modal_u[n_modal].
+//! text, `first_seq` = the sample it refers to), 4 = kernel state (version 3: the state the
+//! loop's kernel computed the command of sample `first_seq` from, see [`KernelRecord`]). A
+//! sample row is, in order: seq u64, t_sample_ns u64, flags u32, has_command u32,
+//! param_version u64, t_cmd_rx_ns u64, t_cmd_tx_ns u64, then f64: act[n_act], stack,
+//! sensor[n_sens], acc, modal_y[n_modal], modal_u[n_modal]; version 3 rows then hold the
+//! command's loop_cycle u64, cmd[n_act] f64 (the actuator commands the loop sent) and
+//! exc[n_act] f64 (the excitation they include). `act` is what io applied during the sample
+//! (what reached the structure), `cmd` what the loop answered it with.
+//!
+//! A version-3 writer puts a kernel state before every sample chunk's first row with a
+//! command, and starts a new chunk where the loop's cycle count does not follow on (a loop
+//! restart, commands the logger lost): the replay resumes exactly there
+//! ([`super::replay`]).
+
+use crate::control::kernel::{KernelState, MAX_MODAL};
 
 /// File magic.
 pub const FILE_MAGIC: &[u8; 8] = b"MRTLOG01";
-/// Format version written and read.
-pub const VERSION: u32 = 2;
+/// Format version written.
+pub const VERSION: u32 = 3;
+/// The oldest format version read.
+pub const OLDEST_VERSION: u32 = 2;
 /// Chunk magic.
 pub const CHUNK_MAGIC: &[u8; 4] = b"CHNK";
 /// File header length.
@@ -41,6 +54,8 @@ pub const KIND_SAMPLES: u8 = 1;
 pub const KIND_GAP: u8 = 2;
 /// Chunk kind: an event text.
 pub const KIND_EVENT: u8 = 3;
+/// Chunk kind: a kernel state (version 3).
+pub const KIND_KERNEL: u8 = 4;
 
 /// The identity of one run of a logger: every file of a log directory carries it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -99,6 +114,8 @@ pub struct FileHeader {
     pub fs_hz: f64,
     /// The file's index in its directory (`log-<index>.mrtlog`).
     pub file_index: u32,
+    /// Its format version ([`OLDEST_VERSION`] … [`VERSION`]).
+    pub version: u32,
 }
 
 /// Why a file header was refused.
@@ -108,7 +125,7 @@ pub enum HeaderError {
     #[error("not a modalrt log (bad file magic)")]
     NotALog,
     /// Another format version.
-    #[error("format version {0}; this build reads version {VERSION}")]
+    #[error("format version {0}; this build reads versions {OLDEST_VERSION} to {VERSION}")]
     Version(u32),
     /// The CRC or a field failed.
     #[error("damaged file header ({0})")]
@@ -120,7 +137,7 @@ impl FileHeader {
     pub fn encode(&self) -> Vec<u8> {
         let mut out = Vec::with_capacity(FILE_HEADER_LEN);
         out.extend_from_slice(FILE_MAGIC);
-        out.extend_from_slice(&VERSION.to_le_bytes());
+        out.extend_from_slice(&self.version.to_le_bytes());
         out.extend_from_slice(&(FILE_HEADER_LEN as u32).to_le_bytes());
         out.extend_from_slice(&self.created_ns.to_le_bytes());
         out.extend_from_slice(&self.run_id.0);
@@ -141,7 +158,7 @@ impl FileHeader {
             return Err(HeaderError::NotALog);
         }
         let version = u32_at(b, 8);
-        if version != VERSION {
+        if !(OLDEST_VERSION..=VERSION).contains(&version) {
             return Err(HeaderError::Version(version));
         }
         if b.len() < FILE_HEADER_LEN {
@@ -172,6 +189,7 @@ impl FileHeader {
             rig: rig.to_string(),
             fs_hz,
             file_index: u32_at(b, 80),
+            version,
         })
     }
 }
@@ -227,6 +245,7 @@ impl ChunkHeader {
                 n_act: h[5] as usize,
                 n_sens: h[6] as usize,
                 n_modal: h[7] as usize,
+                commands: false,
             },
             payload_len,
             first_seq: u64_at(h, 12),
@@ -245,6 +264,8 @@ pub struct Layout {
     pub n_sens: usize,
     /// Modal channels.
     pub n_modal: usize,
+    /// The rows hold the loop's cycle, commands and excitation (format version 3).
+    pub commands: bool,
 }
 
 impl Layout {
@@ -253,6 +274,7 @@ impl Layout {
         n_act: 0,
         n_sens: 0,
         n_modal: 0,
+        commands: false,
     };
 
     /// The larger count of each channel kind.
@@ -261,16 +283,23 @@ impl Layout {
             n_act: self.n_act.max(o.n_act),
             n_sens: self.n_sens.max(o.n_sens),
             n_modal: self.n_modal.max(o.n_modal),
+            commands: self.commands || o.commands,
         }
     }
 
     /// Bytes per row.
     pub fn row_len(&self) -> usize {
-        48 + 8 * (self.n_act + 1 + self.n_sens + 1 + 2 * self.n_modal)
+        let commands = if self.commands {
+            8 + 16 * self.n_act
+        } else {
+            0
+        };
+        48 + 8 * (self.n_act + 1 + self.n_sens + 1 + 2 * self.n_modal) + commands
     }
 
     /// Column names, as exported (`seq, t_sample_ns, act1…, stack, sensor1…, acc, modal_y1…,
-    /// modal_u1…, param_version, t_cmd_rx_ns, t_cmd_tx_ns, flags, has_command`).
+    /// modal_u1…`, with commands `cmd1…, exc1…`, then `param_version, t_cmd_rx_ns,
+    /// t_cmd_tx_ns, flags, has_command`, with commands `loop_cycle`).
     pub fn columns(&self) -> Vec<String> {
         let mut c = vec!["seq".to_string(), "t_sample_ns".to_string()];
         c.extend((1..=self.n_act).map(|i| format!("act{i}")));
@@ -279,6 +308,10 @@ impl Layout {
         c.push("acc".into());
         c.extend((1..=self.n_modal).map(|i| format!("modal_y{i}")));
         c.extend((1..=self.n_modal).map(|i| format!("modal_u{i}")));
+        if self.commands {
+            c.extend((1..=self.n_act).map(|i| format!("cmd{i}")));
+            c.extend((1..=self.n_act).map(|i| format!("exc{i}")));
+        }
         c.extend(
             [
                 "param_version",
@@ -289,7 +322,17 @@ impl Layout {
             ]
             .map(String::from),
         );
+        if self.commands {
+            c.push("loop_cycle".into());
+        }
         c
+    }
+
+    /// The f64 signal columns of [`Layout::columns`] (between `t_sample_ns` and
+    /// `param_version`).
+    pub fn n_signals(&self) -> usize {
+        let commands = if self.commands { 2 * self.n_act } else { 0 };
+        self.n_act + 1 + self.n_sens + 1 + 2 * self.n_modal + commands
     }
 }
 
@@ -322,6 +365,95 @@ pub struct Row {
     pub modal_y: Vec<f64>,
     /// Modal outputs of the answering command.
     pub modal_u: Vec<f64>,
+    /// The row holds the command's cycle, actuators and excitation (format version 3; zero
+    /// without a command).
+    pub commands: bool,
+    /// Commands the loop process had sent before this one ([`crate::ipc::Command::cycle`]).
+    pub loop_cycle: u64,
+    /// The actuator commands the loop sent for this sample [V] (`act` of a later sample is
+    /// what io applied).
+    pub cmd: Vec<f64>,
+    /// The excitation those commands include [V].
+    pub exc: Vec<f64>,
+    /// The kernel state the command was computed from: written as a [`KIND_KERNEL`] record
+    /// before the row where the replay needs one (never read back into the row).
+    pub kernel: Option<KernelRecord>,
+}
+
+/// A kernel state in the log: the state the loop's kernel computed the command of one sample
+/// from, with the parameter version it ran and its cycle count.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KernelRecord {
+    /// Parameter version of the command.
+    pub version: u64,
+    /// The command's [`Row::loop_cycle`].
+    pub cycle: u64,
+    /// Modal channels of that version (filter states beyond them are not stored).
+    pub n_modal: usize,
+    /// The active set's per-actuator saturation [V] (the open loop's, version 0, is the
+    /// loop's setting and in no set).
+    pub limit_v: f64,
+    /// The state.
+    pub state: KernelState,
+}
+
+impl KernelRecord {
+    /// The record's payload: version u64, cycle u64, enable f64, target f64, ramp_step f64,
+    /// disabled u64, n_modal u64, limit_v f64, then s₁, s₂ f64 per channel.
+    pub fn encode(&self) -> Vec<u8> {
+        let n = self.n_modal.min(MAX_MODAL);
+        let mut out = Vec::with_capacity(64 + 16 * n);
+        for w in [self.version, self.cycle] {
+            out.extend_from_slice(&w.to_le_bytes());
+        }
+        let st = &self.state;
+        for x in [st.enable, st.target, st.ramp_step] {
+            out.extend_from_slice(&x.to_le_bytes());
+        }
+        for w in [u64::from(st.disabled), n as u64] {
+            out.extend_from_slice(&w.to_le_bytes());
+        }
+        out.extend_from_slice(&self.limit_v.to_le_bytes());
+        for x in st.filters[..n].iter().flatten() {
+            out.extend_from_slice(&x.to_le_bytes());
+        }
+        out
+    }
+
+    /// Decodes a payload: `None` unless its length, channel count and every number are valid.
+    pub fn decode(b: &[u8]) -> Option<KernelRecord> {
+        let f = |o: usize| f64::from_le_bytes(b[o..o + 8].try_into().unwrap_or([0; 8]));
+        if b.len() < 64 {
+            return None;
+        }
+        let n = u64_at(b, 48);
+        let disabled = u32::try_from(u64_at(b, 40)).ok()?;
+        let limit_v = f(56);
+        if n > MAX_MODAL as u64
+            || b.len() != 64 + 16 * n as usize
+            || !(0.0..=1000.0).contains(&limit_v)
+        {
+            return None;
+        }
+        let mut filters = [[0.0; 2]; MAX_MODAL];
+        for (i, s) in filters[..n as usize].iter_mut().enumerate() {
+            *s = [f(64 + 16 * i), f(72 + 16 * i)];
+        }
+        let state = KernelState {
+            enable: f(16),
+            target: f(24),
+            ramp_step: f(32),
+            disabled,
+            filters,
+        };
+        state.is_valid().then_some(KernelRecord {
+            version: u64_at(b, 0),
+            cycle: u64_at(b, 8),
+            n_modal: n as usize,
+            limit_v,
+            state,
+        })
+    }
 }
 
 impl Row {
@@ -331,6 +463,7 @@ impl Row {
             n_act: self.act.len(),
             n_sens: self.sensors.len(),
             n_modal: self.modal_y.len(),
+            commands: self.commands,
         }
     }
 
@@ -354,6 +487,17 @@ impl Row {
         {
             out.extend_from_slice(&v.to_le_bytes());
         }
+        if self.commands {
+            out.extend_from_slice(&self.loop_cycle.to_le_bytes());
+            let n = self.act.len();
+            let pad = |v: &[f64], i: usize| v.get(i).copied().unwrap_or(0.0);
+            for v in (0..n)
+                .map(|i| pad(&self.cmd, i))
+                .chain((0..n).map(|i| pad(&self.exc, i)))
+            {
+                out.extend_from_slice(&v.to_le_bytes());
+            }
+        }
     }
 
     /// Decodes one row of `layout` from `b` (exactly `layout.row_len()` bytes).
@@ -374,6 +518,14 @@ impl Row {
         let acc = take(1)[0];
         let modal_y = take(l.n_modal);
         let modal_u = take(l.n_modal);
+        // version 3: the cycle (a u64 in the f64 slot after modal_u), cmd, exc
+        let cycle_at = 48 + 8 * (l.n_act + l.n_sens + 2 + 2 * l.n_modal);
+        let (loop_cycle, cmd, exc) = if l.commands {
+            take(1);
+            (u64_at(cycle_at), take(l.n_act), take(l.n_act))
+        } else {
+            (0, Vec::new(), Vec::new())
+        };
         Row {
             seq: u64_at(0),
             t_sample_ns: u64_at(8),
@@ -388,6 +540,11 @@ impl Row {
             acc,
             modal_y,
             modal_u,
+            commands: l.commands,
+            loop_cycle,
+            cmd,
+            exc,
+            kernel: None,
         }
     }
 }
@@ -423,6 +580,7 @@ mod tests {
             rig: "seed".into(),
             fs_hz: 10_000.0,
             file_index: 0,
+            version: VERSION,
         };
         let good = h.encode();
         assert_eq!(FileHeader::decode(&good).unwrap().encode(), good);

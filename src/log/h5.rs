@@ -45,7 +45,7 @@ fn meta(log: &LogFiles) -> Result<Meta, ExportError> {
             Item::Rows(rows) => rows.iter().for_each(|r| m.row(r)),
             Item::Gap { first, len } => m.gaps.push((first, len)),
             Item::Event { seq, text } if m.events.len() < MAX_EVENTS => m.events.push((seq, text)),
-            Item::Event { .. } => {}
+            Item::Event { .. } | Item::Kernel { .. } => {}
         }
     }
     Ok(m)
@@ -76,14 +76,17 @@ impl Meta {
 /// A column's unit.
 fn unit(name: &str) -> &'static str {
     match name {
-        "seq" | "flags" | "has_command" | "param_version" => "",
+        "seq" | "flags" | "has_command" | "param_version" | "loop_cycle" => "",
         n if n.ends_with("_ns") => "ns",
         _ => "V",
     }
 }
 
-fn column_datasets(b: &mut FileBuilder, cols: &[String]) -> Result<(), hdf5_pure::Error> {
-    let nf = cols.len() - 7;
+pub(super) fn column_datasets(
+    b: &mut FileBuilder,
+    cols: &[String],
+    nf: usize,
+) -> Result<(), hdf5_pure::Error> {
     for (c, name) in cols.iter().enumerate() {
         let d = b.create_dataset(name);
         if (2..2 + nf).contains(&c) {
@@ -155,7 +158,7 @@ pub fn h5(log: &LogFiles, out: &Path, progress: OnRows) -> Result<u64, ExportErr
     }
     b.set_attr("samples", AttrValue::U64(m.rows));
     b.set_attr("columns", AttrValue::VarLenString(cols.join(",")));
-    column_datasets(&mut b, &cols).map_err(&e)?;
+    column_datasets(&mut b, &cols, layout.n_signals()).map_err(&e)?;
     metadata_groups(&mut b, &m).map_err(&e)?;
     b.write(out).map_err(&e)?;
     write_rows(log, out, (&cols, layout), m.rows, progress)?;
@@ -172,8 +175,10 @@ fn write_rows(
 ) -> Result<(), ExportError> {
     let e = h5_err(out);
     let file = File::open_rw(out).map_err(&e)?;
-    let nf = cols.len() - 7;
-    let mut ints: Vec<Vec<u64>> = (0..7).map(|_| Vec::with_capacity(CHUNK)).collect();
+    let nf = layout.n_signals();
+    let mut ints: Vec<Vec<u64>> = (0..cols.len() - nf)
+        .map(|_| Vec::with_capacity(CHUNK))
+        .collect();
     let mut floats: Vec<Vec<f64>> = (0..nf).map(|_| Vec::with_capacity(CHUNK)).collect();
     let flush = |ints: &mut Vec<Vec<u64>>, floats: &mut Vec<Vec<f64>>| {
         for (c, name) in cols.iter().enumerate() {
@@ -195,7 +200,7 @@ fn write_rows(
         for (i, x) in signal_values(r, layout).into_iter().enumerate() {
             floats[i].push(x);
         }
-        for (i, x) in integer_tail(r).into_iter().enumerate() {
+        for (i, x) in integer_tail(r, layout).into_iter().enumerate() {
             ints[2 + i].push(x);
         }
         if ints[0].len() == CHUNK {

@@ -16,6 +16,9 @@ pub mod param_events;
 #[cfg(feature = "runtime")]
 pub mod plot;
 pub mod reader;
+pub mod replay;
+#[cfg(feature = "runtime")]
+pub mod replay_out;
 pub mod scan;
 pub mod verify;
 pub mod writer;

@@ -28,6 +28,13 @@ pub enum Item {
         /// Text.
         text: String,
     },
+    /// The kernel state the command of sample `seq` was computed from (format version 3).
+    Kernel {
+        /// The sample.
+        seq: u64,
+        /// The state.
+        record: super::format::KernelRecord,
+    },
 }
 
 /// Why a log could not be read.
@@ -249,7 +256,8 @@ impl LogStream<'_> {
             let mut f = std::fs::File::open(p).map_err(io_err(p))?;
             let mut skip = [0u8; FILE_HEADER_LEN];
             f.read_exact(&mut skip).map_err(io_err(p))?;
-            self.scan = Some((self.next_file, Scan::new(f)));
+            let version = self.files.files[self.next_file].1.version;
+            self.scan = Some((self.next_file, Scan::of_version(f, version)));
             self.next_file += 1;
         }
         let Some((i, scan)) = self.scan.as_mut() else {

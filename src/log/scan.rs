@@ -5,8 +5,8 @@
 //! counted as truncated bytes. The buffer holds at most one chunk and one read-ahead.
 
 use super::format::{
-    CHUNK_HEADER_LEN, CHUNK_MAGIC, ChunkHeader, KIND_EVENT, KIND_GAP, KIND_SAMPLES, MAX_EVENT_LEN,
-    Row,
+    CHUNK_HEADER_LEN, CHUNK_MAGIC, ChunkHeader, KIND_EVENT, KIND_GAP, KIND_KERNEL, KIND_SAMPLES,
+    KernelRecord, MAX_EVENT_LEN, Row, VERSION,
 };
 use super::reader::Item;
 use std::io::Read;
@@ -21,6 +21,7 @@ pub struct Scan<R: Read> {
     pos: usize,
     eof: bool,
     in_damage: bool,
+    version: u32,
     /// Damaged places (chunks or runs of bytes that were not a chunk).
     pub damaged: u64,
     /// Bytes of an incomplete last chunk.
@@ -32,9 +33,15 @@ pub struct Scan<R: Read> {
 }
 
 impl<R: Read> Scan<R> {
-    /// Scans `src`, positioned after the file header.
+    /// Scans `src`, positioned after the header of a file of the current format version.
     pub fn new(src: R) -> Self {
+        Self::of_version(src, VERSION)
+    }
+
+    /// Scans `src`, positioned after the header of a file of format `version`.
+    pub fn of_version(src: R, version: u32) -> Self {
         Scan {
+            version,
             src,
             buf: Vec::new(),
             pos: 0,
@@ -132,7 +139,7 @@ impl<R: Read> Scan<R> {
             let payload = &self.buf[self.pos + CHUNK_HEADER_LEN..self.pos + len];
             self.work_bytes += payload.len() as u64;
             let item = (crc32fast::hash(payload) == h.payload_crc)
-                .then(|| decode(&h, payload))
+                .then(|| decode(&h, payload, self.version))
                 .flatten();
             self.pos += len;
             match item {
@@ -151,15 +158,17 @@ impl<R: Read> Scan<R> {
 }
 
 /// The item of an intact chunk; `None` when its sizes disagree with its kind.
-fn decode(h: &ChunkHeader, payload: &[u8]) -> Option<Item> {
+fn decode(h: &ChunkHeader, payload: &[u8], version: u32) -> Option<Item> {
     match h.kind {
         KIND_SAMPLES => {
-            let rl = h.layout.row_len();
+            let mut layout = h.layout;
+            layout.commands = version >= 3;
+            let rl = layout.row_len();
             (h.count > 0 && (h.count as usize).checked_mul(rl) == Some(payload.len())).then(|| {
                 Item::Rows(
                     payload
                         .chunks_exact(rl)
-                        .map(|r| Row::decode(r, h.layout))
+                        .map(|r| Row::decode(r, layout))
                         .collect(),
                 )
             })
@@ -172,6 +181,12 @@ fn decode(h: &ChunkHeader, payload: &[u8]) -> Option<Item> {
             seq: h.first_seq,
             text: String::from_utf8_lossy(payload).into_owned(),
         }),
+        KIND_KERNEL if version >= 3 && h.count == 1 => {
+            KernelRecord::decode(payload).map(|k| Item::Kernel {
+                seq: h.first_seq,
+                record: k,
+            })
+        }
         _ => None,
     }
 }

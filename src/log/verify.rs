@@ -45,6 +45,8 @@ pub struct Verify {
     pub rows_without_command: u64,
     /// Event records.
     pub events: u64,
+    /// Kernel-state records (format version 3: where a replay resumes).
+    pub kernel_states: u64,
     /// Files.
     pub files: usize,
     /// File indices missing between the first file and the last.
@@ -66,6 +68,10 @@ pub struct Verify {
     /// Samples io published after the last one the log accounts for (by a row or a gap):
     /// a tail the logger never wrote.
     pub missing_at_end: u64,
+    /// Samples io published before the first one the log accounts for (a head the logger
+    /// never wrote, or a damaged first chunk): io's first seq is its last + 1 − what it
+    /// published (its seqs are consecutive; where a box skipped some, this is a lower bound).
+    pub missing_at_start: u64,
 }
 
 /// Accumulates a [`Verify`] over a log's items.
@@ -102,6 +108,7 @@ impl Verifier {
             unaccounted_samples: 0,
             rows_without_command: 0,
             events: 0,
+            kernel_states: 0,
             files: 0,
             missing_files: Vec::new(),
             truncated_bytes: 0,
@@ -111,6 +118,7 @@ impl Verifier {
             end_of_run: None,
             clean_end: false,
             missing_at_end: 0,
+            missing_at_start: 0,
         })
     }
 
@@ -171,6 +179,7 @@ impl Verifier {
                     (v.ended, v.end_of_run, v.clean_end) = (true, end, end.is_some());
                 }
             }
+            Item::Kernel { .. } => self.v().kernel_states += 1,
         }
     }
 
@@ -186,6 +195,16 @@ impl Verifier {
         v.missing_files = files.missing_files.clone();
         v.crc_errors = crc_errors;
         v.truncated_bytes = truncated_bytes;
+        v.missing_at_start = match (v.end_of_run, v.first_seq) {
+            (
+                Some(EndOfRun {
+                    io_published: n,
+                    io_last_seq: Some(l),
+                }),
+                Some(f),
+            ) => f.saturating_sub((l + 1).saturating_sub(n)),
+            _ => 0,
+        };
         v.missing_at_end = match (v.end_of_run.and_then(|e| e.io_last_seq), v.last_seq) {
             (Some(s), Some(l)) => s.saturating_sub(l),
             (Some(s), None) => s + 1,

@@ -4,8 +4,8 @@
 //! thread (a rotation never stalls the logger), every file on close.
 
 use super::format::{
-    self, FileHeader, KIND_EVENT, KIND_GAP, KIND_SAMPLES, Layout, MAX_CHUNK_PAYLOAD, MAX_EVENT_LEN,
-    Row, RunId,
+    self, FileHeader, KIND_EVENT, KIND_GAP, KIND_KERNEL, KIND_SAMPLES, Layout, MAX_CHUNK_PAYLOAD,
+    MAX_EVENT_LEN, Row, RunId,
 };
 use super::reader::{LogFiles, LogReadError};
 use std::fs::{File, OpenOptions};
@@ -233,6 +233,7 @@ impl LogWriter {
             rig: run.rig.clone(),
             fs_hz: run.fs_hz,
             file_index: index,
+            version: format::VERSION,
         };
         f.write_all(&h.encode())?;
         Ok(f)
@@ -296,29 +297,53 @@ impl LogWriter {
     }
 
     /// Writes rows as chunks, one per run of rows with the same layout (split to stay within
-    /// [`MAX_CHUNK_PAYLOAD`]).
+    /// [`MAX_CHUNK_PAYLOAD`], and where the loop's cycle count does not follow on), each
+    /// chunk's first row with a kernel state preceded by that state ([`format::KIND_KERNEL`]).
     pub fn write_rows(&mut self, rows: &[Row]) -> std::io::Result<()> {
         let mut start = 0;
+        let mut last_cycle = None;
         for i in 1..=rows.len() {
             let fits = |n: usize| (n + 1) * rows[start].layout().row_len() <= MAX_CHUNK_PAYLOAD;
-            if i == rows.len() || rows[i].layout() != rows[start].layout() || !fits(i - start) {
-                let layout = rows[start].layout();
-                self.buf.clear();
-                for r in &rows[start..i] {
-                    r.encode(&mut self.buf);
-                }
-                let c = format::chunk(
-                    KIND_SAMPLES,
-                    layout,
-                    rows[start].seq,
-                    (i - start) as u32,
-                    &self.buf,
-                );
-                self.put(c)?;
+            let r = &rows[i - 1];
+            if r.has_command {
+                last_cycle = Some(r.loop_cycle);
+            }
+            let breaks = rows.get(i).is_some_and(|n| {
+                n.has_command && n.commands && last_cycle.is_some_and(|c| n.loop_cycle != c + 1)
+            });
+            if i == rows.len()
+                || rows[i].layout() != rows[start].layout()
+                || !fits(i - start)
+                || breaks
+            {
+                self.write_chunk(&rows[start..i])?;
                 start = i;
             }
         }
         Ok(())
+    }
+
+    /// One chunk of rows of one layout, after the kernel state of its first row with one.
+    fn write_chunk(&mut self, rows: &[Row]) -> std::io::Result<()> {
+        let Some(first) = rows.first() else {
+            return Ok(());
+        };
+        if let Some((seq, k)) = rows.iter().find_map(|r| r.kernel.map(|k| (r.seq, k))) {
+            let c = format::chunk(KIND_KERNEL, Layout::NONE, seq, 1, &k.encode());
+            self.put(c)?;
+        }
+        self.buf.clear();
+        for r in rows {
+            r.encode(&mut self.buf);
+        }
+        let c = format::chunk(
+            KIND_SAMPLES,
+            first.layout(),
+            first.seq,
+            rows.len() as u32,
+            &self.buf,
+        );
+        self.put(c)
     }
 
     /// Records that `len` samples from `first_seq` were never received: one record, so a gap

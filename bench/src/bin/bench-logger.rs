@@ -135,6 +135,11 @@ fn raw_throughput(dir: &Path) -> Value {
             acc: 0.4,
             modal_y: vec![0.5; 2],
             modal_u: vec![0.6; 2],
+            commands: true,
+            loop_cycle: k,
+            cmd: vec![0.1; 8],
+            exc: vec![0.0; 8],
+            kernel: None,
         })
         .collect();
     let t0 = Instant::now();

@@ -44,6 +44,11 @@ fn row(k: u64, noise: &mut u64) -> Row {
         acc: ring(150.08, 0.2) + 1e-3 * rnd(),
         modal_y: vec![y[2] - y[3]],
         modal_u: vec![0.3 * (y[2] - y[3])],
+        commands: true,
+        loop_cycle: k,
+        cmd: (0..4).map(|i| 0.1 * y[i]).collect(),
+        exc: vec![0.0; 4],
+        kernel: None,
         sensors: y,
     }
 }

@@ -81,7 +81,9 @@ fn fem_eigen(elements: usize) -> Timing {
     })
 }
 
-fn kernel_4x4_four_channels() -> Timing {
+/// The kernel's cycle; with `state`, also what the loop does for the replay each cycle (the
+/// state taken before the step, stored into the command).
+fn kernel_4x4_four_channels(state: bool) -> Timing {
     use modalrt::control::params::{ModalChannel, PARAMS_FORMAT, ParamSet};
     use modalrt::control::{Kernel, Prepared};
     let ch = |i: usize| ModalChannel {
@@ -109,11 +111,17 @@ fn kernel_4x4_four_channels() -> Timing {
     let mut k = Kernel::new(prep, 0);
     k.set_enabled(true);
     let (mut y, mut u, mut my, mut mu) = ([0.0; 8], [0.0; 8], [0.0; 8], [0.0; 8]);
+    let mut cmd = modalrt::ipc::Command::zeroed();
     let n = 1_000_000u64;
     time(7, n, || {
         for i in 0..n {
             y[0] = if i & 64 == 0 { 0.01 } else { -0.01 };
+            let from = state.then(|| k.state());
             k.step(black_box(&y), &[0.0; 8], &mut u, &mut my, &mut mu);
+            if let Some(s) = from {
+                cmd.set_kernel_state(&s);
+                black_box(&cmd);
+            }
         }
         black_box(&u);
     })
@@ -129,7 +137,8 @@ fn main() {
         "sim_step_20_modes_noise_adc": sim_step(20, true),
         "h1_5x5_60s_10khz": h1_5x5(),
         "fem_eigen_100_elements": fem_eigen(100),
-        "kernel_4_channels_4x4": kernel_4x4_four_channels(),
+        "kernel_4_channels_4x4": kernel_4x4_four_channels(false),
+        "kernel_4x4_with_replay_state": kernel_4x4_four_channels(true),
     });
     if json_out {
         println!("{}", serde_json::to_string_pretty(&r).expect("json"));
@@ -144,6 +153,7 @@ fn main() {
         ("h1_5x5_60s_10khz", "≤ 1 s"),
         ("fem_eigen_100_elements", "≤ 50 ms"),
         ("kernel_4_channels_4x4", "≤ 100 ns/cycle"),
+        ("kernel_4x4_with_replay_state", "≤ 100 ns/cycle"),
     ] {
         let t = &r[k];
         let med = t["median_ns"].as_f64().unwrap_or(0.0);

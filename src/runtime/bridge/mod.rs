@@ -28,7 +28,7 @@ unsafe impl Record for Sample {
 }
 unsafe impl Record for Command {
     const STREAM: Stream = Stream::Commands;
-    const TYPE_NAME: &'static str = "modalrt::Command_v3";
+    const TYPE_NAME: &'static str = "modalrt::Command_v4";
 }
 unsafe impl Record for Status {
     const STREAM: Stream = Stream::Status;
@@ -230,7 +230,7 @@ mod tests {
         };
         for name in [
             "modalrt::Sample_v1",
-            "modalrt::Command_v3",
+            "modalrt::Command_v4",
             "modalrt::Status_v4",
             "modalrt::Params_v3",
         ] {

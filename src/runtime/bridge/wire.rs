@@ -23,7 +23,7 @@ pub const TYPE_NAME_BYTES: usize = 32;
 pub enum Stream {
     /// Samples (`Sample_v1`), in blocks of `block` records.
     Samples = 1,
-    /// Commands (`Command_v3`), in blocks.
+    /// Commands (`Command_v4`), in blocks.
     Commands = 2,
     /// Status, one record per block.
     Status = 3,

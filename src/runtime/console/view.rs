@@ -322,6 +322,11 @@ mod tests {
             acc: 2.0 * stack,
             modal_y: vec![0.5],
             modal_u: vec![-0.5],
+            commands: true,
+            loop_cycle: seq,
+            cmd: vec![0.1; 4],
+            exc: vec![0.0; 4],
+            kernel: None,
         }
     }
 

@@ -8,6 +8,7 @@
 
 use crate::ipc::{Command, Sample};
 use crate::log::Row;
+use crate::log::format::KernelRecord;
 use std::collections::{BTreeMap, VecDeque};
 
 /// A sample waiting for its command.
@@ -159,6 +160,17 @@ fn row(p: &Pending) -> Row {
         acc: p.s.acc,
         modal_y: p.c.map_or(Vec::new(), |c| c.modal_y[..nm].to_vec()),
         modal_u: p.c.map_or(Vec::new(), |c| c.modal_u[..nm].to_vec()),
+        commands: true,
+        loop_cycle: p.c.map_or(0, |c| c.cycle),
+        cmd: p.c.map_or(vec![0.0; na], |c| c.actuators[..na].to_vec()),
+        exc: p.c.map_or(vec![0.0; na], |c| c.excitation[..na].to_vec()),
+        kernel: p.c.map(|c| KernelRecord {
+            version: c.param_version,
+            cycle: c.cycle,
+            n_modal: nm,
+            limit_v: c.kernel_limit_v,
+            state: c.kernel_state(),
+        }),
     }
 }
 

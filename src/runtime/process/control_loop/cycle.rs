@@ -176,6 +176,7 @@ impl Cycle<'_> {
         self.boundary(s.seq);
         y[..ns].copy_from_slice(&s.sensors[..ns]);
         let exc_id = self.excitation.sample(s.seq, &mut exc);
+        let from = self.kernel.state(); // for the replay: what this command is computed from
         self.kernel.step(&y, &exc, &mut u, &mut my, &mut mu);
         let t_kernel = if self.budget { now_ns() } else { 0 };
         if self.kernel.nonfinite() != self.state.nonfinite {
@@ -187,7 +188,7 @@ impl Cycle<'_> {
                 .store(self.state.nonfinite, Ordering::Relaxed);
         }
         let active = self.kernel.active();
-        let cmd = Command {
+        let mut cmd = Command {
             n_actuators: na as u32,
             n_modal: active.n_channels as u32,
             seq: s.seq,
@@ -200,8 +201,11 @@ impl Cycle<'_> {
             excitation: exc,
             excitation_id: exc_id,
             t_kernel_ns: t_kernel,
+            cycle: self.state.cycles,
+            kernel_limit_v: active.limit_v,
             ..Command::zeroed()
         };
+        cmd.set_kernel_state(&from);
         self.publisher.send_copy(cmd).map_err(|e| {
             super::LoopError::Transport(format!("publishing command {}: {e:?}", s.seq))
         })?;

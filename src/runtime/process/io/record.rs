@@ -81,6 +81,7 @@ mod tests {
             n_act: 4,
             n_sens: 4,
             n_modal: 0,
+            commands: true,
         }
         .columns();
         assert_eq!(

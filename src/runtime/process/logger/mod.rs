@@ -358,6 +358,9 @@ impl Task for Recorder {
         self.feed.status(&mut self.statuses);
         for st in std::mem::take(&mut self.statuses) {
             if let Some((seq, text)) = self.events.on_status(&st) {
+                // the supervisor and the bridge count no samples: their events are where the
+                // log is when they come
+                let seq = if seq == 0 { self.join.newest() } else { seq };
                 self.w.write_event(seq, &text)?;
             }
         }

@@ -6,7 +6,7 @@
 
 use super::predict::{self, LoopPlant, ModalLoop};
 use crate::control::kernel::{MAX_CHANNELS, MAX_MODAL};
-use crate::control::{Kernel, ParamLimits, ParamSet, Prepared};
+use crate::control::{Kernel, ParamSet, Prepared};
 use crate::frf::estimate::{self, Signal, WelchOptions, Window};
 use crate::frf::{Channel, Frd};
 use crate::log::LogFiles;
@@ -234,16 +234,7 @@ fn column(f: &Frd) -> Vec<Complex64> {
 }
 
 fn prepared(p: &ParamSet) -> Result<Prepared, WhatIfError> {
-    Prepared::from_params(
-        p,
-        p.n_actuators,
-        p.n_sensors,
-        p.rate_hz,
-        &ParamLimits::widest(),
-        None,
-        0,
-    )
-    .map_err(|e| WhatIfError::Input(e.to_string()))
+    crate::log::replay::prepare(p).map_err(WhatIfError::Input)
 }
 
 /// The closed loop of `set` re-simulated on the beam model of rig file `rig`, driven by the

@@ -131,7 +131,13 @@ pub fn csv(log: &LogFiles, out: &Path, progress: OnRows) -> Result<u64, ExportEr
 }
 
 fn npy_header(descr: &str, n: u64) -> Vec<u8> {
-    let dict = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': ({n},), }}");
+    npy_header_of(descr, &n.to_string())
+}
+
+/// A NumPy v1 header of a one-dimensional array of `shape` elements (its text: a writer that
+/// patches the count in at the end pads it to a fixed width).
+pub(super) fn npy_header_of(descr: &str, shape: &str) -> Vec<u8> {
+    let dict = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': ({shape},), }}");
     let mut h = dict.into_bytes();
     // magic (6) + version (2) + len (2) + header, padded with spaces to a multiple of 64, ending in \n
     let total = 10 + h.len() + 1;

@@ -458,7 +458,7 @@ impl Replayer {
 }
 
 /// A set as the loop prepares it (any limits the loop had, it passed them: its version ran).
-fn prepare(p: &ParamSet) -> Result<Prepared, String> {
+pub fn prepare(p: &ParamSet) -> Result<Prepared, String> {
     Prepared::from_params(
         p,
         p.n_actuators,

@@ -67,15 +67,7 @@ fn h5err(path: &Path) -> impl Fn(hdf5_pure::Error) -> ExportError + '_ {
 
 /// An `.npy` header whose shape has room for any row count (rewritten at the end).
 fn npy_header(descr: &str, n: u64) -> Vec<u8> {
-    let dict = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': ({n:>20},), }}");
-    let mut h = dict.into_bytes();
-    let pad = (64 - (10 + h.len() + 1) % 64) % 64;
-    h.extend(std::iter::repeat_n(b' ', pad));
-    h.push(b'\n');
-    let mut out = b"\x93NUMPY\x01\x00".to_vec();
-    out.extend_from_slice(&(h.len() as u16).to_le_bytes());
-    out.extend(h);
-    out
+    super::export::npy_header_of(descr, &format!("{n:>20}"))
 }
 
 impl WhatIfWriter {

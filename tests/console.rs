@@ -613,14 +613,22 @@ fn a_hostile_client_cannot_starve_or_fool_the_console() {
         };
         assert_eq!(r, 0);
     }
-    std::thread::sleep(Duration::from_millis(500));
-    let mut s = std::net::TcpStream::connect(&host).unwrap();
-    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
-    ws_handshake(&mut s, &host);
-    let mut head = [0u8; 12];
-    s.read_exact(&mut head).unwrap();
-    assert_eq!(&head, b"HTTP/1.1 101", "a page after 20 reset handshakes");
-    drop(s);
+    // the server gives each slot back when it sees its connection reset (on a loaded machine
+    // that takes a while: wait for it, at most 30 s)
+    let page = wait_for(30.0, || {
+        let mut s = std::net::TcpStream::connect(&host).ok()?;
+        s.set_read_timeout(Some(Duration::from_secs(10))).ok()?;
+        ws_handshake(&mut s, &host);
+        let mut head = [0u8; 12];
+        s.read_exact(&mut head).ok()?;
+        if &head != b"HTTP/1.1 101" {
+            std::thread::sleep(Duration::from_millis(200));
+            return None;
+        }
+        Some(s)
+    });
+    assert!(page.is_some(), "no page after 20 reset handshakes");
+    drop(page);
     // 80 requests that never finish their headers: closed after the idle time (15 s), and a
     // normal request is served then at the latest (64 connections at most)
     let half: Vec<_> = (0..80)

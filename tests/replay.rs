@@ -172,6 +172,10 @@ fn the_audit_of_a_lockstep_run_with_two_switches_and_a_loop_restart_is_bit_equal
     assert_eq!(j["report"]["bit_equal"], rep.bit_equal);
     assert_eq!(j["report"]["differing"], 0);
 
+    // nothing in the range: nothing audited, exit 1
+    let o = modalrt(&["log", "replay", log.to_str().unwrap(), "--from", "1000"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("nothing replayed"));
     flipped_bit_is_found(&log, r.path());
     what_if_same_set(&log, &p[0], rep.versions[1].1);
     what_if_other_set(&log, &p[1], (rep.versions[1].1, restart), r.path());

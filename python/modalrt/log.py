@@ -81,7 +81,7 @@ def _list_files(path):
     found = []
     for name in names:
         mid = name[4:-7] if name.startswith("log-") and name.endswith(".mrtlog") else ""
-        if mid.isdigit() and int(mid) < 1 << 32:
+        if mid.isdigit() and int(mid) < 1 << 32 and name == f"log-{int(mid):05d}.mrtlog":
             found.append((int(mid), os.path.join(path, name)))
     if not found:
         raise LogError(f"{path}: no log-*.mrtlog files")

@@ -51,6 +51,23 @@ pub fn run(a: LogReplayArgs) -> Result<(), Box<dyn std::error::Error>> {
         Some(p) => Some(ParamSet::load(p)?),
         None => None,
     };
+    let fs = log.header().map_or(10_000.0, |h| h.fs_hz);
+    if let (Some(s), Some(p)) = (&set, &a.params)
+        && (s.rate_hz - fs).abs() > 1e-9 * fs
+    {
+        let (r, p) = (s.rate_hz, p.display());
+        return Err(format!("{p}: discretised for {r} Hz; {name} was recorded at {fs} Hz").into());
+    }
+    if let Some(o) = &a.out
+        && let (Ok(o), Ok(l)) = (std::path::absolute(o), std::path::absolute(&a.path))
+        && o.starts_with(&l)
+    {
+        return Err(format!(
+            "--out {}: inside the log {name}; write it elsewhere",
+            o.display()
+        )
+        .into());
+    }
     let mode = set
         .clone()
         .map_or(Mode::Audit, |s| Mode::WhatIf(Box::new(s)));
@@ -75,10 +92,14 @@ pub fn run(a: LogReplayArgs) -> Result<(), Box<dyn std::error::Error>> {
         let n = w.finish()?;
         modalrt::say!("wrote {} ({n} rows)", o.display());
     }
-    let fs = log.header().map_or(10_000.0, |h| h.fs_hz);
+    let named = |e: modalrt::design::whatif::WhatIfError| format!("{name}: {e}");
     let sim = match (&set, &a.model, &a.frd) {
-        (Some(s), Some(m), _) => Some(modalrt::design::whatif::resimulate(&log, s, m, range)?),
-        (Some(s), None, Some(f)) => Some(modalrt::design::whatif::predict(&log, s, f, range)?),
+        (Some(s), Some(m), _) => {
+            Some(modalrt::design::whatif::resimulate(&log, s, m, range).map_err(named)?)
+        }
+        (Some(s), None, Some(f)) => {
+            Some(modalrt::design::whatif::predict(&log, s, f, range).map_err(named)?)
+        }
         _ => None,
     };
     if a.json {
@@ -90,12 +111,17 @@ pub fn run(a: LogReplayArgs) -> Result<(), Box<dyn std::error::Error>> {
             print!("{s}");
         }
     }
-    if report.mode == "audit" && report.replayed == 0 && report.unreplayable > 0 {
-        return Err(format!(
-            "{name}: none of its {} commands could be replayed",
-            report.unreplayable
-        )
-        .into());
+    if report.replayed == 0 {
+        let why = report.unreplayable_spans.first().map_or_else(
+            || format!("{} rows in the range, none with a command", report.rows),
+            |s| {
+                format!(
+                    "{} rows with a command, none replayable: {}",
+                    report.unreplayable, s.reason
+                )
+            },
+        );
+        return Err(format!("{name}: nothing replayed ({why})").into());
     }
     if report.mode == "audit" && !report.all_equal() {
         return Err(format!(

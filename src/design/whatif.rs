@@ -219,12 +219,16 @@ fn h1(fs: f64, stack: &[f64], acc: &[f64], band: (f64, f64)) -> Result<Frd, What
     estimate::h1(fs, &ins, &outs, &opts, band).map_err(|e| WhatIfError::Log(e.to_string()))
 }
 
-/// Each mode's peak of `h` (one column of values on `freqs`).
+/// Each mode's peak of `h` (one column of values on `freqs`); NaN (`null` in JSON) where no
+/// frequency of the grid lies in the mode's window.
 fn peaks(freqs: &[f64], h: &[Complex64], modes: &[f64]) -> Vec<f64> {
     (0..modes.len())
         .map(|k| {
             let (lo, hi) = predict::window(modes, k);
-            predict::peak_db(freqs, h, lo, hi)
+            match freqs.iter().any(|f| (lo..=hi).contains(f)) {
+                true => predict::peak_db(freqs, h, lo, hi),
+                false => f64::NAN,
+            }
         })
         .collect()
 }

@@ -87,7 +87,11 @@ fn format_of(path: &Path) -> Option<Format> {
     }
 }
 
-/// Reads an FRD, choosing the format from the extension (`.csv`, `.uff`, `.unv`).
+/// The largest FRD file read [bytes] (a 10 × 10 FRD of 65 536 lines with coherence is ≈ 100 MB).
+pub const MAX_FRD_BYTES: u64 = 512 << 20;
+
+/// Reads an FRD, choosing the format from the extension (`.csv`, `.uff`, `.unv`); at most
+/// [`MAX_FRD_BYTES`].
 pub fn read(path: &Path) -> Result<Frd, ReadError> {
     let name = path.display().to_string();
     let fmt = format_of(path).ok_or(ReadError::UnknownFormat { path: name.clone() })?;
@@ -95,9 +99,26 @@ pub fn read(path: &Path) -> Result<Frd, ReadError> {
         path: name.clone(),
         source,
     };
+    let bytes = {
+        use std::io::Read;
+        let mut buf = Vec::new();
+        let f = std::fs::File::open(path).map_err(io)?;
+        f.take(MAX_FRD_BYTES + 1)
+            .read_to_end(&mut buf)
+            .map_err(io)?;
+        if buf.len() as u64 > MAX_FRD_BYTES {
+            let e = std::io::Error::other(format!("more than {MAX_FRD_BYTES} bytes"));
+            return Err(io(e));
+        }
+        buf
+    };
     match fmt {
-        Format::Csv => csv_io::parse(&std::fs::read_to_string(path).map_err(io)?, &name),
-        Format::Uff => uff58::parse_bytes(&std::fs::read(path).map_err(io)?, &name),
+        Format::Csv => {
+            let text = String::from_utf8(bytes)
+                .map_err(|_| io(std::io::Error::other("not UTF-8 text")))?;
+            csv_io::parse(&text, &name)
+        }
+        Format::Uff => uff58::parse_bytes(&bytes, &name),
     }
 }
 

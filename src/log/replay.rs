@@ -41,7 +41,8 @@ pub struct Difference {
     /// Sample seq.
     pub seq: u64,
     /// `cmd`, `modal_y`, `modal_u`, `channels` (the number of modal channels), `actuators`
-    /// (their number) or `kernel_state` (a record the replayed kernel disagrees with).
+    /// (their number), or the field of a kernel-state record the replayed kernel disagrees
+    /// with (`kernel_enable`, `kernel_s1` of channel n, `kernel_limit_v`, …).
     pub signal: &'static str,
     /// 1-based channel (actuator or modal channel).
     pub channel: usize,
@@ -161,7 +162,8 @@ impl Replayer {
     /// (or its first record after it) either way. Err: a what-if set the kernel refuses.
     pub fn new(mode: Mode, from: u64, to: u64) -> Result<Self, String> {
         let what_if = match &mode {
-            Mode::WhatIf(p) => Some(prepare(p)?),
+            // a set the loop would refuse with its default limits is no what-if
+            Mode::WhatIf(p) => Some(prepare_within(p, &ParamLimits::default())?),
             Mode::Audit => None,
         };
         let report = Report {
@@ -296,6 +298,19 @@ impl Replayer {
         if running && let Some((_, k)) = record {
             self.check_state(r, &k);
         }
+        if let Some(k) = &self.kernel
+            && (k.active().n_actuators, k.active().n_sensors) != (r.act.len(), r.sensors.len())
+        {
+            self.why = format!(
+                "the row has {} actuators and {} sensors, version {}'s set {} and {}",
+                r.act.len(),
+                r.sensors.len(),
+                k.active().version,
+                k.active().n_actuators,
+                k.active().n_sensors
+            );
+            self.kernel = None;
+        }
         if self.kernel.is_none() {
             let why = std::mem::take(&mut self.why);
             self.unknown(r, in_range, &why);
@@ -339,25 +354,8 @@ impl Replayer {
         if self.what_if.is_some() {
             return;
         }
-        let mine = kernel.state();
-        let n = kernel.active().n_channels;
-        let bits = |s: &KernelState| {
-            let f = s.filters[..n].iter().flatten().map(|x| x.to_bits());
-            [s.enable, s.target, s.ramp_step]
-                .map(f64::to_bits)
-                .into_iter()
-                .chain(f)
-                .chain([u64::from(s.disabled)])
-                .collect::<Vec<u64>>()
-        };
-        if bits(&mine) != bits(&k.state) || k.version != kernel.active().version {
-            self.state_differs = Some(Difference {
-                seq: r.seq,
-                signal: "kernel_state",
-                channel: 0,
-                logged: k.state.enable,
-                replayed: mine.enable,
-            });
+        if let Some(d) = state_difference(r, k, kernel) {
+            self.state_differs = Some(d);
             *kernel = Kernel::resume(*kernel.active(), &k.state);
         }
     }
@@ -457,18 +455,58 @@ impl Replayer {
     }
 }
 
+/// The first field of record `k` (at row `r`) that is not the replayed kernel's, bit for bit.
+fn state_difference(r: &Row, k: &KernelRecord, kernel: &Kernel) -> Option<Difference> {
+    let mine = kernel.state();
+    let p = kernel.active();
+    let d = |signal, channel: usize, logged: f64, replayed: f64| {
+        Some(Difference {
+            seq: r.seq,
+            signal,
+            channel,
+            logged,
+            replayed,
+        })
+    };
+    let scalars = [
+        ("kernel_enable", k.state.enable, mine.enable),
+        ("kernel_target", k.state.target, mine.target),
+        ("kernel_ramp_step", k.state.ramp_step, mine.ramp_step),
+        ("kernel_limit_v", k.limit_v, p.limit_v),
+        (
+            "kernel_disabled",
+            f64::from(k.state.disabled),
+            f64::from(mine.disabled),
+        ),
+        ("kernel_channels", k.n_modal as f64, p.n_channels as f64),
+        ("kernel_version", k.version as f64, p.version as f64),
+        ("kernel_cycle", k.cycle as f64, r.loop_cycle as f64),
+    ];
+    for (name, a, b) in scalars {
+        if a.to_bits() != b.to_bits() {
+            return d(name, 0, a, b);
+        }
+    }
+    for i in 0..p.n_channels {
+        for (j, name) in ["kernel_s1", "kernel_s2"].into_iter().enumerate() {
+            let (a, b) = (k.state.filters[i][j], mine.filters[i][j]);
+            if a.to_bits() != b.to_bits() {
+                return d(name, i + 1, a, b);
+            }
+        }
+    }
+    None
+}
+
 /// A set as the loop prepares it (any limits the loop had, it passed them: its version ran).
 pub fn prepare(p: &ParamSet) -> Result<Prepared, String> {
-    Prepared::from_params(
-        p,
-        p.n_actuators,
-        p.n_sensors,
-        p.rate_hz,
-        &ParamLimits::widest(),
-        None,
-        0,
-    )
-    .map_err(|e| e.to_string())
+    prepare_within(p, &ParamLimits::widest())
+}
+
+/// A set as the loop prepares it under `limits`.
+fn prepare_within(p: &ParamSet, limits: &ParamLimits) -> Result<Prepared, String> {
+    Prepared::from_params(p, p.n_actuators, p.n_sensors, p.rate_hz, limits, None, 0)
+        .map_err(|e| e.to_string())
 }
 
 /// The what-if kernel's state at a record: the loop's enable ramp, and the filter state of
@@ -748,6 +786,34 @@ mod tests {
         // a lost sample chunk: the replay resumes from the next chunk's record
         assert_eq!(r.rows, 8600 - lost);
         assert_eq!(r.replayed + r.without_command + r.unreplayable, r.rows);
+    }
+
+    #[test]
+    fn a_record_that_disagrees_with_the_replayed_kernel_is_named_by_its_field() {
+        let d = tempfile::tempdir().unwrap();
+        fake_run(d.path());
+        let path = d.path().join("log-00000.mrtlog");
+        let mut b = std::fs::read(&path).unwrap();
+        // the record of the chunk from 1500 (one the replay does not need): its limit_v
+        let chunks = chunk_offsets(&b);
+        let rec = chunks
+            .iter()
+            .find(|c| c.1 == format::KIND_KERNEL && c.2 == 1500)
+            .unwrap()
+            .0;
+        let at = rec + format::CHUNK_HEADER_LEN;
+        let len = format::ChunkHeader::decode(&b[rec..]).unwrap().payload_len;
+        b[at + 56..at + 64].copy_from_slice(&0.25f64.to_le_bytes());
+        let crc = crc32fast::hash(&b[at..at + len]);
+        b[rec + 28..rec + 32].copy_from_slice(&crc.to_le_bytes());
+        std::fs::write(&path, b).unwrap();
+        let r = audit(d.path());
+        assert_eq!(r.differing, 1, "{r:?}");
+        let x = &r.differences[0];
+        assert_eq!(
+            (x.seq, x.signal, x.logged, x.replayed),
+            (1500, "kernel_limit_v", 0.25, 0.3)
+        );
     }
 
     /// (offset, kind, first_seq) of every chunk of an intact file.

@@ -170,6 +170,8 @@ pub fn list_files(dir: &Path) -> std::io::Result<Vec<(u32, PathBuf)>> {
             .strip_prefix("log-")
             .and_then(|r| r.strip_suffix(".mrtlog"))
             .and_then(|n| n.parse::<u32>().ok())
+            .filter(|i| name == file_name(*i))
+        // log-0000.mrtlog is no file of the log
         {
             v.push((i, p));
         }
@@ -309,7 +311,9 @@ impl LogWriter {
                 last_cycle = Some(r.loop_cycle);
             }
             let breaks = rows.get(i).is_some_and(|n| {
-                n.has_command && n.commands && last_cycle.is_some_and(|c| n.loop_cycle != c + 1)
+                n.has_command
+                    && n.commands
+                    && last_cycle.is_some_and(|c| n.loop_cycle != c.wrapping_add(1))
             });
             if i == rows.len()
                 || rows[i].layout() != rows[start].layout()

@@ -6,7 +6,7 @@
 //! and at most [`Joiner::max_orphans`] of them, the oldest dropped (and counted) first — a
 //! logger that fell far behind its commands writes rows without them, it never livelocks.
 
-use crate::ipc::{Command, Sample};
+use crate::ipc::{Command, MAX_CHANNELS, MAX_MODAL, Sample};
 use crate::log::Row;
 use crate::log::format::KernelRecord;
 use std::collections::{BTreeMap, VecDeque};
@@ -144,8 +144,10 @@ impl Joiner {
 }
 
 fn row(p: &Pending) -> Row {
+    // counts from a peer, bounded by what the payloads hold
     let (na, ns) = (p.s.n_actuators as usize, p.s.n_sensors as usize);
-    let nm = p.c.map_or(0, |c| c.n_modal as usize);
+    let (na, ns) = (na.min(MAX_CHANNELS), ns.min(MAX_CHANNELS));
+    let nm = p.c.map_or(0, |c| (c.n_modal as usize).min(MAX_MODAL));
     Row {
         seq: p.s.seq,
         t_sample_ns: p.s.t_sample_ns,

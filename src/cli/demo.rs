@@ -85,5 +85,10 @@ fn print_report(r: &DemoReport) {
         r.plot.with_extension("png").display(),
         r.seconds
     );
+    let a = &r.audit;
+    println!(
+        "the log replayed through the loop's kernel (`modalrt log replay`): {} commands, {} bit-equal, {} differing, {} not replayable",
+        a.replayed, a.bit_equal, a.differing, a.unreplayable
+    );
     println!("{}", r.run.line);
 }

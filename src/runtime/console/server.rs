@@ -384,13 +384,24 @@ async fn ws(State(app): State<App>, h: HeaderMap, up: WebSocketUpgrade) -> Respo
             &format!("{MAX_PAGES} pages are open already"),
         );
     }
+    // the slot is given back when the page ends — or when the handshake fails and the
+    // callback is dropped unrun (a client that resets the connection after our 101)
+    let slot = PageSlot(app.pages.clone());
     up.max_message_size(MAX_PAGE_MESSAGE)
         .max_frame_size(MAX_PAGE_MESSAGE)
         .on_upgrade(move |s| async move {
-            let count = app.pages.clone();
+            let _slot = slot;
             page(s, app).await;
-            count.fetch_sub(1, AcqRel);
         })
+}
+
+/// One of the [`MAX_PAGES`] page slots, taken; given back on drop.
+struct PageSlot(Arc<std::sync::atomic::AtomicUsize>);
+
+impl Drop for PageSlot {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, std::sync::atomic::Ordering::AcqRel);
+    }
 }
 
 /// One page: who it talks to, the backlog, then everything the feed sends (a page too slow

@@ -53,6 +53,8 @@ pub struct DemoReport {
     pub seconds: f64,
     /// The run's verdict (misses against the machine's floor, trips, gaps, restarts).
     pub run: crate::runtime::supervisor::verdict::Verdict,
+    /// The log's audit: every command the loop sent recomputed by its kernel.
+    pub audit: crate::log::replay::Report,
 }
 
 /// Why the demo failed.
@@ -150,7 +152,15 @@ pub fn run(
     plot_before_after(&plot, &ba, pred.as_ref(), &modes).map_err(DemoError::Log)?;
     plot_before_after(&plot.with_extension("png"), &ba, pred.as_ref(), &modes)
         .map_err(DemoError::Log)?;
+    progress(
+        "replay",
+        &note("replaying the log through the loop's kernel"),
+    );
+    let mode = crate::log::replay::Mode::Audit;
+    let audit = crate::log::replay::replay(&log.log, mode, (0, u64::MAX), &mut |_| {})
+        .map_err(|e| DemoError::Log(e.to_string()))?;
     Ok(DemoReport {
+        audit,
         frd,
         version,
         verdict,

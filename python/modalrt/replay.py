@@ -45,9 +45,9 @@ class Replay:
 
     @property
     def all_equal(self):
-        """Every replayed command bit-equal to the logged one."""
+        """Commands were replayed, and every one is bit-equal to the logged one."""
         r = self.report
-        return r["differing"] == 0 and r["replayed"] == r["bit_equal"]
+        return r["replayed"] > 0 and r["differing"] == 0 and r["replayed"] == r["bit_equal"]
 
     def __repr__(self):
         r = self.report

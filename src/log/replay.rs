@@ -109,8 +109,8 @@ pub struct Report {
 }
 
 impl Report {
-    /// Every row with a command replayed and bit-equal, nothing unreplayable but the spans a
-    /// log must have (none), nothing damaged.
+    /// Every replayed command bit-equal (true of a replay that computed none: see `replayed`;
+    /// what could not be replayed is in `unreplayable`, what the reader skipped in `damaged`).
     pub fn all_equal(&self) -> bool {
         self.differing == 0 && self.replayed == self.bit_equal
     }

@@ -755,24 +755,13 @@ mod tests {
 
     #[test]
     fn damaged_chunks_are_skipped_and_what_cannot_be_replayed_is_said() {
-        let d = tempfile::tempdir().unwrap();
-        fake_run(d.path());
-        let path = d.path().join("log-00000.mrtlog");
-        let mut b = std::fs::read(&path).unwrap();
+        let (d, path, mut b) = fake_file();
         // the kernel record before the restart's chunk, and a sample chunk later on
-        let chunks = chunk_offsets(&b);
-        let rec = chunks
-            .iter()
-            .find(|c| c.1 == format::KIND_KERNEL && c.2 == 7000)
-            .unwrap()
-            .0;
+        let rec = chunk(&b, format::KIND_KERNEL, |s| s == 7000);
         b[rec + format::CHUNK_HEADER_LEN + 3] ^= 0xff;
-        let rows = chunks
-            .iter()
-            .find(|c| c.1 == format::KIND_SAMPLES && c.2 > 7400)
-            .unwrap();
-        let lost = format::ChunkHeader::decode(&b[rows.0..]).unwrap().count as u64;
-        b[rows.0 + format::CHUNK_HEADER_LEN + 100] ^= 0xff;
+        let rows = chunk(&b, format::KIND_SAMPLES, |s| s > 7400);
+        let lost = format::ChunkHeader::decode(&b[rows..]).unwrap().count as u64;
+        b[rows + format::CHUNK_HEADER_LEN + 100] ^= 0xff;
         std::fs::write(&path, b).unwrap();
         let r = audit(d.path());
         assert_eq!(r.damaged, 2);
@@ -790,17 +779,9 @@ mod tests {
 
     #[test]
     fn a_record_that_disagrees_with_the_replayed_kernel_is_named_by_its_field() {
-        let d = tempfile::tempdir().unwrap();
-        fake_run(d.path());
-        let path = d.path().join("log-00000.mrtlog");
-        let mut b = std::fs::read(&path).unwrap();
+        let (d, path, mut b) = fake_file();
         // the record of the chunk from 1500 (one the replay does not need): its limit_v
-        let chunks = chunk_offsets(&b);
-        let rec = chunks
-            .iter()
-            .find(|c| c.1 == format::KIND_KERNEL && c.2 == 1500)
-            .unwrap()
-            .0;
+        let rec = chunk(&b, format::KIND_KERNEL, |s| s == 1500);
         let at = rec + format::CHUNK_HEADER_LEN;
         let len = format::ChunkHeader::decode(&b[rec..]).unwrap().payload_len;
         b[at + 56..at + 64].copy_from_slice(&0.25f64.to_le_bytes());
@@ -814,6 +795,23 @@ mod tests {
             (x.seq, x.signal, x.logged, x.replayed),
             (1500, "kernel_limit_v", 0.25, 0.3)
         );
+    }
+
+    /// [`fake_run`]'s log: its directory, its file and the file's bytes.
+    fn fake_file() -> (tempfile::TempDir, std::path::PathBuf, Vec<u8>) {
+        let d = tempfile::tempdir().unwrap();
+        fake_run(d.path());
+        let path = d.path().join("log-00000.mrtlog");
+        let b = std::fs::read(&path).unwrap();
+        (d, path, b)
+    }
+
+    /// The offset of the first chunk of `kind` whose first seq passes `first`.
+    fn chunk(b: &[u8], kind: u8, first: impl Fn(u64) -> bool) -> usize {
+        let c = chunk_offsets(b)
+            .into_iter()
+            .find(|c| c.1 == kind && first(c.2));
+        c.unwrap().0
     }
 
     /// (offset, kind, first_seq) of every chunk of an intact file.
